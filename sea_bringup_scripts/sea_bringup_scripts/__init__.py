@@ -1,0 +1,1 @@
+"""Bringup, the sea command line, offline simulation, recording, replay and analysis."""

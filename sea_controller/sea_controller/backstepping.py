@@ -1,0 +1,366 @@
+"""Backstepping (BC) and dynamic surface control based on backstepping (DSC-BC), numpy only.
+
+Both controllers run the same four-step chain of the paper (section 3, eq. 9-40) on the
+controller's *nominal* model (hats in the paper: ``D^, C^, G^, K^, J^``), which owns its own
+parameters, never the plant's::
+
+    e1  = x1d - q                                   tracking error (rad)
+    F1b = x1d' + c1 e1                              virtual link velocity, eq. (9)
+    e2  = F1 - q'                                   F1: F1b filtered (DSC) or F1b itself (BC)
+    F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))   virtual motor angle, eq. (19)/(20)
+    e3  = F2 - theta
+    F3b = F2' + c3 e3                               virtual motor velocity, eq. (28)/(30)
+    e4  = F3 - theta'
+    u   = J (F3' + c4 e4) + K (theta - q) + dth s(e4)         motor torque, eq. (38)/(40)
+
+``s`` is the robust switching term: ``sgn`` exactly as printed, or the boundary-layer
+``tanh(e / width)``.
+
+* DSC-BC passes each virtual control ``Fib`` through a first-order filter
+  ``tau_i Fi' + Fi = Fib`` with ``Fi(0) = Fib(0)`` (eq. 11, 21, 31 as corrected in
+  ``docs/model.md``), so ``Fi' = (Fib - Fi) / tau_i`` is known without differentiation.
+* BC uses ``Fi = Fib`` and needs ``F1b'``, ``F2b'``, ``F2b''`` exactly: they are computed by
+  Taylor-mode differentiation (:mod:`sea_controller.taylor`) of the very same formulas along
+  the motion that the nominal model predicts from the measured state (``q''`` and ``q'''`` from
+  eq. 3 with ``K^``, ``D^``...), never from the plant and never by finite differences.
+
+The reference is an array of shape (R, N): rows position (rad), velocity (rad/s),
+acceleration, jerk, snap; rows beyond R are taken as zero (DSC-BC uses rows 0-1, BC rows 0-4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from sea_controller.taylor import Jet
+from sea_plant import SeaModel
+from sea_plant.params import ParamSpec
+from sea_plant.validation import ParameterError, check_scalar, check_vector
+
+ROBUST_KINDS = ("sign", "tanh")
+
+
+#: Every gain with its description (paper symbol), unit and range (``ParamSpec`` as for physics).
+GAIN_SPECS: dict[str, ParamSpec] = {
+    "c1": ParamSpec(
+        "c1, decay rate of the link position error e1, eq. (9)", "1/s", 0.0, None, True, True
+    ),
+    "c2": ParamSpec(
+        "c2, decay rate of the link velocity error e2, eq. (19)", "1/s", 0.0, None, True, True
+    ),
+    "c3": ParamSpec(
+        "c3, decay rate of the motor angle error e3, eq. (28)", "1/s", 0.0, None, True, True
+    ),
+    "c4": ParamSpec(
+        "c4, decay rate of the motor velocity error e4, eq. (38)", "1/s", 0.0, None, True, True
+    ),
+    "delta_q": ParamSpec(
+        "delta_q, robust gain on s(e2): bound of the link-side model error, eq. (19)",
+        "N m",
+        0.0,
+        None,
+        False,
+        True,
+    ),
+    "delta_theta": ParamSpec(
+        "delta_theta, robust gain on s(e4): bound of the motor-side model error, eq. (38)",
+        "N m",
+        0.0,
+        None,
+        False,
+        True,
+    ),
+    "boundary_width": ParamSpec(
+        "width of the tanh boundary layer of the robust terms (e2, e4 are velocity errors)",
+        "rad/s",
+        0.0,
+        None,
+        True,
+        False,
+    ),
+    "tau1": ParamSpec(
+        "tau1, time constant of the filter of F1, eq. (11); DSC-BC only", "s", 0.0, None, True, True
+    ),
+    "tau2": ParamSpec(
+        "tau2, time constant of the filter of F2, eq. (21); DSC-BC only", "s", 0.0, None, True, True
+    ),
+    "tau3": ParamSpec(
+        "tau3, time constant of the filter of F3, eq. (31); DSC-BC only", "s", 0.0, None, True, True
+    ),
+}
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """Gains of the backstepping chain; units and ranges in :data:`GAIN_SPECS`.
+
+    Per-joint gains are a list of length N or one scalar for every joint.
+
+    Attributes
+    ----------
+    c1, c2, c3, c4 : float or list of float
+        Error decay rates of steps 1, 3, 5, 7 (1/s), > 0.
+    delta_q, delta_theta : float or list of float
+        Robust gains ``dq``, ``dth`` of eq. (19) and (38) (N m), >= 0: bounds assumed on the
+        link- and motor-side model errors ``|Delta e_q|``, ``|Delta e_theta|``.
+    robust : str
+        ``"sign"`` (the paper's ``sgn``) or ``"tanh"`` (boundary layer).
+    boundary_width : float
+        Width of the boundary layer (rad/s), > 0.
+    """
+
+    c1: list[float] | float = 180.0
+    c2: list[float] | float = 170.0
+    c3: list[float] | float = 36.0
+    c4: list[float] | float = 215.0
+    delta_q: list[float] | float = 0.0
+    delta_theta: list[float] | float = 0.0
+    robust: str = "tanh"
+    boundary_width: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.robust not in ROBUST_KINDS:
+            raise ParameterError("robust", self.robust, f"one of {list(ROBUST_KINDS)}")
+        for f in fields(self):
+            spec = GAIN_SPECS.get(f.name)
+            value = getattr(self, f.name)
+            if spec is None:
+                continue
+            if np.isscalar(value):
+                check_scalar(f.name, value, spec.lo, spec.hi, lo_open=spec.lo_open)
+            else:
+                check_vector(f.name, value, None, spec.lo, spec.hi, lo_open=spec.lo_open)
+
+    def per_joint(self, n: int) -> dict[str, np.ndarray]:
+        """Validated per-joint gain arrays of shape (n,)."""
+        out = {}
+        for f in fields(self):
+            spec = GAIN_SPECS.get(f.name)
+            if spec is None or not spec.per_joint:
+                continue
+            value = getattr(self, f.name)
+            values = [value] * n if np.isscalar(value) else value
+            out[f.name] = check_vector(f.name, values, n, spec.lo, spec.hi, lo_open=spec.lo_open)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict):
+        """Build from a mapping; unknown keys raise ``ParameterError``."""
+        known = {f.name for f in fields(cls)}
+        for key in values:
+            if key not in known:
+                raise ParameterError(key, values[key], f"a known gain: {sorted(known)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        """Plain mapping of every field."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class DscGains(BacksteppingGains):
+    """Backstepping gains plus the time constants ``tau1..tau3`` (s) of the DSC filters.
+
+    Each ``tau_i`` must exceed the control period (checked by :class:`DscController`).
+    """
+
+    tau1: list[float] | float = 0.015
+    tau2: list[float] | float = 0.003
+    tau3: list[float] | float = 0.0017
+
+
+# -- the formulas of the chain, shared by both controllers (they accept floats or jets) ------------
+def robust_term(e, kind: str, width: float):
+    """Switching term ``s(e)``: ``sgn(e)`` (eq. 19, 38 as printed) or ``tanh(e / width)``."""
+    return np.sign(e) if kind == "sign" else np.tanh(e / width)
+
+
+def virtual_link_velocity(ref_pos, ref_vel, q, c1):
+    """``F1b = x1d' + c1 (x1d - q)`` (rad/s), eq. (9)."""
+    return ref_vel + c1 * (ref_pos - q)
+
+
+def virtual_motor_angle(model: SeaModel, q, qd, dF1, e2, c2, delta_q, kind: str, width: float):
+    """``F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))`` (rad), eq. (19)/(20)."""
+    D, bias = model.link_terms(q, qd)
+    v = dF1 + c2 * e2
+    torque = (D @ v[..., :, None])[..., 0] + bias + delta_q * robust_term(e2, kind, width)
+    return q + torque / model.K
+
+
+def motor_torque(model: SeaModel, q, theta, dF3, e4, c4, delta_theta, kind: str, width: float):
+    """``u = J (F3' + c4 e4) + K (theta - q) + dth s(e4)`` (N m), eq. (38)/(40)."""
+    return (
+        model.J * (dF3 + c4 * e4)
+        + model.K * (theta - q)
+        + delta_theta * robust_term(e4, kind, width)
+    )
+
+
+def reference_rows(reference, rows: int, n: int) -> np.ndarray:
+    """First ``rows`` rows of a reference (pos, vel, acc, jerk, snap), zero-padded: (rows, n)."""
+    ref = np.asarray(reference, dtype=float)
+    if ref.ndim != 2 or ref.shape[1] != n or ref.shape[0] < 2:
+        raise ValueError(f"reference must have shape (R >= 2, {n}), got {ref.shape}")
+    out = np.zeros((rows, n))
+    k = min(rows, ref.shape[0])
+    out[:k] = ref[:k]
+    return out
+
+
+class BacksteppingController:
+    """Conventional backstepping (BC): the chain with exact derivatives of the virtual controls.
+
+    Parameters
+    ----------
+    model : SeaModel
+        The controller's nominal model (its own parameters, e.g. ``SeaParams().scaled(0.2)``).
+    gains : BacksteppingGains
+        c1..c4 (1/s), robust gains (N m) and robust-term kind.
+
+    Notes
+    -----
+    Stateless apart from the last output; ``reset`` exists for a uniform interface. The
+    derivatives ``F1b'``, ``F2b'``, ``F2b''`` need the reference up to its 4th derivative and
+    ``q''``, ``q'''``, which come from the nominal model at the measured state (``q'''`` needs
+    ``theta'`` only, so no algebraic loop with ``u``). With ``robust="sign"`` the derivative of
+    ``sgn`` is taken as zero (its a.e. value).
+    """
+
+    name = "bc"
+
+    def __init__(self, model: SeaModel, gains: BacksteppingGains) -> None:
+        self.model = model
+        self.gains = gains
+        self._g = gains.per_joint(model.n)
+
+    def reset(self, x, reference) -> None:
+        """Nothing to reset: BC has no internal state."""
+
+    def step(self, t: float, x, reference) -> np.ndarray:
+        """Motor torque (N m), shape (N,), for state ``x`` and reference at time ``t`` (s)."""
+        m, g, gn = self.model, self._g, self.gains
+        q, qd, th, thd = m.split(np.asarray(x, dtype=float))
+        ref = reference_rows(reference, 5, m.n)
+        # q'' and q''' predicted by the nominal model at the measured state.
+        a0 = m.link_acceleration(q, qd, th)
+        a1 = m.link_acceleration(Jet([q, qd]), Jet([qd, a0]), Jet([th, thd])).c[1]
+        q_jet = Jet.from_derivatives([q, qd, a0, a1])  # order 3
+        ref_jet = Jet.from_derivatives(ref)  # order 4
+        F1b = virtual_link_velocity(_truncate(ref_jet, 3), ref_jet.derivative(), q_jet, g["c1"])
+        qd_jet = q_jet.derivative()  # order 2
+        e2 = _truncate(F1b, 2) - qd_jet
+        F2b = virtual_motor_angle(
+            m,
+            _truncate(q_jet, 2),
+            qd_jet,
+            F1b.derivative(),
+            e2,
+            g["c2"],
+            g["delta_q"],
+            gn.robust,
+            gn.boundary_width,
+        )
+        F2, dF2, ddF2 = F2b.derivatives()
+        e3 = F2 - th
+        F3 = dF2 + g["c3"] * e3
+        e4 = F3 - thd
+        dF3 = ddF2 + g["c3"] * (dF2 - thd)
+        return motor_torque(
+            m, q, th, dF3, e4, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
+        )
+
+
+class DscController:
+    """Dynamic surface control based on backstepping (DSC-BC), eq. (9)-(40).
+
+    Parameters
+    ----------
+    model : SeaModel
+        The controller's nominal model.
+    gains : DscGains
+        c1..c4 (1/s), tau1..tau3 (s), robust gains (N m) and robust-term kind.
+    dt : float
+        Nominal control period (s); every ``tau_i`` must exceed it.
+
+    Notes
+    -----
+    The filters are discretised exactly for an input held over the sample (matched
+    exponential, ``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``), advanced at each step over the
+    measured time ``h`` since the previous step. Unlike forward Euler (unstable for
+    ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``) it is stable and free of
+    ringing for every ``tau > 0``, and it is exact for the zero-order-hold signals of a sampled
+    loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's own derivative at the sample instant.
+    """
+
+    name = "dsc"
+
+    def __init__(self, model: SeaModel, gains: DscGains, dt: float = 1e-3) -> None:
+        self.model = model
+        self.gains = gains
+        self.dt = check_scalar("control_period", dt, 0.0, None, lo_open=True)
+        self._g = gains.per_joint(model.n)
+        for name in ("tau1", "tau2", "tau3"):
+            tau = self._g[name]
+            if np.any(tau <= self.dt):
+                raise ParameterError(
+                    name, gains.to_dict()[name], f"({self.dt:g}, inf) s: > control period"
+                )
+        self._tau = np.stack([self._g["tau1"], self._g["tau2"], self._g["tau3"]])
+        self._F: np.ndarray | None = None  # filter states F1, F2, F3, shape (3, N)
+        self._Fb = np.zeros((3, model.n))  # their inputs at the last step
+        self._t: float | None = None
+
+    @property
+    def filter_states(self) -> np.ndarray | None:
+        """Current filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s), shape (3, N), or None."""
+        return None if self._F is None else self._F.copy()
+
+    def reset(self, x, reference) -> None:
+        """Start the filters at their inputs for this state and reference: ``Fi(0) = Fib(0)``."""
+        self._F = None
+        self._t = None
+        self._chain(np.asarray(x, dtype=float), reference_rows(reference, 2, self.model.n))
+
+    def step(self, t: float, x, reference) -> np.ndarray:
+        """Motor torque (N m), shape (N,), at time ``t`` (s); resets on the first call."""
+        x = np.asarray(x, dtype=float)
+        ref = reference_rows(reference, 2, self.model.n)
+        if self._F is not None and self._t is not None and t > self._t:
+            decay = np.exp(-(t - self._t) / self._tau)
+            self._F = self._Fb + (self._F - self._Fb) * decay
+        self._t = t if self._t is None else max(t, self._t)
+        return self._chain(x, ref)
+
+    def _chain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Evaluate the chain with the current filter states (or start them at their inputs)."""
+        m, g, gn = self.model, self._g, self.gains
+        q, qd, th, thd = m.split(x)
+        init = self._F is None
+        F = self._Fb.copy() if init else self._F
+        Fb = self._Fb
+        Fb[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"])
+        if init:
+            F[0] = Fb[0]
+        dF1 = (Fb[0] - F[0]) / self._tau[0]
+        Fb[1] = virtual_motor_angle(
+            m, q, qd, dF1, F[0] - qd, g["c2"], g["delta_q"], gn.robust, gn.boundary_width
+        )
+        if init:
+            F[1] = Fb[1]
+        dF2 = (Fb[1] - F[1]) / self._tau[1]
+        Fb[2] = dF2 + g["c3"] * (F[1] - th)
+        if init:
+            F[2] = Fb[2]
+        dF3 = (Fb[2] - F[2]) / self._tau[2]
+        self._F = F
+        return motor_torque(
+            m, q, th, dF3, F[2] - thd, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
+        )
+
+
+def _truncate(jet: Jet, order: int) -> Jet:
+    """The jet without its coefficients above ``order``."""
+    return Jet(jet.c[: order + 1])

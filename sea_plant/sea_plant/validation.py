@@ -1,0 +1,102 @@
+"""Validation helpers shared by every package of the suite (numpy only, no rclpy).
+
+A bad value raises :class:`ParameterError`, a ``ValueError`` whose message names the
+parameter, the value and the allowed range, so that a node can print it as its one
+line of exit message and a library user can catch it as a ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its allowed range.
+
+    Attributes
+    ----------
+    name : str
+        Parameter (or dataclass field) name.
+    value : object
+        The rejected value.
+    allowed : str
+        Human-readable allowed range, e.g. ``"(0, inf)"``.
+    """
+
+    def __init__(self, name: str, value: object, allowed: str) -> None:
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"invalid parameter '{name}': {value!r} (allowed: {allowed})")
+
+
+def interval_text(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
+    """Format an interval such as ``(0, inf)`` or ``[0, 1]``."""
+    left = "(" if lo_open or lo is None else "["
+    right = ")" if hi_open or hi is None else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{left}{lo_s}, {hi_s}{right}"
+
+
+def check_scalar(
+    name: str,
+    value: float,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> float:
+    """Return ``value`` as a float if it is finite and inside the interval, else raise.
+
+    Parameters
+    ----------
+    name : str
+        Name used in the error message.
+    value : float
+        Value to check.
+    lo, hi : float or None
+        Bounds; ``None`` means unbounded on that side.
+    lo_open, hi_open : bool
+        Whether the bound itself is excluded.
+    """
+    allowed = interval_text(lo, hi, lo_open, hi_open)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(name, value, f"a number in {allowed}") from None
+    if isinstance(value, bool) or not math.isfinite(v):
+        raise ParameterError(name, value, f"a finite number in {allowed}")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ParameterError(name, value, allowed)
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        raise ParameterError(name, value, allowed)
+    return v
+
+
+def check_vector(
+    name: str,
+    values: Sequence[float] | np.ndarray,
+    length: int | None = None,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> np.ndarray:
+    """Return ``values`` as a 1-D float array after checking its length and every element.
+
+    ``length=None`` accepts any non-empty length.
+    """
+    arr = np.atleast_1d(np.asarray(values, dtype=object))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ParameterError(name, values, "a non-empty list of numbers")
+    if length is not None and arr.size != length:
+        raise ParameterError(name, list(arr), f"a list of {length} numbers")
+    for i, v in enumerate(arr):
+        check_scalar(f"{name}[{i}]", v, lo, hi, lo_open=lo_open, hi_open=hi_open)
+    return arr.astype(float)
