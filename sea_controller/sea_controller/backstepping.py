@@ -239,37 +239,44 @@ class BacksteppingController:
     def reset(self, x, reference) -> None:
         """Nothing to reset: BC has no internal state."""
 
-    def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (N,), for state ``x`` and reference at time ``t`` (s)."""
+    def motor_angle_jet(self, x, reference) -> Jet:
+        """Virtual motor angle ``F2b`` (rad) with its first two time derivatives, as a jet.
+
+        ``F2b'`` and ``F2b''`` follow the motion the nominal model predicts from the measured
+        state ``x`` (link acceleration and jerk from eq. 3) and the reference up to its 4th
+        derivative.
+        """
         m, g, gn = self.model, self._g, self.gains
         q, qd, th, thd = m.split(np.asarray(x, dtype=float))
         ref = reference_rows(reference, 5, m.n)
-        # q'' and q''' predicted by the nominal model at the measured state.
         a0 = m.link_acceleration(q, qd, th)
         a1 = m.link_acceleration(Jet([q, qd]), Jet([qd, a0]), Jet([th, thd])).c[1]
         q_jet = Jet.from_derivatives([q, qd, a0, a1])  # order 3
         ref_jet = Jet.from_derivatives(ref)  # order 4
         F1b = virtual_link_velocity(_truncate(ref_jet, 3), ref_jet.derivative(), q_jet, g["c1"])
         qd_jet = q_jet.derivative()  # order 2
-        e2 = _truncate(F1b, 2) - qd_jet
-        F2b = virtual_motor_angle(
+        return virtual_motor_angle(
             m,
             _truncate(q_jet, 2),
             qd_jet,
             F1b.derivative(),
-            e2,
+            _truncate(F1b, 2) - qd_jet,
             g["c2"],
             g["delta_q"],
             gn.robust,
             gn.boundary_width,
         )
-        F2, dF2, ddF2 = F2b.derivatives()
-        e3 = F2 - th
-        F3 = dF2 + g["c3"] * e3
-        e4 = F3 - thd
+
+    def step(self, t: float, x, reference) -> np.ndarray:
+        """Motor torque (N m), shape (N,), for state ``x`` and reference at time ``t`` (s)."""
+        m, g, gn = self.model, self._g, self.gains
+        x = np.asarray(x, dtype=float)
+        q, _, th, thd = m.split(x)
+        F2, dF2, ddF2 = self.motor_angle_jet(x, reference).derivatives()
+        F3 = dF2 + g["c3"] * (F2 - th)
         dF3 = ddF2 + g["c3"] * (dF2 - thd)
         return motor_torque(
-            m, q, th, dF3, e4, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
+            m, q, th, dF3, F3 - thd, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
         )
 
 

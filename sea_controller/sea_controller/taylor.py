@@ -13,6 +13,7 @@ Supported: ``+ - *``, division by a constant, ``@``, indexing, ``np.cos``, ``np.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from math import factorial
 
 import numpy as np
@@ -118,12 +119,14 @@ def _coeffs(a) -> list:
 
 
 def _order(*xs) -> int:
-    return max(x.order for x in xs if isinstance(x, Jet))
+    """Order of a result: truncated series are known only up to the lowest order involved."""
+    return min(x.order for x in xs if isinstance(x, Jet))
 
 
 def _add(a, b) -> Jet:
     if isinstance(a, Jet) and isinstance(b, Jet):
-        return Jet(a.c + b.c)
+        n = _order(a, b) + 1
+        return Jet(a.c[:n] + b.c[:n])
     jet, const = (a, b) if isinstance(a, Jet) else (b, a)
     c = [jet.c[0] + const] + [np.broadcast_to(ck, np.shape(jet.c[0] + const)) for ck in jet.c[1:]]
     return Jet(np.stack(c))
@@ -133,15 +136,45 @@ def _sub(a, b) -> Jet:
     return _add(a, -b if isinstance(b, Jet) else -np.asarray(b))
 
 
+@lru_cache(maxsize=None)
+def _cauchy_index(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index pairs (i, j) with i + j < n, sorted by k = i + j, and where each k starts."""
+    pairs = sorted(((i, k - i) for k in range(n) for i in range(k + 1)), key=sum)
+    i, j = (np.array(v) for v in zip(*pairs, strict=True))
+    return i, j, np.searchsorted(i + j, np.arange(n))
+
+
+def _with_const(op, a, b) -> Jet:
+    """``a op b`` with one operand constant: the op applies to each coefficient."""
+    if isinstance(a, Jet):
+        const = np.asarray(b, dtype=float)
+        c = a.c
+        if op is np.matmul:
+            return Jet(np.matmul(c, const))
+    else:
+        const = np.asarray(a, dtype=float)
+        c = b.c
+        if op is np.matmul:
+            vec = c.ndim == 2
+            out = np.matmul(const, c[..., None] if vec else c)
+            return Jet(out[..., 0] if vec else out)
+    extra = const.ndim - (c.ndim - 1)
+    if extra > 0:  # align the coefficient axis in front of the broadcast body
+        c = c.reshape((c.shape[0],) + (1,) * extra + c.shape[1:])
+    return Jet(op(c, const) if isinstance(a, Jet) else op(const, c))
+
+
 def _bilinear(op, a, b) -> Jet:
     """Cauchy product ``(a op b)_k = sum_j a_j op b_(k-j)`` of a bilinear ``op`` (``*``, ``@``)."""
+    if not (isinstance(a, Jet) and isinstance(b, Jet)):
+        return _with_const(op, a, b)
     n = _order(a, b) + 1
-    ca, cb = _coeffs(a), _coeffs(b)
-    out = []
-    for k in range(n):
-        terms = [op(ca[j], cb[k - j]) for j in range(k + 1) if j < len(ca) and k - j < len(cb)]
-        out.append(sum(terms[1:], terms[0]))
-    return Jet(np.stack(out))
+    if op is np.matmul and min(a.c.ndim, b.c.ndim) < 3:  # a vector body: per-pair products
+        out = [sum(op(a.c[j], b.c[k - j]) for j in range(k + 1)) for k in range(n)]
+        return Jet(np.stack(out))
+    i, j, starts = _cauchy_index(n)
+    products = op(a.c[i], b.c[j])
+    return Jet(np.add.reduceat(products, starts, axis=0))
 
 
 def _sin_cos(u: Jet) -> tuple[Jet, Jet]:

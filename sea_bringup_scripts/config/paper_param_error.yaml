@@ -1,0 +1,73 @@
+# The paper's two-link SEA arm (Table 1), its 2-1-2 trajectory and both controllers, with the
+# controllers' nominal model 20 % off (section 4.2): every model parameter except the motor
+# inertia J is 1.2 times the plant's (masses, lengths, centre-of-mass distances, link
+# inertias, stiffnesses; g is exact). Same as `sea sim --case param-error --error 0.2`.
+# A ROS 2 parameter file: `--ros-args --params-file paper.yaml`; `sea sim` reads it too.
+# Units: kg, m, kg m^2, N m/rad, m/s^2, rad, s, 1/s, N m. Derivation of the gains:
+# docs/paper_reproduction.md.
+plant_node:
+  ros__parameters:
+    link_mass: [2.35, 1.53]
+    link_length: [0.25, 0.25]
+    link_com: [0.125, 0.125]
+    link_inertia: [0.0, 0.0]
+    spring_stiffness: [40.0, 30.0]
+    motor_inertia: [0.0185, 0.0185]
+    gravity: 9.81
+    initial_position: [0.0, 0.0]
+    sample_period: 0.001
+    substeps: 1
+
+trajectory_node:
+  ros__parameters:
+    profile: lspb
+    start_position: [0.0, 0.0]
+    goal_position: [2.4, 2.6]
+    t_accel: 2.0
+    t_cruise: 1.0
+    t_decel: 2.0
+    t_start: 0.0
+    sample_period: 0.001
+
+dsc_node:
+  ros__parameters:
+    control_period: 0.001
+    nominal:
+      link_mass: [2.82, 1.836]
+      link_length: [0.3, 0.3]
+      link_com: [0.15, 0.15]
+      link_inertia: [0.0, 0.0]
+      spring_stiffness: [48.0, 36.0]
+      motor_inertia: [0.0185, 0.0185]
+      gravity: 9.81
+    c1: 180.0
+    c2: 170.0
+    c3: 36.0
+    c4: 215.0
+    tau1: 0.015
+    tau2: 0.003
+    tau3: 0.0017
+    delta_q: 0.0
+    delta_theta: 0.0
+    robust: tanh
+    boundary_width: 0.05
+
+bc_node:
+  ros__parameters:
+    control_period: 0.001
+    nominal:
+      link_mass: [2.82, 1.836]
+      link_length: [0.3, 0.3]
+      link_com: [0.15, 0.15]
+      link_inertia: [0.0, 0.0]
+      spring_stiffness: [48.0, 36.0]
+      motor_inertia: [0.0185, 0.0185]
+      gravity: 9.81
+    c1: 180.0
+    c2: 170.0
+    c3: 36.0
+    c4: 215.0
+    delta_q: 0.0
+    delta_theta: 0.0
+    robust: tanh
+    boundary_width: 0.05

@@ -1,0 +1,190 @@
+"""BC and DSC-BC: exact derivatives, filters, equilibrium and closed-loop tracking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sea_plant import ParameterError, SeaModel, SeaParams
+from sea_controller import make_controller
+from sea_controller.backstepping import BacksteppingController, BacksteppingGains, DscGains
+from sea_controller.taylor import Jet
+from sea_trajectory import make_profile
+from sea_bringup_scripts.metrics import run_metrics
+from sea_bringup_scripts.simulation import simulate
+
+THREE_LINK = SeaParams(
+    link_mass=[2.0, 1.5, 0.8],
+    link_length=[0.3, 0.25, 0.2],
+    link_com=[0.15, 0.1, 0.12],
+    link_inertia=[0.01, 0.005, 0.002],
+    spring_stiffness=[50.0, 40.0, 20.0],
+    motor_inertia=[0.02, 0.015, 0.01],
+)
+
+
+def central_derivatives(f, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """First and second derivatives of f at t by 8th-order central differences."""
+    c1 = np.array([1 / 280, -4 / 105, 1 / 5, -4 / 5, 0, 4 / 5, -1 / 5, 4 / 105, -1 / 280])
+    c2 = np.array([-1 / 560, 8 / 315, -1 / 5, 8 / 5, -205 / 72, 8 / 5, -1 / 5, 8 / 315, -1 / 560])
+    values = np.array([f(t + k * h) for k in range(-4, 5)])
+    return np.tensordot(c1, values, 1) / h, np.tensordot(c2, values, 1) / h**2
+
+
+@pytest.mark.parametrize("params", [SeaParams(), THREE_LINK], ids=["two_link", "three_link"])
+@pytest.mark.parametrize("robust", ["tanh", "sign"])
+def test_bc_derivatives_match_finite_differences_along_a_trajectory(params, robust):
+    """F2b' and F2b'' (Taylor mode) equal 8th-order finite differences of F2b(t).
+
+    The plant is the controller's nominal model driven by a smooth torque, integrated to
+    1e-12, so the finite differences of F2b along it are accurate to about 1e-7.
+    """
+    model = SeaModel(params)
+    n = model.n
+    gains = BacksteppingGains(
+        c1=20.0, c2=15.0, c3=10.0, c4=30.0, delta_q=0.3, robust=robust, boundary_width=0.5
+    )
+    bc = BacksteppingController(model, gains)
+    q0 = np.linspace(0.2, -0.3, n)
+    x0 = model.held_state(q0)
+    hold = model.gravity(q0)
+
+    def torque(t):
+        return hold + 0.5 * np.sin(3.0 * t + np.arange(n))
+
+    sol = solve_ivp(
+        lambda t, x: model.dynamics(x, torque(t)),
+        (0.0, 1.2),
+        x0,
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+        dense_output=True,
+    )
+    profile = make_profile("nonic", q0, q0 + 1.0, duration=1.5)
+
+    def F2b(t):
+        return bc.motor_angle_jet(sol.sol(t), profile.sample(t)).c[0]
+
+    for t in (0.3, 0.6, 0.9):
+        d1, d2 = central_derivatives(F2b, t, 2e-3)
+        jet = bc.motor_angle_jet(sol.sol(t), profile.sample(t)).derivatives()
+        scale = 1.0 + np.abs(jet[2]).max()
+        np.testing.assert_allclose(jet[1], d1, atol=1e-6 * scale)
+        np.testing.assert_allclose(jet[2], d2, atol=1e-5 * scale)
+
+
+def test_jet_elementary_functions_match_finite_differences(rng):
+    """Taylor coefficients of sin, cos, tanh, products and solve against finite differences."""
+    c = rng.normal(size=(3, 2, 2))
+    A0 = np.eye(2) * 3 + rng.normal(size=(2, 2)) * 0.3
+
+    def path(t):
+        return c[0] + c[1] * t + c[2] * t**2
+
+    def f(x):
+        A = A0 + np.sin(x)
+        return np.linalg.solve(A, (np.tanh(x) * np.cos(x))[..., :1])[..., 0]
+
+    jet = f(Jet(c)).derivatives()
+    d1, d2 = central_derivatives(lambda t: f(path(t)), 0.0, 1e-2)
+    np.testing.assert_allclose(jet[0], f(c[0]), atol=1e-14)
+    np.testing.assert_allclose(jet[1], d1, atol=1e-9)
+    np.testing.assert_allclose(jet[2], d2, atol=1e-8)
+
+
+@pytest.mark.parametrize("kind", ["bc", "dsc"])
+@pytest.mark.parametrize("params", [SeaParams(), THREE_LINK], ids=["two_link", "three_link"])
+def test_held_arm_stays_held(kind, params):
+    """At rest on the held state with a constant reference, u = G(q0) exactly (no bump)."""
+    model = SeaModel(params)
+    q0 = np.linspace(0.4, -0.2, model.n)
+    ctrl = make_controller(kind, params, {}, 1e-3)
+    x0 = model.held_state(q0)
+    ref = np.stack([q0, np.zeros(model.n)])
+    ctrl.reset(x0, ref)
+    for k in range(5):
+        np.testing.assert_allclose(ctrl.step(k * 1e-3, x0, ref), model.gravity(q0), atol=1e-9)
+
+
+def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
+    model = SeaModel(SeaParams())
+    gains = DscGains(tau1=0.01, tau2=0.004, tau3=0.002)
+    ctrl = make_controller("dsc", SeaParams(), gains.to_dict(), 1e-3)
+    x = model.held_state([0.1, 0.2])
+    ref = np.array([[0.3, 0.1], [0.5, -0.2]])
+    ctrl.reset(x, ref)
+    F0 = ctrl.filter_states
+    np.testing.assert_allclose(F0, ctrl._Fb)  # F_i(0) = F_i_bar(0), eq. (11)
+    ctrl.step(0.0, x, ref)
+    Fb = ctrl._Fb.copy()
+    x2 = x + 0.01
+    ctrl.step(0.0025, x2, ref)  # advances the filters over 2.5 ms with the held inputs
+    tau = np.array([[0.01], [0.004], [0.002]])
+    expected = Fb + (F0 - Fb) * np.exp(-0.0025 / tau)
+    # The filter state after the advance is what the chain at x2 used (reconstructed).
+    np.testing.assert_allclose(ctrl._F, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("tau", [0.001, 0.0005])
+def test_dsc_rejects_time_constant_not_above_control_period(tau):
+    with pytest.raises(ParameterError, match="tau2"):
+        make_controller("dsc", SeaParams(), {"tau2": tau}, 1e-3)
+
+
+@pytest.mark.parametrize(("gain", "value"), [("c1", -1.0), ("c3", 0.0), ("delta_q", -0.1)])
+def test_invalid_gains_are_refused(gain, value):
+    with pytest.raises(ParameterError, match=gain):
+        make_controller("bc", SeaParams(), {gain: value})
+
+
+def test_unknown_gain_is_refused():
+    with pytest.raises(ParameterError, match="tau1"):
+        make_controller("bc", SeaParams(), {"tau1": 0.01})
+
+
+def paper_run(kind: str, error: float | None, duration: float = 6.0, **gains):
+    true = SeaParams()
+    plant = SeaModel(true)
+    nominal = true if error is None else true.scaled(error)
+    ctrl = make_controller(kind, nominal, gains, 1e-3)
+    profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
+    result = simulate(plant, ctrl, profile, duration, plant.held_state([0.0, 0.0]))
+    return result, run_metrics(result.error, result.u), profile
+
+
+@pytest.mark.parametrize("kind", ["bc", "dsc"])
+def test_exact_model_tracks_within_one_sample_of_motion(kind):
+    """With the exact model the only error sources are sampling and the filters.
+
+    Bound: the distance the arm's fastest joint moves in one control period,
+    v_max * dt (0.87 mrad): a sampled loop cannot be asked to do better than that, and a
+    correct one does.
+    """
+    result, m, profile = paper_run(kind, None)
+    v_max = np.abs(profile.peak_velocity).max()
+    assert max(m["max_abs_error"]) < v_max * 1e-3
+    # The error at the end of the hold is far below it: convergence.
+    assert np.abs(result.error[-1]).max() < 0.1 * v_max * 1e-3
+
+
+@pytest.mark.parametrize("error", [0.2, -0.2])
+def test_twenty_percent_error_stays_stable_and_dsc_beats_bc(error):
+    """Both controllers stay bounded with a 20 % model error; DSC-BC tracks better.
+
+    Bounds: the error stays below the 0.05 rad (3 deg) of a visibly failed tracking run;
+    DSC-BC's torque stays below 3x the holding torque G(q0) (8.5 N m at joint 1), while BC's
+    exact derivatives of a wrong model spike at the start (the "explosion of terms"): the
+    comparisons DSC < BC are the paper's claims, measured.
+    """
+    hold = SeaModel(SeaParams()).gravity(np.zeros(2))[0]
+    _, bc, _ = paper_run("bc", error)
+    _, dsc, _ = paper_run("dsc", error)
+    for m in (bc, dsc):
+        assert np.all(np.isfinite(m["max_abs_error"]))
+        assert max(m["max_abs_error"]) < 0.05
+    assert max(dsc["max_abs_torque"]) < 3 * hold
+    assert max(dsc["max_abs_torque"]) < max(bc["max_abs_torque"])
+    assert max(dsc["max_abs_error"]) < max(bc["max_abs_error"])
+    assert sum(dsc["torque_total_variation"]) < sum(bc["torque_total_variation"])
