@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sea_plant import ParameterError, SeaModel, SeaParams
+from sea_bringup_scripts.metrics import run_metrics
+from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
 from sea_controller.backstepping import BacksteppingController, BacksteppingGains, DscGains
 from sea_controller.taylor import Jet
+from sea_plant import ParameterError, SeaModel, SeaParams
 from sea_trajectory import make_profile
-from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.simulation import simulate
 
 THREE_LINK = SeaParams(
     link_mass=[2.0, 1.5, 0.8],
@@ -64,11 +64,11 @@ def test_bc_derivatives_match_finite_differences_along_a_trajectory(params, robu
     )
     profile = make_profile("nonic", q0, q0 + 1.0, duration=1.5)
 
-    def F2b(t):
+    def f2b(t):
         return bc.motor_angle_jet(sol.sol(t), profile.sample(t)).c[0]
 
     for t in (0.3, 0.6, 0.9):
-        d1, d2 = central_derivatives(F2b, t, 2e-3)
+        d1, d2 = central_derivatives(f2b, t, 2e-3)
         jet = bc.motor_angle_jet(sol.sol(t), profile.sample(t)).derivatives()
         scale = 1.0 + np.abs(jet[2]).max()
         np.testing.assert_allclose(jet[1], d1, atol=1e-6 * scale)

@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pytest
 
-from sea_plant import ParameterError, SeaParams
 from sea_bringup_scripts.config import (
     build_experiment,
     config_dir,
@@ -18,6 +17,7 @@ from sea_bringup_scripts.config import (
     split_controller_params,
 )
 from sea_bringup_scripts.metrics import run_metrics
+from sea_plant import ParameterError, SeaParams
 
 METRIC_KEYS = {"max_abs_error", "rms_error", "max_abs_torque", "torque_total_variation"}
 

@@ -13,7 +13,7 @@ Supported: ``+ - *``, division by a constant, ``@``, indexing, ``np.cos``, ``np.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from math import factorial
 
 import numpy as np
@@ -136,7 +136,7 @@ def _sub(a, b) -> Jet:
     return _add(a, -b if isinstance(b, Jet) else -np.asarray(b))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _cauchy_index(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Index pairs (i, j) with i + j < n, sorted by k = i + j, and where each k starts."""
     pairs = sorted(((i, k - i) for k in range(n) for i in range(k + 1)), key=sum)
