@@ -188,3 +188,21 @@ def test_twenty_percent_error_stays_stable_and_dsc_beats_bc(error):
     assert max(dsc["max_abs_torque"]) < max(bc["max_abs_torque"])
     assert max(dsc["max_abs_error"]) < max(bc["max_abs_error"])
     assert sum(dsc["torque_total_variation"]) < sum(bc["torque_total_variation"])
+
+
+@pytest.mark.parametrize("kind", ["bc", "dsc"])
+def test_batched_nominal_models_equal_single_controllers(kind, rng):
+    """One controller over a batch of M nominal models equals M separate controllers."""
+    errors = (-0.2, 0.1, 0.3)
+    nominal = [SeaParams().scaled(e) for e in errors]
+    batch = make_controller(kind, nominal, {}, 1e-3)  # the same gains on M nominal models
+    singles = [make_controller(kind, p, {}, 1e-3) for p in nominal]
+    plant = SeaModel(SeaParams())
+    x = np.stack([plant.held_state([0.1, -0.2]) + rng.normal(scale=0.01, size=8) for _ in errors])
+    profile = make_profile("quintic", [0.1, -0.2], [1.0, 0.5], duration=2.0)
+    for k in range(4):
+        t = 0.1 + k * 1e-3
+        ref = profile.sample(t)
+        u = batch.step(t, x, ref)
+        for i, c in enumerate(singles):
+            np.testing.assert_allclose(u[i], c.step(t, x[i], ref), atol=1e-10)

@@ -197,3 +197,22 @@ def test_scaled_keeps_motor_inertia_and_gravity():
     assert s.gravity == p.gravity
     np.testing.assert_allclose(s.spring_stiffness, 0.8 * np.array(p.spring_stiffness))
     np.testing.assert_allclose(s.link_mass, 0.8 * np.array(p.link_mass))
+
+
+def test_batch_of_arms_equals_each_arm(rng):
+    """A SeaModel over M parameter sets computes what M single models compute."""
+    plist = [SeaParams().scaled(e) for e in (-0.3, 0.0, 0.25)] + [
+        SeaParams(gravity=0.0, link_inertia=[0.01, 0.002])
+    ]
+    batch = SeaModel(plist)
+    assert batch.batch_shape == (4,)
+    xs = random_states(batch, rng, 4)
+    us = rng.normal(size=(4, 2))
+    xdot = batch.dynamics(xs, us)
+    energy = batch.energy(xs)
+    held = batch.held_state(np.array([[0.1, 0.2]] * 4))
+    for i, p in enumerate(plist):
+        single = SeaModel(p)
+        np.testing.assert_allclose(xdot[i], single.dynamics(xs[i], us[i]), atol=1e-12)
+        np.testing.assert_allclose(energy[i], single.energy(xs[i]), atol=1e-12)
+        np.testing.assert_allclose(held[i], single.held_state([0.1, 0.2]), atol=1e-15)

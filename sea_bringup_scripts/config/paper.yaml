@@ -45,10 +45,10 @@ dsc_node:
     tau1: 0.015
     tau2: 0.003
     tau3: 0.0017
-    delta_q: 0.0
-    delta_theta: 0.0
+    delta_q: 0.2
+    delta_theta: 0.1
     robust: tanh
-    boundary_width: 0.05
+    boundary_width: 0.5
 
 bc_node:
   ros__parameters:
@@ -65,7 +65,7 @@ bc_node:
     c2: 170.0
     c3: 36.0
     c4: 215.0
-    delta_q: 0.0
-    delta_theta: 0.0
+    delta_q: 0.2
+    delta_theta: 0.1
     robust: tanh
-    boundary_width: 0.05
+    boundary_width: 0.5

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from sea_bringup_scripts.config import build_experiment, load_config, resolve_config
@@ -83,9 +85,12 @@ def main(args: argparse.Namespace) -> int:
         plan = [(c, case) for case in CASES for c in ("bc", "dsc")]
     else:
         plan = [(args.controller, args.case)]
-    runs: list[tuple[dict, SimResult, dict]] = [
-        run_case(config, c, case, args.error, args.duration) for c, case in plan
-    ]
+    # Independent runs: one process each (up to the core count), results in plan order.
+    with ProcessPoolExecutor(max_workers=min(len(plan), os.cpu_count() or 1)) as pool:
+        futures = [
+            pool.submit(run_case, config, c, case, args.error, args.duration) for c, case in plan
+        ]
+        runs: list[tuple[dict, SimResult, dict]] = [f.result() for f in futures]
     print(f"config: {config_path}")
     print(format_table([(s, m) for s, _, m in runs]))
     if args.json:

@@ -115,10 +115,10 @@ class BacksteppingGains:
     c2: list[float] | float = 170.0
     c3: list[float] | float = 36.0
     c4: list[float] | float = 215.0
-    delta_q: list[float] | float = 0.0
-    delta_theta: list[float] | float = 0.0
+    delta_q: list[float] | float = 0.2
+    delta_theta: list[float] | float = 0.1
     robust: str = "tanh"
-    boundary_width: float = 0.05
+    boundary_width: float = 0.5
 
     def __post_init__(self) -> None:
         if self.robust not in ROBUST_KINDS:
@@ -316,13 +316,13 @@ class DscController:
                     name, gains.to_dict()[name], f"({self.dt:g}, inf) s: > control period"
                 )
         self._tau = np.stack([self._g["tau1"], self._g["tau2"], self._g["tau3"]])
-        self._F: np.ndarray | None = None  # filter states F1, F2, F3, shape (3, N)
-        self._Fb = np.zeros((3, model.n))  # their inputs at the last step
+        self._F: np.ndarray | None = None  # filter states F1, F2, F3, shape (3, ..., N)
+        self._Fb: np.ndarray | None = None  # their inputs at the last step
         self._t: float | None = None
 
     @property
     def filter_states(self) -> np.ndarray | None:
-        """Current filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s), shape (3, N), or None."""
+        """Current filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s), shape (3, ..., N), or None."""
         return None if self._F is None else self._F.copy()
 
     def reset(self, x, reference) -> None:
@@ -336,7 +336,8 @@ class DscController:
         x = np.asarray(x, dtype=float)
         ref = reference_rows(reference, 2, self.model.n)
         if self._F is not None and self._t is not None and t > self._t:
-            decay = np.exp(-(t - self._t) / self._tau)
+            tau = self._tau.reshape((3,) + (1,) * (self._F.ndim - 2) + (self.model.n,))
+            decay = np.exp(-(t - self._t) / tau)
             self._F = self._Fb + (self._F - self._Fb) * decay
         self._t = t if self._t is None else max(t, self._t)
         return self._chain(x, ref)
@@ -346,8 +347,10 @@ class DscController:
         m, g, gn = self.model, self._g, self.gains
         q, qd, th, thd = m.split(x)
         init = self._F is None
-        F = self._Fb.copy() if init else self._F
+        if init:  # states may carry batch dimensions: (..., 4N) -> filters (3, ..., N)
+            self._Fb = np.zeros((3,) + q.shape)
         Fb = self._Fb
+        F = Fb.copy() if init else self._F
         Fb[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"])
         if init:
             F[0] = Fb[0]

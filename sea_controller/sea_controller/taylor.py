@@ -123,10 +123,24 @@ def _order(*xs) -> int:
     return min(x.order for x in xs if isinstance(x, Jet))
 
 
+def _aligned(a: Jet, b: Jet) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of two jets truncated to a common order, bodies padded to equal ndim.
+
+    The coefficient axis stays first, so bodies broadcast like plain arrays (e.g. a (N,)
+    reference against a (M, N) batch of states).
+    """
+    n = _order(a, b) + 1
+    d = max(a.c.ndim, b.c.ndim)
+    ca, cb = a.c[:n], b.c[:n]
+    ca = ca.reshape((n,) + (1,) * (d - ca.ndim) + ca.shape[1:])
+    cb = cb.reshape((n,) + (1,) * (d - cb.ndim) + cb.shape[1:])
+    return ca, cb
+
+
 def _add(a, b) -> Jet:
     if isinstance(a, Jet) and isinstance(b, Jet):
-        n = _order(a, b) + 1
-        return Jet(a.c[:n] + b.c[:n])
+        ca, cb = _aligned(a, b)
+        return Jet(ca + cb)
     jet, const = (a, b) if isinstance(a, Jet) else (b, a)
     c = [jet.c[0] + const] + [np.broadcast_to(ck, np.shape(jet.c[0] + const)) for ck in jet.c[1:]]
     return Jet(np.stack(c))
@@ -173,7 +187,8 @@ def _bilinear(op, a, b) -> Jet:
         out = [sum(op(a.c[j], b.c[k - j]) for j in range(k + 1)) for k in range(n)]
         return Jet(np.stack(out))
     i, j, starts = _cauchy_index(n)
-    products = op(a.c[i], b.c[j])
+    ca, cb = _aligned(a, b)
+    products = op(ca[i], cb[j])
     return Jet(np.add.reduceat(products, starts, axis=0))
 
 

@@ -27,6 +27,8 @@ this very model) and arrays with leading batch dimensions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from sea_plant.params import SeaParams, as_arrays
@@ -42,8 +44,11 @@ class SeaModel:
 
     Parameters
     ----------
-    params : SeaParams
-        Physical parameters (masses kg, lengths m, K N m/rad, J kg m^2, g m/s^2).
+    params : SeaParams or sequence of SeaParams
+        Physical parameters (masses kg, lengths m, K N m/rad, J kg m^2, g m/s^2). A sequence
+        of M parameter sets (same N) makes a batch: every method then takes and returns
+        arrays with a leading dimension M (states (M, 4N), torques (M, N)), for vectorised
+        Monte Carlo runs.
 
     Notes
     -----
@@ -51,21 +56,35 @@ class SeaModel:
     rad/s; the input ``u`` is the motor torque, shape (N,), in N m.
     """
 
-    def __init__(self, params: SeaParams) -> None:
-        self.params = params
-        self.n = n = params.n_joints
-        a = as_arrays(params)
-        # r[k, a]: lever arm of the centre of mass of link k along the direction of link a.
-        r = np.tril(np.broadcast_to(a["link_length"], (n, n)), -1) + np.diag(a["link_com"])
-        self._W = np.einsum("k,ka,kb->ab", a["link_mass"], r, r)
-        self._gw = params.gravity * (a["link_mass"] @ r)
-        self._I = np.diag(a["link_inertia"])
+    def __init__(self, params: SeaParams | Sequence[SeaParams]) -> None:
+        batch = not isinstance(params, SeaParams)
+        plist = list(params) if batch else [params]
+        if not plist or len({p.n_joints for p in plist}) != 1:
+            raise ValueError("a batch of SeaParams must be non-empty with one number of joints")
+        self.params = plist if batch else params
+        self.n = n = plist[0].n_joints
+        # Per-joint arrays, shape (M, N) for a batch of M arms, (N,) for one.
+        a = {k: np.stack([as_arrays(p)[k] for p in plist]) for k in as_arrays(plist[0])}
+        if not batch:
+            a = {k: v[0] for k, v in a.items()}
+        # r[..., k, a]: lever arm of the centre of mass of link k along the direction of link a.
+        lengths = a["link_length"][..., None, :] * np.tril(np.ones((n, n)), -1)
+        r = lengths + a["link_com"][..., None, :] * np.eye(n)
+        self._W = np.einsum("...k,...ka,...kb->...ab", a["link_mass"], r, r)
+        g = np.array([p.gravity for p in plist]) if batch else plist[0].gravity
+        self._gw = np.asarray(g)[..., None] * np.einsum("...k,...ka->...a", a["link_mass"], r)
+        self._I = a["link_inertia"][..., None, :] * np.eye(n)
         self._L = np.tril(np.ones((n, n)))
         self._Lt = self._L.T.copy()
-        #: Spring stiffness K_i (N m/rad), shape (N,).
+        #: Spring stiffness K_i (N m/rad), shape (N,) or (M, N).
         self.K = a["spring_stiffness"]
-        #: Motor inertia J_i (kg m^2), shape (N,).
+        #: Motor inertia J_i (kg m^2), shape (N,) or (M, N).
         self.J = a["motor_inertia"]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """``(M,)`` for a batch of M arms, ``()`` for one."""
+        return self.K.shape[:-1]
 
     # -- state helpers -------------------------------------------------------------------------
     def split(self, x):
@@ -152,4 +171,4 @@ class SeaModel:
         """
         q0 = np.asarray(q0, dtype=float)
         zeros = np.zeros_like(q0)
-        return np.concatenate([q0, zeros, q0 + self.gravity(q0) / self.K, zeros])
+        return np.concatenate([q0, zeros, q0 + self.gravity(q0) / self.K, zeros], axis=-1)
