@@ -10,3 +10,7 @@ import pytest
 def rng() -> np.random.Generator:
     """A seeded random generator, so every property test is reproducible."""
     return np.random.default_rng(20261213)
+
+
+# Shared ROS fixtures (tests/ros_helpers.py): rewrite their asserts like the tests' own.
+pytest.register_assert_rewrite("ros_helpers")

@@ -105,7 +105,8 @@ def assert_bringup_share(share: Path) -> None:
     """Assert that ``share`` holds exactly the config and launch files of the sources."""
     for folder, names in bringup_share_sources().items():
         assert names, f"sea_bringup_scripts/{folder} has no files to install"
-        installed = sorted(path.name for path in (share / folder).iterdir())
+        # Python leaves bytecode caches beside a launch file it has run: not installed files.
+        installed = sorted(p.name for p in (share / folder).iterdir() if p.name != "__pycache__")
         assert installed == names, folder
 
 

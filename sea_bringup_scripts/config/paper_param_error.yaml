@@ -71,3 +71,33 @@ bc_node:
     delta_theta: 0.1
     robust: tanh
     boundary_width: 0.5
+
+# The adaptive DSC-BC (docs/adaptive_dsc.md): the DSC-BC part as dsc_node, plus the adaptation
+# (link side on, motor side off; tuning in docs/robustness.md).
+adaptive_dsc_node:
+  ros__parameters:
+    control_period: 0.001
+    nominal:
+      link_mass: [2.82, 1.836]
+      link_length: [0.3, 0.3]
+      link_com: [0.15, 0.15]
+      link_inertia: [0.0, 0.0]
+      spring_stiffness: [48.0, 36.0]
+      motor_inertia: [0.0185, 0.0185]
+      gravity: 9.81
+    c1: 180.0
+    c2: 170.0
+    c3: 36.0
+    c4: 215.0
+    tau1: 0.015
+    tau2: 0.003
+    tau3: 0.0017
+    delta_q: 0.2
+    delta_theta: 0.1
+    robust: tanh
+    boundary_width: 0.5
+    adapt_gain: 0.1
+    adapt_gain_motor: 0.0
+    ident_gain: 1000.0
+    ident_bandwidth: 50.0
+    adapt_bound: 0.6

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sea_bringup_scripts import sim
+from sea_bringup_scripts import analyze, bench, bringup, sim, study
 from sea_plant.validation import ParameterError
 
 
@@ -18,10 +18,36 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_arguments(
         sub.add_parser("sim", help="offline closed loop at 1 kHz without ROS (the paper's runs)")
     )
+    bringup.add_arguments(
+        sub.add_parser(
+            "run",
+            help="the closed loop as ROS 2 processes (plant, trajectory, controller, "
+            "recorder), recorded to MCAP and analysed",
+        )
+    )
+    analyze.add_arguments(
+        sub.add_parser("analyze", help="metrics and figures of recorded runs, side by side")
+    )
+    bringup.add_replay_arguments(
+        sub.add_parser("replay", help="republish a recorded run on its topics, as recorded")
+    )
+    study.add_arguments(
+        sub.add_parser(
+            "study", help="Monte Carlo over random model errors (batch simulation, no ROS)"
+        )
+    )
+    bench.add_arguments(sub.add_parser("bench", help="the performance benchmarks"))
     return parser
 
 
-COMMANDS = {"sim": sim.main}
+COMMANDS = {
+    "sim": sim.main,
+    "run": bringup.main,
+    "analyze": analyze.main,
+    "replay": bringup.replay_main,
+    "study": study.main,
+    "bench": bench.main,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,9 +2,9 @@
 
 A configuration is an ordinary ROS 2 parameter file (``node_name: ros__parameters: ...``)
 with one section per node: ``plant_node`` (true physics), ``trajectory_node`` (reference),
-``dsc_node`` and ``bc_node`` (nominal model under ``nominal`` and gains). The nodes load it
-with ``--ros-args --params-file``; ``sea sim`` reads the very same file, so an offline run
-and a ROS run of one file are the same experiment.
+``dsc_node``, ``bc_node`` and ``adaptive_dsc_node`` (nominal model under ``nominal`` and
+gains). The nodes load it with ``--ros-args --params-file``; ``sea sim`` reads the very same
+file, so an offline run and a ROS run of one file are the same experiment.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from sea_trajectory import Profile, make_profile
 
 PACKAGE = "sea_bringup_scripts"
 DEFAULT_CONFIG = "paper.yaml"
-CONTROLLER_NODES = {"dsc": "dsc_node", "bc": "bc_node"}
+CONTROLLER_NODES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 
 def config_dir() -> Path:

@@ -14,7 +14,7 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import SimResult, simulate
 
 CASES = ("nominal", "param-error")
-CONTROLLER_LABELS = {"bc": "BC", "dsc": "DSC-BC"}
+CONTROLLER_LABELS = {"bc": "BC", "dsc": "DSC-BC", "adaptive": "adaptive"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -85,6 +85,10 @@ def main(args: argparse.Namespace) -> int:
         plan = [(c, case) for case in CASES for c in ("bc", "dsc")]
     else:
         plan = [(args.controller, args.case)]
+    # Validate in this process: a ParameterError raised in a worker does not survive the
+    # trip back (its constructor takes three arguments, pickling replays one).
+    for c, case in plan:
+        build_experiment(config, c, args.error if case == "param-error" else None, args.duration)
     # Independent runs: one process each (up to the core count), results in plan order.
     with ProcessPoolExecutor(max_workers=min(len(plan), os.cpu_count() or 1)) as pool:
         futures = [

@@ -1,43 +1,66 @@
-"""SEA controllers: backstepping (BC) and DSC-BC (numpy only; the nodes live in controller_node)."""
+"""SEA controllers: BC, DSC-BC and adaptive DSC-BC (numpy only; nodes in controller_node)."""
 
 from collections.abc import Sequence
 
+from sea_controller.adaptive import AdaptiveDscController, AdaptiveDscGains
 from sea_controller.backstepping import (
     BacksteppingController,
     BacksteppingGains,
     DscController,
     DscGains,
 )
+from sea_controller.fast import FastBacksteppingController, FastDscController
 from sea_plant import SeaModel, SeaParams
 from sea_plant.validation import ParameterError
 
-CONTROLLERS = {"bc": (BacksteppingController, BacksteppingGains), "dsc": (DscController, DscGains)}
+#: Controller kinds: (class, gains class). BC and DSC-BC are the compiled fast paths of
+#: :mod:`sea_controller.fast` (same results); :data:`REFERENCE_CONTROLLERS` holds their clear
+#: implementations, the documentation and test oracle.
+CONTROLLERS = {
+    "bc": (FastBacksteppingController, BacksteppingGains),
+    "dsc": (FastDscController, DscGains),
+    "adaptive": (AdaptiveDscController, AdaptiveDscGains),
+}
+REFERENCE_CONTROLLERS = {"bc": BacksteppingController, "dsc": DscController}
 
 
 def make_controller(
-    kind: str, nominal: SeaParams | Sequence[SeaParams], gains: dict, dt: float = 1e-3
+    kind: str,
+    nominal: SeaParams | Sequence[SeaParams],
+    gains: dict,
+    dt: float = 1e-3,
+    *,
+    fast: bool = True,
 ):
-    """A controller of ``kind`` ("bc" or "dsc") on the nominal model ``nominal``.
+    """A controller of ``kind`` ("bc", "dsc" or "adaptive") on the nominal model ``nominal``.
 
     A sequence of M nominal parameter sets makes one controller over a batch of M arms
     (states (M, 4N) in, torques (M, N) out), e.g. for Monte Carlo studies.
 
     ``gains`` maps gain names to values (unknown names raise ``ParameterError``); ``dt`` is
-    the control period (s).
+    the control period (s). ``fast=False`` returns the reference implementation of BC or
+    DSC-BC instead of the compiled one (:mod:`sea_controller.fast`, same results).
     """
     if kind not in CONTROLLERS:
         raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
     cls, gains_cls = CONTROLLERS[kind]
+    if not fast:
+        cls = REFERENCE_CONTROLLERS.get(kind, cls)
     model = SeaModel(nominal)
     g = gains_cls.from_dict(gains)
-    return cls(model, g, dt) if kind == "dsc" else cls(model, g)
+    return cls(model, g) if kind == "bc" else cls(model, g, dt)
 
 
 __all__ = [
     "CONTROLLERS",
+    "AdaptiveDscController",
+    "AdaptiveDscGains",
     "BacksteppingController",
     "BacksteppingGains",
     "DscController",
     "DscGains",
+    "FastBacksteppingController",
+    "FastDscController",
+    "REFERENCE_CONTROLLERS",
     "make_controller",
 ]

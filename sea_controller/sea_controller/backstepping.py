@@ -31,6 +31,7 @@ acceleration, jerk, snap; rows beyond R are taken as zero (DSC-BC uses rows 0-1,
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import numpy as np
 
@@ -120,11 +121,14 @@ class BacksteppingGains:
     robust: str = "tanh"
     boundary_width: float = 0.5
 
+    #: The specs that validate the fields; a subclass with more gains extends it.
+    specs: ClassVar[dict[str, ParamSpec]] = GAIN_SPECS
+
     def __post_init__(self) -> None:
         if self.robust not in ROBUST_KINDS:
             raise ParameterError("robust", self.robust, f"one of {list(ROBUST_KINDS)}")
         for f in fields(self):
-            spec = GAIN_SPECS.get(f.name)
+            spec = self.specs.get(f.name)
             value = getattr(self, f.name)
             if spec is None:
                 continue
@@ -137,7 +141,7 @@ class BacksteppingGains:
         """Validated per-joint gain arrays of shape (n,)."""
         out = {}
         for f in fields(self):
-            spec = GAIN_SPECS.get(f.name)
+            spec = self.specs.get(f.name)
             if spec is None or not spec.per_joint:
                 continue
             value = getattr(self, f.name)
@@ -342,9 +346,13 @@ class DscController:
         self._t = t if self._t is None else max(t, self._t)
         return self._chain(x, ref)
 
+    def _chain_model(self):
+        """The model the chain evaluates: the nominal one (an adaptive subclass: its estimates)."""
+        return self.model
+
     def _chain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Evaluate the chain with the current filter states (or start them at their inputs)."""
-        m, g, gn = self.model, self._g, self.gains
+        m, g, gn = self._chain_model(), self._g, self.gains
         q, qd, th, thd = m.split(x)
         init = self._F is None
         if init:  # states may carry batch dimensions: (..., 4N) -> filters (3, ..., N)

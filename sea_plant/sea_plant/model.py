@@ -169,6 +169,6 @@ class SeaModel:
 
         The motor torque that keeps it there is ``u = G(q0)``.
         """
-        q0 = np.asarray(q0, dtype=float)
+        q0 = np.broadcast_to(np.asarray(q0, dtype=float), self.batch_shape + (self.n,))
         zeros = np.zeros_like(q0)
         return np.concatenate([q0, zeros, q0 + self.gravity(q0) / self.K, zeros], axis=-1)

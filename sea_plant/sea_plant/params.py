@@ -8,6 +8,7 @@ model from another ``SeaParams``.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
@@ -64,6 +65,16 @@ SEA_PARAM_SPECS: dict[str, ParamSpec] = {
 
 def _default(values: list[float]):
     return field(default_factory=lambda: list(values))
+
+
+def joint_count(physics: dict[str, list[float]]) -> int:
+    """Number of joints N: the length that most per-joint parameters share.
+
+    Ties go to the earliest parameter of :data:`SEA_PARAM_SPECS`, so that the one parameter
+    given with a wrong length is the one reported.
+    """
+    lengths = [len(physics[name]) for name, spec in SEA_PARAM_SPECS.items() if spec.per_joint]
+    return Counter(lengths).most_common(1)[0][0]
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,11 @@ class ParameterError(ValueError):
         self.allowed = allowed
         super().__init__(f"invalid parameter '{name}': {value!r} (allowed: {allowed})")
 
+    def __reduce__(self):
+        # Rebuild from the three fields (the default pickling passes only the message), so the
+        # error survives a trip through a worker process.
+        return (type(self), (self.name, self.value, self.allowed))
+
 
 def interval_text(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
     """Format an interval such as ``(0, inf)`` or ``[0, 1]``."""

@@ -1,0 +1,102 @@
+"""The SEA closed loop on a full ROS 2 install: plant, trajectory, controller and recorder.
+
+``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc] [config:=FILE]
+[mode:=lockstep|realtime] [bag:=FILE]`` starts the same four nodes with the same parameters as
+``sea run`` (which needs no launch and also stops the run and prints its metrics): each node
+reads ``config`` (default: the installed ``paper.yaml``), then the mode's parameters of
+:func:`sea_bringup_scripts.bringup.node_parameters` on top. The run goes on until Ctrl-C;
+``sea analyze BAG`` then computes its metrics.
+"""
+
+from pathlib import Path
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from sea_bringup_scripts.bringup import (
+    CONTROLLER_SPECS,
+    MODES,
+    PLANT,
+    RECORDER,
+    TRAJECTORY,
+    default_bag_path,
+    node_parameters,
+)
+
+
+def launch_nodes(context: object) -> list[Node]:
+    """The four nodes, for the launch arguments' values in ``context``."""
+    controller = LaunchConfiguration("controller").perform(context)
+    config = LaunchConfiguration("config").perform(context)
+    mode = LaunchConfiguration("mode").perform(context)
+    bag = LaunchConfiguration("bag").perform(context) or default_bag_path(controller, mode)
+    Path(bag).parent.mkdir(parents=True, exist_ok=True)
+    controller_spec = CONTROLLER_SPECS[controller]
+    return [
+        Node(
+            package="sea_bringup_scripts",
+            executable="recorder_node",
+            name=RECORDER.name,
+            parameters=[node_parameters(RECORDER, mode, bag)],
+            output="screen",
+        ),
+        Node(
+            package="sea_controller",
+            executable=controller_spec.executable,
+            name=controller_spec.name,
+            parameters=[config, node_parameters(controller_spec, mode, bag)],
+            output="screen",
+        ),
+        Node(
+            package="sea_trajectory",
+            executable="trajectory_node",
+            name=TRAJECTORY.name,
+            parameters=[config, node_parameters(TRAJECTORY, mode, bag)],
+            output="screen",
+        ),
+        Node(
+            package="sea_plant",
+            executable="plant_node",
+            name=PLANT.name,
+            parameters=[config, node_parameters(PLANT, mode, bag)],
+            output="screen",
+        ),
+    ]
+
+
+def generate_launch_description() -> LaunchDescription:
+    """Launch arguments ``controller``, ``config``, ``mode`` and ``bag``, and the four nodes."""
+    share = Path(get_package_share_directory("sea_bringup_scripts"))
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument(
+                "controller",
+                default_value="dsc",
+                choices=sorted(CONTROLLER_SPECS),
+                description="controller node: dsc (DSC-BC) or bc (backstepping)",
+            ),
+            DeclareLaunchArgument(
+                "config",
+                default_value=str(share / "config" / "paper.yaml"),
+                description="ROS 2 parameter file of the run (sections plant_node, "
+                "trajectory_node, dsc_node, bc_node)",
+            ),
+            DeclareLaunchArgument(
+                "mode",
+                default_value="lockstep",
+                choices=list(MODES),
+                description="lockstep: one plant step per command, sim time; realtime: 1 kHz "
+                "on the wall clock",
+            ),
+            DeclareLaunchArgument(
+                "bag",
+                default_value="",
+                description="MCAP file the recorder writes (default: "
+                "out/run_<controller>_<mode>_<time>.mcap)",
+            ),
+            OpaqueFunction(function=launch_nodes),
+        ]
+    )

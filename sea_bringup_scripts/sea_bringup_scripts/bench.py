@@ -1,0 +1,320 @@
+"""``sea bench``: the suite's performance figures, from benchmarks anyone can rerun.
+
+``sea bench [--only NAME[,NAME]] [--json FILE]`` runs the benchmarks of :data:`BENCHMARKS` and
+prints one line per benchmark; the JSON file holds a list with one object per benchmark:
+``{"benchmark": name, "status": "ok", <its keys>...}``. Benchmarks report figures; nothing
+here passes or fails on a timing.
+
+Every figure is wall-clock time on this machine, with other load included: each result also
+carries ``load_average`` (the 1-minute load average when it started) and, where it helps to
+tell the code's cost from the machine's load, the process CPU time.
+
+Adding a benchmark: write ``run(args) -> dict`` returning the benchmark's keys (and, if it
+needs options, ``add_arguments(parser)``), and register it in :data:`BENCHMARKS`. ``loop`` and
+``record`` are registered with their keys and no ``run`` yet: they belong to the node suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sea_bringup_scripts.config import build_experiment, load_config, physics_params
+from sea_bringup_scripts.sim import run_case
+from sea_bringup_scripts.simulation import SimResult, simulate, simulate_batch
+from sea_bringup_scripts.study import perturbed_params
+from sea_controller import make_controller
+from sea_plant import SeaModel
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    """One entry of :data:`BENCHMARKS`.
+
+    Attributes
+    ----------
+    name : str
+        Its name, for ``--only``.
+    description : str
+        What it measures (one line).
+    keys : tuple of str
+        The keys its result has (besides ``benchmark``, ``status``, ``load_average``).
+    run : callable or None
+        ``run(args) -> dict`` with the parsed ``sea bench`` options; None: not written yet.
+    add_arguments : callable or None
+        Adds the benchmark's own options to the ``sea bench`` parser.
+    """
+
+    name: str
+    description: str
+    keys: tuple[str, ...]
+    run: Callable[[argparse.Namespace], dict] | None = None
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
+
+
+def _percentiles_us(ns: list[int]) -> tuple[float, float]:
+    a = np.asarray(ns, dtype=float) * 1e-3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def time_steps(controller, states: np.ndarray, refs: np.ndarray, dt: float, count: int):
+    """Wall time (ns) of ``count`` controller steps on recorded states and references.
+
+    The steps cycle through ``states`` / ``refs`` (one per sample of a closed-loop run) with
+    time advancing by ``dt``, so the controller sees a realistic, moving input.
+    """
+    clock = time.perf_counter_ns
+    controller.reset(states[0], refs[0])
+    out = []
+    k_max = len(states)
+    for k in range(count):
+        x, ref, t = states[k % k_max], refs[k % k_max], k * dt
+        start = clock()
+        controller.step(t, x, ref)
+        out.append(clock() - start)
+    return out
+
+
+def bench_step(args: argparse.Namespace) -> dict:
+    """Controller compute time per step, DSC-BC and BC (and their reference implementations)."""
+    config = load_config(args.config)
+    result = {}
+    for kind in ("dsc", "bc"):
+        exp = build_experiment(config, kind)
+        run = simulate(exp.plant, exp.controller, exp.profile, 1.0, exp.x0, exp.dt)
+        gains = exp.controller.gains.to_dict()
+        reference_count = max(10, args.iterations // 20)
+        for suffix, fast, count in (
+            ("", True, args.iterations),
+            ("_reference", False, reference_count),
+        ):
+            ctrl = make_controller(kind, exp.nominal, gains, exp.dt, fast=fast)
+            p50, p99 = _percentiles_us(time_steps(ctrl, run.x, run.reference, exp.dt, count))
+            result[f"{kind}{suffix}_us_p50"], result[f"{kind}{suffix}_us_p99"] = p50, p99
+    result["iterations"] = args.iterations
+    return result
+
+
+def simulate_solve_ivp(
+    plant: SeaModel, controller, reference, duration: float, x0, dt: float, rtol, atol
+) -> SimResult:
+    """The closed loop of :func:`simulate`, with the plant integrated by ``solve_ivp``.
+
+    The controller is sampled every ``dt`` s and its torque held in between (ZOH): one
+    adaptive RK45 solve per sample interval of :meth:`SeaModel.dynamics` (the reference).
+    The baseline of the ``sim`` benchmark.
+    """
+    from scipy.integrate import solve_ivp  # only the baseline needs scipy
+
+    n_steps = int(round(duration / dt)) + 1
+    t = np.arange(n_steps) * dt
+    refs = reference.sample_many(t)
+    xs = np.empty((n_steps, x0.size))
+    us = np.empty((n_steps, plant.n))
+    x = np.asarray(x0, dtype=float)
+    controller.reset(x, refs[0])
+    for k in range(n_steps):
+        u = controller.step(t[k], x, refs[k])
+        xs[k], us[k] = x, u
+        sol = solve_ivp(
+            lambda _, y, u=u: plant.dynamics(y, u), (t[k], t[k] + dt), x, rtol=rtol, atol=atol
+        )
+        x = sol.y[:, -1]
+    return SimResult(t=t, x=xs, u=us, reference=refs)
+
+
+def bench_sim(args: argparse.Namespace) -> dict:
+    """Real-time factor of ``sea sim``'s DSC-BC run, and of the same loop with ``solve_ivp``."""
+    config = load_config(args.config)
+    walls, cpus, result = [], [], None
+    for _ in range(args.repeats):
+        cpu = time.process_time()
+        settings, result, _ = run_case(config, "dsc", "nominal", 0.0, args.duration)
+        cpus.append(time.process_time() - cpu)
+        walls.append(settings["wall_time_s"])
+    duration = settings["duration_s"]
+    exp = build_experiment(config, "dsc", None, args.duration)
+    rtol, atol = 1e-8, 1e-10
+    start, cpu = time.perf_counter(), time.process_time()
+    baseline = simulate_solve_ivp(
+        exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt, rtol, atol
+    )
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return {
+        "realtime_factor": duration / float(np.median(walls)),
+        "baseline_realtime_factor": duration / wall,
+        "realtime_factor_best": duration / min(walls),
+        "realtime_factor_cpu": duration / float(np.median(cpus)),
+        "baseline_realtime_factor_cpu": duration / cpu,
+        "duration_s": duration,
+        "repeats": args.repeats,
+        "baseline_rtol": rtol,
+        "baseline_atol": atol,
+        "baseline_max_state_difference": float(np.abs(baseline.x - result.x).max()),
+    }
+
+
+def bench_batch(args: argparse.Namespace) -> dict:
+    """Seconds for ``--plants`` DSC-BC runs at once, each with its own +-20 % nominal model."""
+    config = load_config(args.config)
+    exp = build_experiment(config, "dsc", None, args.duration)
+    rng = np.random.default_rng(0)
+    true = physics_params(config["plant_node"])
+    nominal = [perturbed_params(true, 0.2, rng)[0] for _ in range(args.plants)]
+    start, cpu = time.perf_counter(), time.process_time()
+    ctrl = make_controller("dsc", nominal, exp.controller.gains.to_dict(), exp.dt)
+    with np.errstate(all="ignore"):  # a few of the perturbed arms diverge (see `sea study`)
+        simulate_batch(exp.plant, ctrl, exp.profile, exp.duration, exp.x0, exp.dt, exp.substeps)
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    steps = args.plants * (int(round(exp.duration / exp.dt)) + 1)
+    return {
+        "plants": args.plants,
+        "seconds": seconds,
+        "cpu_seconds": cpu,
+        "duration_s": exp.duration,
+        "controller": "dsc",
+        "plant_steps_per_s": steps / seconds,
+    }
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: must be >= 1")
+    return value
+
+
+def _add_step_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--iterations",
+        type=_positive_int,
+        default=20000,
+        help="step: timed steps per controller (the reference ones get 1/20 of them)",
+    )
+
+
+def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--repeats", type=_positive_int, default=3, help="sim: runs timed (median)")
+
+
+def _add_batch_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plants", type=_positive_int, default=1000, help="batch: arms at once")
+
+
+#: The benchmarks of ``sea bench``, in the order they run.
+BENCHMARKS: dict[str, Benchmark] = {
+    b.name: b
+    for b in (
+        Benchmark(
+            "loop",
+            "30 s of `sea run --mode realtime` with the recorder: rate and state-to-command "
+            "latency at the plant, missed cycles, CPU of all nodes",
+            (
+                "rate_hz",
+                "latency_ms_p50",
+                "latency_ms_p99",
+                "latency_ms_max",
+                "missed_fraction",
+                "cpu_cores",
+            ),
+        ),
+        Benchmark(
+            "step",
+            "controller compute time per step (compiled; *_reference: the clear implementation)",
+            ("dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"),
+            bench_step,
+            _add_step_arguments,
+        ),
+        Benchmark(
+            "sim",
+            "offline closed loop of `sea sim` (DSC-BC, paper run) vs the same loop on solve_ivp",
+            ("realtime_factor", "baseline_realtime_factor"),
+            bench_sim,
+            _add_sim_arguments,
+        ),
+        Benchmark(
+            "batch",
+            "vectorised simulation of M perturbed arms at once (the engine of `sea study`)",
+            ("plants", "seconds"),
+            bench_batch,
+            _add_batch_arguments,
+        ),
+        Benchmark(
+            "record",
+            "recorder sustained messages/s with none lost, and `sea analyze` decode speed",
+            ("messages_per_s", "lost", "read_messages_per_s"),
+        ),
+    )
+}
+
+
+def _only(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown benchmark {unknown}: one of {list(BENCHMARKS)}")
+    return names
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``sea bench``: the common ones and each benchmark's own."""
+    parser.add_argument(
+        "--only", type=_only, help=f"comma-separated benchmarks among {', '.join(BENCHMARKS)}"
+    )
+    parser.add_argument("--json", help="write the results to this JSON file")
+    parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
+    parser.add_argument(
+        "--duration", type=float, help="sim, batch: run length in s (default: config, 6 s)"
+    )
+    for b in BENCHMARKS.values():
+        if b.add_arguments is not None:
+            b.add_arguments(parser)
+
+
+def run_benchmarks(names: list[str], args: argparse.Namespace) -> list[dict]:
+    """Run the named benchmarks in registry order; one result object each."""
+    results = []
+    for name in (n for n in BENCHMARKS if n in names):
+        b = BENCHMARKS[name]
+        entry = {"benchmark": name, "load_average": os.getloadavg()[0]}
+        if b.run is None:
+            entry.update(status="not implemented", **dict.fromkeys(b.keys))
+        else:
+            entry.update(status="ok", **b.run(args))
+        results.append(entry)
+    return results
+
+
+def format_results(results: list[dict]) -> str:
+    """One line per benchmark: its keys and values."""
+
+    def fmt(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    lines = []
+    for r in results:
+        b = BENCHMARKS[r["benchmark"]]
+        if r["status"] != "ok":
+            lines.append(f"{b.name:<7} {r['status']} (keys: {', '.join(b.keys)})")
+            continue
+        main = [f"{k}={fmt(r[k])}" for k in b.keys]
+        extra = [f"{k}={fmt(v)}" for k, v in r.items() if k not in (*b.keys, "benchmark")]
+        lines.append(f"{b.name:<7} {' '.join(main)}  [{' '.join(extra)}]")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``sea bench``; returns the exit code."""
+    results = run_benchmarks(args.only or list(BENCHMARKS), args)
+    print(format_results(results))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0

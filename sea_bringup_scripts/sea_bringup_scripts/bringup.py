@@ -1,0 +1,664 @@
+"""``sea run``: the closed loop as separate ROS 2 processes, recorded to MCAP, then analysed.
+
+A run starts four processes, each ``python -m <module> --ros-args --params-file <config>
+-p ...`` (ros2 launch is not on PyPI; ``launch/sim.launch.py`` does the same on a full ROS
+install): the recorder first, then the controller and the trajectory node, and the plant last,
+once the other three's ``joint_states`` subscriptions show in the ROS graph, so that the
+recorder is there for the first state. Each process runs in its own process group, with its
+output in ``<bag>.logs/<node>.log``.
+
+A small in-process node (:class:`LoopWatcher`) follows the stamps of the loop: the run lasts
+``duration`` seconds of plant time from the trajectory's start (sim time in lockstep, which may
+take more or less wall time; wall time in real time) plus :data:`STOP_MARGIN_S`, so that the
+state after the last analysed sample (it carries that sample's torque) is recorded too.
+Then every process is stopped, the loop's nodes first and the recorder last: SIGINT to its
+process group, then SIGTERM, then SIGKILL, each after a timeout. A node that dies early, a
+SIGINT/SIGTERM to ``sea run`` itself, a start-up timeout or a stalled loop stop the run the
+same way, with a non-zero exit. After a clean run the bag is analysed like ``sea sim``
+(:func:`analyze.analyze_bag`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from sea_bringup_scripts.analyze import analyze_bag, print_analysis
+from sea_bringup_scripts.config import (
+    CONTROLLER_NODES,
+    build_experiment,
+    load_config,
+    resolve_config,
+)
+from sea_plant.validation import ParameterError, check_scalar
+
+MODES = ("lockstep", "realtime")
+#: Plant time recorded past the requested duration, s: the state after the last sample holds
+#: that sample's torque, and the last few messages in flight when the plant stops are spared.
+STOP_MARGIN_S = 0.05
+#: Wall time a stage of the stop sequence waits after each signal before the next, s.
+STOP_TIMEOUT_S = 5.0
+#: Lines of a dead node's log printed by ``sea run``.
+TAIL_LINES = 20
+# Period of the supervision loop (children alive, signals, loop progress), s.
+_POLL_S = 0.05
+# Exit codes: node died / time-out / unclean stop; 128 + signal number when interrupted.
+EXIT_FAILED = 1
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process of a run.
+
+    Attributes
+    ----------
+    name : str
+        Node name: the section of the parameter file and the log file's name.
+    package, executable : str
+        ``ros2 run <package> <executable>`` (the launch file's ``Node``).
+    module : str
+        ``python -m <module>`` starts it.
+    args : tuple of str
+        Options before ``--ros-args``.
+    """
+
+    name: str
+    package: str
+    executable: str
+    module: str
+    args: tuple[str, ...] = ()
+
+
+PLANT = NodeSpec("plant_node", "sea_plant", "plant_node", "sea_plant.plant_node")
+TRAJECTORY = NodeSpec(
+    "trajectory_node", "sea_trajectory", "trajectory_node", "sea_trajectory.trajectory_node"
+)
+CONTROLLER_SPECS = {
+    kind: NodeSpec(
+        name, "sea_controller", name, "sea_controller.controller_node", ("--controller", kind)
+    )
+    for kind, name in CONTROLLER_NODES.items()
+}
+RECORDER = NodeSpec(
+    "sea_recorder", "sea_bringup_scripts", "recorder_node", "sea_bringup_scripts.recorder_node"
+)
+
+
+def run_nodes(controller: str) -> tuple[NodeSpec, ...]:
+    """The processes of a run with ``controller`` (``dsc`` or ``bc``), in start order."""
+    if controller not in CONTROLLER_SPECS:
+        raise ParameterError("controller", controller, f"one of {sorted(CONTROLLER_SPECS)}")
+    return (RECORDER, CONTROLLER_SPECS[controller], TRAJECTORY, PLANT)
+
+
+#: joint_states subscriptions of a run: recorder, controller, trajectory, the run's watcher.
+RUN_SUBSCRIBERS = 4
+
+
+def node_parameters(spec: NodeSpec, mode: str, bag: str | Path) -> dict[str, object]:
+    """Parameters set on top of the config file for ``spec`` in ``mode``.
+
+    Lockstep: the plant steps once per command and publishes ``/clock``; every other node uses
+    sim time and the controller waits for the reference sample of each state. Real time: wall
+    clock everywhere, the controller takes the newest older sample if one is late. The
+    recorder writes ``bag``.
+    """
+    if mode not in MODES:
+        raise ParameterError("mode", mode, f"one of {list(MODES)}")
+    lockstep = mode == "lockstep"
+    if spec == PLANT:
+        # Recorder, controller, trajectory and the run's watcher: the first state reaches all.
+        return {"mode": mode, "min_subscribers": RUN_SUBSCRIBERS}
+    params: dict[str, object] = {"use_sim_time": lockstep}
+    if spec.package == "sea_controller":
+        params["wait_for_reference"] = lockstep
+    if spec == TRAJECTORY:
+        # Real time: the plant runs (braked) before the controller's first command; starting
+        # the reference then would hand the controller a step. Lockstep: t0 is the first state.
+        params["start_on"] = "first_state" if lockstep else "first_command"
+    if spec == RECORDER:
+        params["output"] = str(bag)
+    return params
+
+
+def ros_args(config: str | Path | None, params: Mapping[str, object]) -> list[str]:
+    """``--ros-args --params-file <config> -p name:=value ...``.
+
+    Values are written as YAML (rcl parses them so): JSON spelling, so a string stays a string
+    whatever it looks like (``"123"``, ``"true"``).
+    """
+    out = ["--ros-args"]
+    if config is not None:
+        out += ["--params-file", str(config)]
+    for name, value in params.items():
+        out += ["-p", f"{name}:={json.dumps(value)}"]
+    return out
+
+
+def node_command(
+    spec: NodeSpec, config: str | Path | None, params: Mapping[str, object]
+) -> list[str]:
+    """The command line of one node process (this interpreter, ``-m``)."""
+    return [sys.executable, "-m", spec.module, *spec.args, *ros_args(config, params)]
+
+
+def default_bag_path(controller: str, mode: str, now: datetime.datetime | None = None) -> Path:
+    """``out/run_<controller>_<mode>_<YYYYmmdd-HHMMSS>.mcap`` (local time)."""
+    stamp = (now or datetime.datetime.now()).strftime("%Y%m%d-%H%M%S")
+    return Path("out") / f"run_{controller}_{mode}_{stamp}.mcap"
+
+
+def logs_dir(bag: str | Path) -> Path:
+    """Folder of a run's node logs: ``<bag>.logs``."""
+    return Path(f"{bag}.logs")
+
+
+def run_environment(domain_id: int | None, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment of the node processes.
+
+    Discovery stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``);
+    ``ROS_DOMAIN_ID`` is ``domain_id`` or inherited; Python output is unbuffered so that a
+    dead node's log is complete.
+    """
+    env = dict(os.environ if base is None else base)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    return env
+
+
+class NodeProcess:
+    """A node process in its own process group, its output going to a log file.
+
+    Parameters
+    ----------
+    spec : NodeSpec
+        What to start.
+    command : list of str
+        Its command line.
+    log_path : Path
+        File receiving its stdout and stderr (overwritten).
+    env : mapping
+        Its environment.
+    """
+
+    def __init__(
+        self, spec: NodeSpec, command: list[str], log_path: Path, env: Mapping[str, str]
+    ) -> None:
+        self.spec = spec
+        self.log_path = log_path
+        with open(log_path, "wb") as log:
+            # process_group=0: a group of its own, so a terminal's Ctrl-C reaches sea run only
+            # (which stops the nodes in order) and killpg also reaches anything the node forks.
+            self.popen = subprocess.Popen(
+                command,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=dict(env),
+                process_group=0,
+            )
+
+    @property
+    def pid(self) -> int:
+        """Process id (also the process group id)."""
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        """Exit code, or None while running."""
+        return self.popen.poll()
+
+    def signal_group(self, signum: int) -> None:
+        """Send ``signum`` to the node's process group (nothing if it is gone)."""
+        try:
+            os.killpg(self.popen.pid, signum)
+        except ProcessLookupError:
+            pass
+
+    def tail(self, lines: int = TAIL_LINES) -> str:
+        """The last lines of the node's output."""
+        text = self.log_path.read_text(errors="replace").rstrip("\n")
+        return "\n".join(text.splitlines()[-lines:])
+
+
+@dataclass(frozen=True)
+class Ending:
+    """How a node process ended.
+
+    Attributes
+    ----------
+    code : int
+        Its exit code (``-signum`` when a signal killed it).
+    signal : int or None
+        The last signal the stop sequence sent it; None if it had exited before.
+    """
+
+    code: int
+    signal: int | None
+
+    @property
+    def clean(self) -> bool:
+        """Exit code 0 on the first request (SIGINT)."""
+        return self.code == 0 and self.signal == signal.SIGINT
+
+    @property
+    def escalated(self) -> bool:
+        """It needed SIGTERM or SIGKILL."""
+        return self.signal in (signal.SIGTERM, signal.SIGKILL)
+
+    def __str__(self) -> str:
+        if self.code < 0:
+            how = f"killed by {signal.Signals(-self.code).name}"
+        else:
+            how = f"exit code {self.code}"
+        if self.signal is None:
+            return f"{how} before the stop"
+        return f"{how}, last signal sent {signal.Signals(self.signal).name}"
+
+
+def stop_processes(
+    stages: Iterable[Sequence[NodeProcess]], timeout_s: float = STOP_TIMEOUT_S
+) -> dict[str, Ending]:
+    """Stop the processes stage after stage: SIGINT, then SIGTERM, then SIGKILL.
+
+    Each signal goes to a process's whole group; the next one follows for the processes still
+    running ``timeout_s`` after it. A stage starts when the previous one is over.
+
+    Returns
+    -------
+    dict
+        Node name -> how it ended.
+    """
+    endings: dict[str, Ending] = {}
+    for stage in stages:
+        sent: dict[str, int | None] = {p.spec.name: None for p in stage}
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            running = [p for p in stage if p.poll() is None]
+            if not running:
+                break
+            for p in running:
+                p.signal_group(signum)
+                sent[p.spec.name] = signum
+            deadline = time.monotonic() + timeout_s
+            for p in running:
+                try:
+                    p.popen.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for p in stage:
+            # Anything the node left in its group (normally nothing) goes too.
+            p.signal_group(signal.SIGKILL)
+            endings[p.spec.name] = Ending(p.popen.wait(), sent[p.spec.name])
+    return endings
+
+
+def ros_context(domain_id: int | None) -> object:
+    """A new initialised rclpy Context in ``domain_id`` (default: ``ROS_DOMAIN_ID`` or 0).
+
+    rclpy's signal handlers stay off: the caller handles SIGINT and SIGTERM itself. rclpy is
+    imported here so that ``sea sim`` and ``sea analyze`` do not need it.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+class LoopWatcher:
+    """An in-process ROS node that follows the loop's stamps and the ROS graph.
+
+    It takes the stamps of the plant's ``joint_states`` and of the trajectory's ``reference``:
+    the run's time is the newest state's stamp minus the oldest reference's (the trajectory's
+    start; a real-time plant may run braked for a while before the trajectory node gets its
+    first state). Its subscriptions are BEST_EFFORT, KEEP_LAST 1: a stamp or two more or less
+    make no difference here, and they must never slow the loop's RELIABLE publishers down.
+    rclpy's signal handlers are off: ``sea run`` handles SIGINT/SIGTERM itself.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        ROS domain (default: ``ROS_DOMAIN_ID`` or 0).
+    """
+
+    def __init__(self, domain_id: int | None) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        self._rclpy = rclpy
+        self.context = ros_context(domain_id)
+        self.node = rclpy.create_node("sea_run_watcher", context=self.context)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT
+        )
+        self.node.create_subscription(JointState, "joint_states", self._on_state, qos)
+        self.node.create_subscription(JointTrajectory, "reference", self._on_reference, qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        #: Oldest reference stamp and newest state stamp seen, s (None before the first).
+        self.start: float | None = None
+        self.last_state: float | None = None
+        #: Wall (monotonic) time of the last new state, s.
+        self.last_progress = time.monotonic()
+
+    def _on_state(self, msg: object) -> None:
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if self.last_state is None or stamp > self.last_state:
+            self.last_state = stamp
+            self.last_progress = time.monotonic()
+
+    def _on_reference(self, msg: object) -> None:
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.start = stamp if self.start is None else min(self.start, stamp)
+
+    @property
+    def elapsed(self) -> float | None:
+        """Plant time since the trajectory's start, s (None before both were seen)."""
+        if self.start is None or self.last_state is None:
+            return None
+        return self.last_state - self.start
+
+    def spin_once(self, timeout_s: float) -> None:
+        """Handle the pending messages, waiting at most ``timeout_s``."""
+        self.executor.spin_once(timeout_sec=timeout_s)
+
+    def endpoints(self, topic: str) -> set[tuple[str, str]]:
+        """``(node name, "publisher" | "subscription")`` of the endpoints of ``/<topic>``."""
+        name = f"/{topic}"
+        return {
+            (i.node_name, "publisher") for i in self.node.get_publishers_info_by_topic(name)
+        } | {(i.node_name, "subscription") for i in self.node.get_subscriptions_info_by_topic(name)}
+
+    def close(self) -> None:
+        """Destroy the node and shut its context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+class RunError(Exception):
+    """A run that did not complete: a node died, a time-out, or an interrupt.
+
+    Attributes
+    ----------
+    exit_code : int
+        The exit code of ``sea run``.
+    """
+
+    def __init__(self, message: str, exit_code: int = EXIT_FAILED) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class Supervisor:
+    """Starts the nodes of a run, watches them and the loop, and stops them.
+
+    Parameters
+    ----------
+    specs : sequence of NodeSpec
+        Recorder, controller, trajectory, plant: start order (:func:`run_nodes`).
+    commands : mapping
+        Command line per node name.
+    log_dir : Path
+        Where the node logs go.
+    env : mapping
+        Environment of the nodes.
+    watcher : LoopWatcher
+        The in-process node following the loop.
+    """
+
+    def __init__(
+        self,
+        specs: Sequence[NodeSpec],
+        commands: Mapping[str, list[str]],
+        log_dir: Path,
+        env: Mapping[str, str],
+        watcher: LoopWatcher,
+    ) -> None:
+        self.specs = list(specs)
+        self.commands = commands
+        self.log_dir = log_dir
+        self.env = env
+        self.watcher = watcher
+        self.processes: dict[str, NodeProcess] = {}
+        *others, _plant = self.specs
+        recorder, controller, trajectory = others
+        #: Endpoints each topic must show before the plant starts: every node's subscription to
+        #: joint_states, and the recorder matching the reference and command publishers.
+        self.ready = {
+            "joint_states": {(s.name, "subscription") for s in others},
+            "reference": {(trajectory.name, "publisher"), (recorder.name, "subscription")},
+            "torque_command": {(controller.name, "publisher"), (recorder.name, "subscription")},
+        }
+        self.signal_received: int | None = None
+
+    def on_signal(self, signum: int, _frame: object) -> None:
+        """Signal handler: remember the request, the supervision loop acts on it."""
+        self.signal_received = signum
+
+    def start(self, spec: NodeSpec) -> NodeProcess:
+        """Start one node."""
+        process = NodeProcess(
+            spec, self.commands[spec.name], self.log_dir / f"{spec.name}.log", self.env
+        )
+        self.processes[spec.name] = process
+        print(f"started {spec.name} (pid {process.pid}), log {process.log_path}", flush=True)
+        return process
+
+    def check(self) -> None:
+        """Raise RunError if a node has exited or a signal came."""
+        if self.signal_received is not None:
+            name = signal.Signals(self.signal_received).name
+            raise RunError(f"interrupted by {name}", 128 + self.signal_received)
+        for name, process in self.processes.items():
+            code = process.poll()
+            if code is not None:
+                how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
+                raise RunError(
+                    f"node {name} died ({how}); last lines of {process.log_path}:\n"
+                    + process.tail()
+                )
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Supervise until ``done()``; RunError after ``timeout_s`` of wall time."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            self.check()
+            if time.monotonic() > deadline:
+                raise RunError(f"time-out after {timeout_s:g} s waiting for {what}")
+            self.watcher.spin_once(_POLL_S)
+        self.check()
+
+    def run(self, duration: float, startup_timeout_s: float, stall_timeout_s: float) -> None:
+        """Start the nodes, wait until the plant has run ``duration`` (s) plus the margin."""
+        *others, plant = self.specs
+        for spec in others:
+            self.start(spec)
+            self.check()
+        # The others are up (their endpoints in the graph) before the plant's first state.
+        self.wait_until(
+            lambda: all(ends <= self.watcher.endpoints(t) for t, ends in self.ready.items()),
+            startup_timeout_s,
+            "the nodes' topics: " + ", ".join(sorted(self.ready)),
+        )
+        self.start(plant)
+        self.wait_until(
+            lambda: self.watcher.elapsed is not None,
+            startup_timeout_s,
+            "the plant's first joint_states and the trajectory's first reference",
+        )
+        end = duration + STOP_MARGIN_S
+        while self.watcher.elapsed < end:
+            self.check()
+            if time.monotonic() - self.watcher.last_progress > stall_timeout_s:
+                raise RunError(
+                    f"the loop stalled: no new joint_states for {stall_timeout_s:g} s "
+                    f"at t = {self.watcher.elapsed:.3f} s"
+                )
+            self.watcher.spin_once(_POLL_S)
+
+    def stop(self) -> dict[str, Ending]:
+        """Stop every started node: the loop's three together, then the recorder.
+
+        The loop first, all at once (in lockstep the plant steps on as long as both it and the
+        controller run, and a node takes a while to act on SIGINT); the recorder last, so that
+        it writes everything the others published.
+        """
+        started = [self.processes[s.name] for s in self.specs if s.name in self.processes]
+        recorder = [p for p in started if p.spec == RECORDER]
+        return stop_processes([[p for p in started if p.spec != RECORDER], recorder])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``sea run``."""
+    parser.add_argument("--controller", choices=sorted(CONTROLLER_SPECS), default="dsc")
+    parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
+    parser.add_argument("--mode", choices=MODES, default="lockstep")
+    parser.add_argument(
+        "--duration", type=float, help="run length in s of plant time (default: config)"
+    )
+    parser.add_argument(
+        "--bag", help="output .mcap (default: out/run_<controller>_<mode>_<time>.mcap)"
+    )
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+    parser.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=60.0,
+        help="wall time allowed for the nodes to come up, s (default 60)",
+    )
+    parser.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=10.0,
+        help="wall time without a new state after which the run fails, s (default 10)",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``sea run``; returns the exit code."""
+    config_path = resolve_config(args.config).resolve()
+    # The offline experiment of the same file: validates it before any process starts and
+    # gives the duration sea sim would use.
+    experiment = build_experiment(load_config(config_path), args.controller, None, args.duration)
+    duration = check_scalar("duration", experiment.duration, 0.0, None, lo_open=True)
+    if args.domain_id is not None:
+        check_scalar("domain-id", args.domain_id, 0, 232)
+    bag = Path(args.bag or default_bag_path(args.controller, args.mode)).resolve()
+    log_dir = logs_dir(bag)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    specs = run_nodes(args.controller)
+    commands = {
+        s.name: node_command(
+            s, None if s == RECORDER else config_path, node_parameters(s, args.mode, bag)
+        )
+        for s in specs
+    }
+    env = run_environment(args.domain_id)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    print(
+        f"sea run: {args.controller} controller, {args.mode}, {duration:g} s, config "
+        f"{config_path}, bag {bag}, ROS_DOMAIN_ID {env.get('ROS_DOMAIN_ID', '0 (default)')}",
+        flush=True,
+    )
+    watcher = LoopWatcher(args.domain_id)
+    supervisor = Supervisor(specs, commands, log_dir, env, watcher)
+    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {s: signal.signal(s, supervisor.on_signal) for s in handled}
+    failure: RunError | None = None
+    try:
+        supervisor.run(duration, args.startup_timeout, args.stall_timeout)
+    except RunError as exc:
+        failure = exc
+    finally:
+        endings = supervisor.stop()
+        watcher.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if failure is not None:
+        print(f"sea run: {failure}", file=sys.stderr)
+    # After a failure, nodes stopped while starting up end uncleanly: only escalations count.
+    unclean = {
+        name: ending
+        for name, ending in endings.items()
+        if not ending.clean and (failure is None or ending.escalated)
+    }
+    for name, ending in unclean.items():
+        print(f"sea run: {name} did not stop cleanly ({ending})", file=sys.stderr)
+    if failure is not None:
+        return failure.exit_code
+    print_analysis([analyze_bag(bag, duration, args.controller)])
+    return EXIT_FAILED if unclean else 0
+
+
+def add_replay_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``sea replay``."""
+    parser.add_argument("bag", help="recorded run (.mcap)")
+    parser.add_argument(
+        "--rate", type=float, default=1.0, help="speed factor of the recorded timing (default 1)"
+    )
+    parser.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    parser.add_argument(
+        "--topic",
+        action="append",
+        dest="topics",
+        help="replay this recorded topic only (repeatable; default: all, /clock included)",
+    )
+    parser.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber on every topic before starting",
+    )
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+
+
+def replay_main(args: argparse.Namespace) -> int:
+    """Run ``sea replay`` (:func:`replay.replay`) until the end or SIGINT/SIGTERM; exit code 0."""
+    import threading
+
+    import rclpy
+
+    from sea_bringup_scripts.replay import replay
+
+    if args.domain_id is not None:
+        check_scalar("domain-id", args.domain_id, 0, 232)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    stop = threading.Event()
+    handled = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda _signum, _frame: stop.set()) for s in handled}
+    context = ros_context(args.domain_id)
+    node = rclpy.create_node("sea_replay", context=context)
+    try:
+        count = replay(
+            args.bag,
+            args.rate,
+            args.topics,
+            args.loop,
+            node,
+            wait_for_subscribers=args.wait_for_subscribers,
+            stop_event=stop,
+        )
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    print(f"sea replay: {count} messages published from {args.bag}")
+    return 0

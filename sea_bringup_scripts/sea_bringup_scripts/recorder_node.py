@@ -1,0 +1,290 @@
+"""Recorder node: the SEA closed-loop topics into one MCAP file (a thin adapter over mcap_io).
+
+Run it with ``ros2 run sea_bringup_scripts recorder_node --ros-args -p output:=run.mcap`` or
+``python -m sea_bringup_scripts.recorder_node --ros-args -p output:=run.mcap``; stop it with
+SIGINT (Ctrl-C) or SIGTERM. It prints one line per topic with the received and written counts.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from sea_bringup_scripts.mcap_io import McapRecordWriter
+from sea_plant.ros_params import ParamDecl, declare_all, parse_help
+from sea_plant.validation import ParameterError
+
+#: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
+#: RELIABLE publishers (KEEP_LAST 100) is lost; depth 1000 (1 s of a 1 kHz topic) absorbs a
+#: stall of the writer; VOLATILE because nothing published before the recorder started is
+#: wanted. A BEST_EFFORT publisher does not match it (rclpy logs "incompatible QoS").
+RECORDER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Message type of each known topic, by the last component of its name.
+TOPIC_TYPES: dict[str, type] = {
+    "joint_states": JointState,
+    "reference": JointTrajectory,
+    "torque_command": Float64MultiArray,
+    "diagnostics": DiagnosticArray,
+    "clock": Clock,
+}
+
+DEFAULT_TOPICS = ["joint_states", "reference", "torque_command", "diagnostics", "/clock"]
+
+#: Name of the MCAP metadata record holding the per-topic counts.
+METADATA_NAME = "sea_recorder"
+
+# After a stop request, callbacks keep running until no message arrived for this long (s), so
+# that messages already delivered to the process are written; at most for _DRAIN_MAX_S.
+_DRAIN_IDLE_S = 0.1
+_DRAIN_MAX_S = 2.0
+
+
+def _duration_dict(d: Duration) -> dict[str, int]:
+    sec, nsec = divmod(d.nanoseconds, 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def qos_to_rosbag2(profile: QoSProfile) -> dict[str, object]:
+    """Return a QoS profile as rosbag2 writes it into ``offered_qos_profiles`` (Jazzy).
+
+    Policies are the lower-case rmw names (``keep_last``, ``reliable``, ``volatile``,
+    ``automatic``); durations ``{sec, nsec}``, infinite being ``{9223372036, 854775807}``.
+    """
+    return {
+        "history": profile.history.name.lower(),
+        "depth": profile.depth,
+        "reliability": profile.reliability.name.lower(),
+        "durability": profile.durability.name.lower(),
+        "deadline": _duration_dict(profile.deadline),
+        "lifespan": _duration_dict(profile.lifespan),
+        "liveliness": profile.liveliness.name.lower(),
+        "liveliness_lease_duration": _duration_dict(profile.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": profile.avoid_ros_namespace_conventions,
+    }
+
+
+def topic_type(name: str) -> type:
+    """Message class of a known topic name (relative or absolute), else ParameterError."""
+    msg_type = TOPIC_TYPES.get(name.rstrip("/").rsplit("/", 1)[-1])
+    if msg_type is None:
+        raise ParameterError("topics", name, "names ending in one of " + ", ".join(TOPIC_TYPES))
+    return msg_type
+
+
+def _type_name(msg_type: type) -> str:
+    # rosidl classes live in pkg.msg._module: their __module__ gives the package.
+    return f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
+
+
+#: The recorder's parameters (all read-only).
+RECORDER_DECLS = (
+    ParamDecl("output", "", "path of the .mcap file to write (overwritten); required"),
+    ParamDecl(
+        "topics", list(DEFAULT_TOPICS), "topics to record (names ending in a known topic name)"
+    ),
+    ParamDecl(
+        "chunk_duration", 0.5, "longest log-time span of an MCAP chunk, s", 0.0, 3600.0, True
+    ),
+)
+
+
+class RecorderNode(Node):
+    """Records the closed-loop topics into an MCAP file readable by rosbag2, rosbags, Foxglove.
+
+    Subscribed topics (names relative to the node's namespace, remappable; QoS
+    :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 1000, VOLATILE; raw CDR, no deserialization):
+
+    - ``joint_states`` (sensor_msgs/msg/JointState, 1 kHz)
+    - ``reference`` (trajectory_msgs/msg/JointTrajectory, 1 kHz)
+    - ``torque_command`` (std_msgs/msg/Float64MultiArray, 1 kHz)
+    - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz)
+    - ``/clock`` (rosgraph_msgs/msg/Clock, lockstep mode only)
+
+    A topic's channel is created in the file on its first message, with the QoS offered by the
+    publishers the ROS graph lists at that moment as channel metadata (none if they are gone by
+    then); a topic that never publishes (``/clock`` outside lockstep mode) is not in the file.
+
+    Log time and publish time are the node clock at reception (sim time with
+    ``use_sim_time``). The source timestamp would need a MessageInfo callback, which rclpy's
+    EventsExecutor fails on (rclpy 7.1.6: "SystemError: null argument to internal routine");
+    the EventsExecutor is kept because it takes about half the CPU of the
+    SingleThreadedExecutor at 3000 messages/s (measured: 80 vs 130-200 us per message).
+
+    Parameters (ROS, read-only)
+    ---------------------------
+    output : string, required
+        Path of the .mcap file to write (overwritten).
+    topics : string array, default ``DEFAULT_TOPICS``
+        Topics to record; each name must end in a known topic name.
+    chunk_duration : double, default 0.5
+        Longest log-time span of an MCAP chunk, s, in (0, 3600]. A SIGKILL loses the messages
+        of the open chunk: those of the last 1.5 chunk_duration at most.
+
+    :meth:`close` writes the MCAP metadata record ``sea_recorder``: one key per topic, value the
+    JSON ``{"received": n, "written": m}``.
+    """
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("sea_recorder", **kwargs)
+        values = declare_all(self, RECORDER_DECLS)
+        output, topics = values["output"], values["topics"]
+        chunk_duration = values["chunk_duration"]
+        if not output:
+            raise ParameterError("output", output, "a non-empty file path")
+        types = {name: topic_type(name) for name in topics}
+        Path(output).parent.mkdir(parents=True, exist_ok=True)
+        self._writer = McapRecordWriter(output, chunk_duration=chunk_duration)
+        self.output = Path(output)
+        self._types: dict[str, str] = {}  # resolved topic -> pkg/msg/Type
+        for name, msg_type in types.items():
+            resolved = self.resolve_topic_name(name)  # namespace and remappings applied
+            self._types[resolved] = _type_name(msg_type)
+            callback = partial(self._on_message, resolved)
+            self.create_subscription(msg_type, name, callback, RECORDER_QOS, raw=True)
+        # Closes the chunk of a topic gone quiet: a chunk stays open 1.5 chunk_duration at most.
+        self._timer = self.create_timer(chunk_duration / 2, self._on_timer)
+        self.received = 0
+        self.get_logger().info(f"recording {', '.join(self._types)} to {output}")
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        log_time = self._now_ns()
+        self.received += 1
+        channel = self._writer.channel_id(topic)
+        if channel is None:
+            publishers = self.get_publishers_info_by_topic(topic)
+            offered = [qos_to_rosbag2(p.qos_profile) for p in publishers]
+            channel = self._writer.add_channel(topic, self._types[topic], offered)
+        if not self._writer.write(channel, data, log_time):
+            self.get_logger().warn(
+                f"{topic}: dropped a message that is not a CDR {self._types[topic]}",
+                throttle_duration_sec=1.0,
+            )
+
+    def _on_timer(self) -> None:
+        self._writer.flush_if_due(self._now_ns())
+
+    def close(self) -> dict[str, dict[str, int]]:
+        """Write the counts record and the summary, close the file and log the counts.
+
+        Returns
+        -------
+        dict
+            ``{topic: {"received": n, "written": m}}`` for every subscribed topic.
+        """
+        if not self._writer.closed:
+            self._writer.add_metadata(
+                METADATA_NAME, {t: json.dumps(c) for t, c in self.counts.items()}
+            )
+            self._writer.close()
+            for topic, c in self.counts.items():
+                self.get_logger().info(f"{topic}: received {c['received']}, written {c['written']}")
+            self.get_logger().info(f"closed {self.output}")
+        return self.counts
+
+    @property
+    def counts(self) -> dict[str, dict[str, int]]:
+        """``{topic: {"received": n, "written": m}}`` of every subscribed topic so far."""
+        written = self._writer.counts
+        zero = {"received": 0, "written": 0}
+        return {
+            t: {"received": written[t].received, "written": written[t].written}
+            if t in written
+            else dict(zero)
+            for t in self._types
+        }
+
+
+def make_executor(context: rclpy.context.Context | None = None) -> Executor:
+    """The recorder's executor: rclpy's EventsExecutor when available, else single threaded."""
+    try:
+        from rclpy.experimental.events_executor import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+def spin_until_stopped(
+    executor: Executor, stop: Callable[[], bool], progress: Callable[[], int]
+) -> None:
+    """Spin until ``stop()``, then until ``progress()`` stays unchanged for a short idle time.
+
+    The second phase writes the messages already delivered to the process when the stop request
+    came (bounded to a few seconds if publishers keep publishing).
+    """
+    while not stop():
+        executor.spin_once(timeout_sec=0.1)
+    deadline = time.monotonic() + _DRAIN_MAX_S
+    last, idle_since = progress(), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - idle_since < _DRAIN_IDLE_S:
+        executor.spin_once(timeout_sec=_DRAIN_IDLE_S / 4)
+        if progress() != last:
+            last, idle_since = progress(), time.monotonic()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT or SIGTERM, then close the file with its summary."""
+    # rclpy's own handlers would shut the context down at once, losing the messages still in
+    # the subscription queues; ours only request the stop and the loop drains the queues first.
+    parse_help(
+        "recorder_node",
+        "Record the closed-loop topics to one MCAP file until SIGINT or SIGTERM.",
+        RECORDER_DECLS,
+        args,
+    )
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping: list[int] = []
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stopping.append(signum)
+
+    def stop_requested() -> bool:
+        return bool(stopping) or not rclpy.ok()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    node = None
+    try:
+        node = RecorderNode()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until_stopped(executor, stop_requested, lambda: node.received)
+        return 0
+    except (ParameterError, InvalidParameterTypeException) as exc:
+        print(f"recorder_node: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,666 @@
+"""Controller nodes ``dsc_node`` and ``bc_node``: the DSC-BC / BC control laws over ROS 2 topics.
+
+A thin adapter: parameters -> :func:`sea_controller.make_controller`; each ``joint_states``
+message -> ``x = [q, q', theta, theta']`` -> ``controller.step(t, x, reference)`` ->
+``torque_command``. The control laws live in :mod:`sea_controller.backstepping`, the timing
+statistics in :mod:`sea_controller.loop_stats`; neither imports rclpy.
+
+Run with ``ros2 run sea_controller dsc_node`` (or ``bc_node``), or
+``python -m sea_controller.controller_node --controller dsc --ros-args ...``; ``--help`` lists
+the parameters. A bad parameter at start logs one line naming it and exits with code 2;
+SIGINT or SIGTERM stop it with code 0.
+
+Executor: rclpy's EventsExecutor (:func:`sea_plant.ros_params.make_executor`), serviced by
+bounded ``spin_once`` calls (:func:`sea_plant.ros_params.spin_until_stopped`). Measured in
+lockstep against a test plant (3000 steps, 2 joints): about half the node CPU per step of the
+SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (p50 0.9 vs
+1.4 ms). Its ``spin()`` is not usable: it ignores SIGINT/SIGTERM and burns CPU when idle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from array import array
+from dataclasses import fields
+from typing import NamedTuple
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory
+
+from sea_controller import CONTROLLERS, make_controller
+from sea_controller.backstepping import GAIN_SPECS, ROBUST_KINDS, DscController
+from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
+from sea_plant import SEA_PARAM_SPECS, SeaParams
+from sea_plant.params import joint_count
+from sea_plant.ros_params import (
+    ParamDecl,
+    declare_all,
+    help_text,
+    make_executor,
+    physics_decls,
+    run_node,
+    spin_until_stopped,
+    stamp_ns,
+    validate_value,
+)
+from sea_plant.validation import ParameterError, check_vector
+
+#: Default node name of each controller kind (``ros2 run sea_controller <name>``).
+NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node"}
+
+#: QoS of ``joint_states``: RELIABLE like the plant's publisher (a BEST_EFFORT reader would match
+#: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
+#: computes on the newest state, not on a backlog; lost states show as stamp gaps.
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: QoS of ``reference``: RELIABLE; depth 10 because the trajectory node publishes two samples
+#: back to back on the first state (for t and t + period) and both are needed.
+REFERENCE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 100, VOLATILE.
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: A reference sample matches a state when their stamps differ by at most this (ns): exact for
+#: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.
+STAMP_TOLERANCE_NS = 1_000
+#: Reference samples held at most (the newest are kept); a few suffice with one of lookahead.
+REFERENCE_CAPACITY = 64
+#: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
+STATS_CAPACITY = 8192
+
+# Keys of the values of the DiagnosticStatus (windows: since the previous report; counts:
+# since the start). The stamp -> publish latency is reported only on the ROS (wall) clock.
+KEY_RATE = "loop rate (Hz)"
+KEY_STATES = "states received"
+KEY_REFERENCES = "references received"
+KEY_COMMANDS = "commands published"
+KEY_MISSED = "missed cycles"
+KEY_UNANSWERED = "states without command"
+KEY_GAPS = "states missing from stamp gaps"
+KEY_REJECTED = "rejected inputs"
+KEY_REPEATED = "states not newer than the previous (ignored)"
+KEY_ARRIVAL = "latency arrival to publish {} (ms)"
+KEY_STAMP = "latency stamp to publish {} (ms)"
+KEY_COMPUTE = "compute time {} (us)"
+
+
+class InputError(ValueError):
+    """A joint_states or reference message the controller cannot use."""
+
+
+def parameter_decls(kind: str) -> list[ParamDecl]:
+    """Every parameter of the ``kind`` ("dsc" or "bc") controller node, with its default.
+
+    Generated from :data:`sea_plant.SEA_PARAM_SPECS` (the nominal model ``nominal.<field>``,
+    read-only, defaults of :class:`~sea_plant.SeaParams`) and
+    :data:`sea_controller.backstepping.GAIN_SPECS` (the fields of the kind's gains class, with
+    their defaults; changeable while running). A gain is one value for every joint.
+    """
+    if kind not in CONTROLLERS:
+        raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
+    decls = physics_decls("nominal.", what="nominal model: ")
+    for f in fields(CONTROLLERS[kind][1]):
+        spec = GAIN_SPECS.get(f.name)
+        if spec is None:  # the one non-numeric gain
+            decls.append(
+                ParamDecl(
+                    f.name,
+                    f.default,
+                    "gain: robust switching term s(e) of eq. (19), (38), 'sign' (the paper's "
+                    "sgn) or 'tanh' (boundary layer of width boundary_width)",
+                    choices=ROBUST_KINDS,
+                    read_only=False,
+                )
+            )
+        else:
+            decls.append(
+                ParamDecl(
+                    f.name,
+                    float(f.default),
+                    f"gain: {spec.description}, {spec.unit}",
+                    spec.lo,
+                    spec.hi,
+                    spec.lo_open,
+                    read_only=False,
+                )
+            )
+    decls += [
+        ParamDecl(
+            "control_period",
+            1e-3,
+            "control period, s: step of the DSC filters, each tau_i must exceed it",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "wait_for_reference",
+            False,
+            "true (lockstep): a state waits for the reference sample with its stamp; false "
+            "(realtime): a state without one uses the newest older sample",
+        ),
+        ParamDecl(
+            "diagnostics_period",
+            1.0,
+            "period of the diagnostics messages, s of wall-clock time",
+            0.0,
+            None,
+            True,
+        ),
+    ]
+    return decls
+
+
+def gain_names(kind: str) -> list[str]:
+    """Names of the gains of a controller kind (the fields of its gains class)."""
+    return [f.name for f in fields(CONTROLLERS[kind][1])]
+
+
+def carry_over_state(old: object, new: object) -> None:
+    """Let ``new`` continue the DSC filter states of ``old`` (a gain change keeps the filters).
+
+    Copies the filter outputs ``F1..F3``, their held inputs and the time of the last step, so
+    that the next step advances the filters from where ``old`` left them. Nothing to carry for
+    BC, which is stateless.
+    """
+    if isinstance(old, DscController) and isinstance(new, DscController):
+        # DscController has no public setter for its filter states; these three attributes are
+        # its whole state (see DscController.step).
+        new._F = None if old._F is None else old._F.copy()
+        new._Fb = None if old._Fb is None else old._Fb.copy()
+        new._t = old._t
+
+
+class NameIndex:
+    """Positions of the wanted names in a message's name list, cached for the last list seen.
+
+    Parameters
+    ----------
+    wanted : list of str
+        Names that must all be present (others are ignored), in the order they are wanted.
+    """
+
+    def __init__(self, wanted: list[str]) -> None:
+        self.wanted = list(wanted)
+        self._names: list[str] | None = None
+        self._index: np.ndarray | None = None
+        self._error = ""
+
+    def __call__(self, names: list[str]) -> np.ndarray:
+        """Index array ``i`` with ``names[i[k]] == wanted[k]``; raise InputError if one is missing.
+
+        The lookup is rebuilt only when the list differs from the previous one.
+        """
+        if names != self._names:
+            self._names = list(names)
+            lookup = {name: i for i, name in enumerate(names)}
+            missing = [w for w in self.wanted if w not in lookup]
+            if len(lookup) != len(names):
+                self._index, self._error = None, f"duplicate names in {list(names)}"
+            elif missing:
+                self._index, self._error = None, f"names {missing} missing from {list(names)}"
+            else:
+                self._index = np.array([lookup[w] for w in self.wanted], dtype=np.intp)
+        if self._index is None:
+            raise InputError(self._error)
+        return self._index
+
+
+def _floats(values, size: int, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (size,):
+        raise InputError(f"{what} has {arr.size} values for {size} names")
+    return arr
+
+
+class ReferenceBuffer:
+    """Reference samples by stamp, matched to states as the suite's timing protocol says.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples held at most; the oldest is dropped first.
+    """
+
+    def __init__(self, capacity: int = REFERENCE_CAPACITY) -> None:
+        self.capacity = capacity
+        self._samples: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        """Number of samples held."""
+        return len(self._samples)
+
+    def add(self, stamp: int, reference: np.ndarray) -> None:
+        """Hold ``reference`` (shape (5, N)) for the time ``stamp`` (ns); a repeat replaces it."""
+        self._samples[stamp] = reference
+        if len(self._samples) > self.capacity:
+            del self._samples[min(self._samples)]
+
+    def find(self, stamp: int, exact: bool) -> np.ndarray | None:
+        """The sample for ``stamp`` (ns), else (unless ``exact``) the newest older one, or None.
+
+        Stamps within :data:`STAMP_TOLERANCE_NS` match.
+        """
+        best = None
+        for s in self._samples:
+            if abs(s - stamp) <= STAMP_TOLERANCE_NS:
+                return self._samples[s]
+            if not exact and s < stamp and (best is None or s > best):
+                best = s
+        return None if best is None else self._samples[best]
+
+    def drop_before(self, stamp: int) -> None:
+        """Forget the samples no state after ``stamp`` (ns) can use (states only move forward).
+
+        Those older than the newest sample at or before ``stamp``, which stays: it is the one
+        a later state without its own sample uses (realtime).
+        """
+        older = [s for s in self._samples if s <= stamp + STAMP_TOLERANCE_NS]
+        for s in older:
+            if s < max(older):
+                del self._samples[s]
+
+
+class _PendingState(NamedTuple):
+    stamp: int  # ns
+    x: np.ndarray
+    arrival: int  # perf_counter_ns at the callback entry
+
+
+class ControllerNode(Node):
+    """A BC or DSC-BC controller for the N-link SEA arm, one command per new state.
+
+    Topics (relative names, so a namespace or remapping moves them)
+    -----------------------------------------------------------------
+    Subscribes
+
+    - ``joint_states`` (sensor_msgs/msg/JointState), QoS :data:`STATE_QOS` (RELIABLE,
+      KEEP_LAST 1, VOLATILE): names must include ``joint1..N`` and ``motor1..N`` in any order
+      (mapped by name; the index permutation is cached and rebuilt when the list changes);
+      position (rad) and velocity (rad/s) one per name; effort unused.
+    - ``reference`` (trajectory_msgs/msg/JointTrajectory), QoS :data:`REFERENCE_QOS` (RELIABLE,
+      KEEP_LAST 10, VOLATILE): one point for the time ``header.stamp``; ``joint_names``
+      include ``joint1..N``; positions (rad) and velocities (rad/s) one per name, accelerations
+      (rad/s^2) one per name or empty (zeros).
+
+    Publishes
+
+    - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (RELIABLE,
+      KEEP_LAST 100, VOLATILE): N motor torques (N m) in motor order, layout dim ``motors``.
+    - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray), QoS :data:`DIAGNOSTICS_QOS`,
+      every ``diagnostics_period`` s of wall time: one status named after the node, OK or WARN
+      (something rejected or missed in the window, or no state), with the values keyed by the
+      ``KEY_*`` constants: loop rate from the state stamps, counts, latency percentiles (state
+      arrival -> publish; state stamp -> publish on the ROS clock only), compute time per step.
+
+    Parameters (generated by :func:`parameter_decls`; ``--help`` prints them with ranges)
+    ---------------------------------------------------------------------------------------
+    nominal.<field> : read-only, defaults of :class:`~sea_plant.SeaParams` (the paper's Table 1)
+        The controller's own model: ``link_mass`` (kg), ``link_length``, ``link_com`` (m),
+        ``link_inertia``, ``motor_inertia`` (kg m^2), ``spring_stiffness`` (N m/rad), lists of
+        N; ``gravity`` (m/s^2).
+    c1, c2, c3, c4 : float, 1/s, in (0, inf); delta_q, delta_theta : float, N m, in [0, inf)
+        Gains of eq. (9)-(40), one value for every joint; defaults of the gains class.
+    robust : string, ``sign`` or ``tanh``; boundary_width : float, rad/s, in (0, inf)
+        Robust switching term.
+    tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node`` only
+        DSC filter time constants.
+    control_period : float, s, read-only, default 0.001
+        Nominal period of the states: each tau_i must exceed it, and a step between stamps
+        of more than 1.5 periods counts as missed states. (The DSC filters advance over the
+        time between the stamps themselves.)
+    wait_for_reference : bool, read-only, default false (true in lockstep)
+        See the notes.
+    diagnostics_period : float, s of wall time, read-only, default 1.0
+
+    The gains can be changed while running: the new full set is validated by building a new
+    controller before it is accepted (a refusal gives the ParameterError text as its reason);
+    then the controller is swapped, with the DSC filter states carried over
+    (:func:`carry_over_state`, no restart of the filters).
+
+    Notes
+    -----
+    On a new state with stamp t the controller calls ``step(t, x, reference)`` with the
+    reference sample stamped t (normally already held: the trajectory node publishes one period
+    ahead); without one it waits for it (``wait_for_reference``, lockstep) or takes the newest
+    older sample (realtime). Each stamp is answered at most once: a state not newer than the
+    previous one is ignored (and counted). The reference rows are position, velocity,
+    acceleration, jerk = 0, snap = 0: BC then assumes zero jerk and snap, which is exact for the
+    2-1-2 (LSPB) profile, piecewise quadratic.
+
+    A state or reference that is malformed (names, sizes, non-finite values) is rejected: logged
+    (throttled to once a second per topic), counted, and no command is published for that
+    state; nor for a state whose torque comes out non-finite. The node does not invent a
+    command: the plant holds the last one (realtime) or waits (lockstep), and handling a silent
+    controller is the plant's (its watchdog's) job.
+    """
+
+    def __init__(self, kind: str, **kwargs: object) -> None:
+        if kind not in NODE_NAMES:
+            raise ParameterError("controller", kind, f"one of {sorted(NODE_NAMES)}")
+        super().__init__(NODE_NAMES[kind], **kwargs)
+        self.kind = kind
+        self._decls = {d.name: d for d in parameter_decls(kind)}
+        values = declare_all(self, list(self._decls.values()))
+        nominal = {name: values[f"nominal.{name}"] for name in SEA_PARAM_SPECS}
+        n = joint_count(nominal)  # as the plant: the one list of another length is reported
+        for name, spec in SEA_PARAM_SPECS.items():
+            if spec.per_joint:
+                check_vector(f"nominal.{name}", nominal[name], n)
+        try:
+            self._nominal = SeaParams(**nominal)
+        except ParameterError as exc:  # a cross-field check (e.g. link_com <= link_length)
+            raise ParameterError(f"nominal.{exc.name}", exc.value, exc.allowed) from None
+        self._period = values["control_period"]
+        self._gains = {name: values[name] for name in gain_names(kind)}
+        self.controller = make_controller(kind, self._nominal, self._gains, self._period)
+        self._staged: tuple[dict, object] | None = None
+        self.add_on_set_parameters_callback(self._validate_gains)
+        self.add_post_set_parameters_callback(self._apply_gains)
+
+        self.n = n
+        self._wait = bool(values["wait_for_reference"])
+        joints = [f"joint{i + 1}" for i in range(n)]
+        self._state_index = NameIndex(joints + [f"motor{i + 1}" for i in range(n)])
+        self._reference_index = NameIndex(joints)
+        self._references = ReferenceBuffer()
+        self._pending: _PendingState | None = None
+        self._last_stamp: int | None = None  # of the newest state received (ns)
+        self._command = Float64MultiArray()
+        self._command.layout.dim = [MultiArrayDimension(label="motors", size=n, stride=n)]
+
+        # Statistics: windows (since the last report) and counts (since the start).
+        self._stamps = StampMonitor(self._period)
+        self._arrival_latency = RingBuffer(STATS_CAPACITY)  # ns
+        self._stamp_latency = RingBuffer(STATS_CAPACITY)  # ns
+        self._compute = RingBuffer(STATS_CAPACITY)  # ns
+        self.states = 0
+        self.references = 0  # valid ones
+        self.commands = 0
+        self.unanswered = 0
+        self.rejected = 0
+        self.repeated = 0
+        self._reported = (0, 0, 0)  # (states, missed, rejected) at the last report
+
+        self._publisher = self.create_publisher(Float64MultiArray, "torque_command", COMMAND_QOS)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS)
+        self.create_subscription(JointTrajectory, "reference", self._on_reference, REFERENCE_QOS)
+        # Wall-clock timer: diagnostics keep coming in lockstep even if sim time stalls.
+        self.create_timer(
+            values["diagnostics_period"],
+            self.publish_diagnostics,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
+        self.get_logger().info(
+            f"{kind} controller for {n} joints, period {self._period:g} s, "
+            f"{'waiting for' if self._wait else 'newest older'} reference"
+        )
+
+    # -- parameters ------------------------------------------------------------------------------
+    def _validate_gains(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Accept a change of gains only if a controller can be built with the new full set."""
+        gains = dict(self._gains)
+        changed = [p for p in parameters if p.name in gains]
+        self._staged = None
+        if not changed:
+            return SetParametersResult(successful=True)
+        try:
+            for p in changed:
+                gains[p.name] = validate_value(self._decls[p.name], p.value)
+            controller = make_controller(self.kind, self._nominal, gains, self._period)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._staged = (gains, controller)
+        return SetParametersResult(successful=True)
+
+    def _apply_gains(self, parameters: list[Parameter]) -> None:
+        """Swap in the controller validated by :meth:`_validate_gains` (after rclpy set them)."""
+        if self._staged is None:
+            return
+        gains, controller = self._staged
+        self._staged = None
+        carry_over_state(self.controller, controller)
+        self.controller, self._gains = controller, gains
+        changes = ", ".join(f"{p.name}={gains[p.name]!r}" for p in parameters if p.name in gains)
+        self.get_logger().info(f"gains changed: {changes}")
+
+    # -- the loop --------------------------------------------------------------------------------
+    def state_from_msg(self, msg: JointState) -> np.ndarray:
+        """``x = [q, q', theta, theta']`` (rad, rad/s) of a joint_states message, or InputError."""
+        index = self._state_index(msg.name)
+        size = len(msg.name)
+        position = _floats(msg.position, size, "position")[index]
+        velocity = _floats(msg.velocity, size, "velocity")[index]
+        n = self.n
+        x = np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
+        if not np.all(np.isfinite(x)):
+            raise InputError(f"non-finite state {x.tolist()}")
+        return x
+
+    def reference_from_msg(self, msg: JointTrajectory) -> np.ndarray:
+        """Reference rows (pos, vel, acc, jerk = 0, snap = 0), shape (5, N), or InputError."""
+        index = self._reference_index(msg.joint_names)
+        if len(msg.points) != 1:
+            raise InputError(f"{len(msg.points)} points instead of 1")
+        point = msg.points[0]
+        size = len(msg.joint_names)
+        reference = np.zeros((5, self.n))
+        reference[0] = _floats(point.positions, size, "positions")[index]
+        reference[1] = _floats(point.velocities, size, "velocities")[index]
+        if len(point.accelerations):
+            reference[2] = _floats(point.accelerations, size, "accelerations")[index]
+        if not np.all(np.isfinite(reference)):
+            raise InputError(f"non-finite reference {reference[:3].tolist()}")
+        return reference
+
+    def _on_state(self, msg: JointState) -> None:
+        arrival = time.perf_counter_ns()
+        stamp = stamp_ns(msg.header.stamp)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            # Each stamp is answered once: the lockstep plant re-sends t_0 until the first
+            # command, and a second command would advance it a step too far.
+            self.repeated += 1
+            return
+        self._last_stamp = stamp
+        self.states += 1
+        self._stamps.add(stamp)
+        if self._pending is not None:  # superseded before its reference came
+            self.unanswered += 1
+            self._pending = None
+        try:
+            x = self.state_from_msg(msg)
+        except InputError as exc:
+            # One log call per topic: rclpy throttles per call site.
+            self.rejected += 1
+            self.get_logger().warning(f"rejected joint_states: {exc}", throttle_duration_sec=1.0)
+            self.unanswered += 1
+            return
+        reference = self._references.find(stamp, exact=self._wait)
+        if reference is not None:
+            self._step(stamp, x, reference, arrival)
+        elif self._wait:
+            self._pending = _PendingState(stamp, x, arrival)
+        else:
+            self.unanswered += 1
+            self.get_logger().warning(
+                "no reference sample at or before the state: no command", throttle_duration_sec=1.0
+            )
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            reference = self.reference_from_msg(msg)
+        except InputError as exc:
+            self.rejected += 1
+            self.get_logger().warning(f"rejected reference: {exc}", throttle_duration_sec=1.0)
+            return
+        stamp = stamp_ns(msg.header.stamp)
+        self.references += 1
+        self._references.add(stamp, reference)
+        pending = self._pending
+        if pending is not None and abs(pending.stamp - stamp) <= STAMP_TOLERANCE_NS:
+            self._pending = None
+            self._step(pending.stamp, pending.x, reference, pending.arrival)
+
+    def _step(self, stamp: int, x: np.ndarray, reference: np.ndarray, arrival: int) -> None:
+        start = time.perf_counter_ns()
+        u = self.controller.step(stamp * 1e-9, x, reference)
+        end = time.perf_counter_ns()
+        self._references.drop_before(stamp)
+        if not np.all(np.isfinite(u)):
+            self.unanswered += 1
+            self.get_logger().error(
+                f"non-finite torque {u.tolist()} for state {x.tolist()}: no command",
+                throttle_duration_sec=1.0,
+            )
+            return
+        self._command.data = array("d", u.tobytes())
+        self._publisher.publish(self._command)
+        self.commands += 1
+        published = time.perf_counter_ns()
+        self._stamp_latency.append(time.time_ns() - stamp)
+        self._compute.append(end - start)
+        self._arrival_latency.append(published - arrival)
+
+    # -- diagnostics -----------------------------------------------------------------------------
+    @property
+    def missed(self) -> int:
+        """States answered by no command, plus states missing from gaps in the stamps."""
+        return self.unanswered + self._stamps.missing
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The status of the window since the previous call (which it closes)."""
+        values: dict[str, object] = {
+            KEY_RATE: self._stamps.pop_rate(),
+            KEY_STATES: self.states,
+            KEY_REFERENCES: self.references,
+            KEY_COMMANDS: self.commands,
+            KEY_MISSED: self.missed,
+            KEY_UNANSWERED: self.unanswered,
+            KEY_GAPS: self._stamps.missing,
+            KEY_REJECTED: self.rejected,
+            KEY_REPEATED: self.repeated,
+        }
+        arrival = summarize(self._arrival_latency.values(), 1e-6)
+        compute = summarize(self._compute.values(), 1e-3)
+        values.update({KEY_ARRIVAL.format(k): getattr(arrival, k) for k in ("p50", "p99", "max")})
+        if not self.get_parameter("use_sim_time").value:  # stamps are ROS (wall) time
+            stamp = summarize(self._stamp_latency.values(), 1e-6)
+            values.update({KEY_STAMP.format(k): getattr(stamp, k) for k in ("p50", "p99", "max")})
+        values.update({KEY_COMPUTE.format(k): getattr(compute, k) for k in ("p50", "p99")})
+        for buffer in (self._arrival_latency, self._stamp_latency, self._compute):
+            buffer.clear()
+
+        states, missed, rejected = self._reported
+        problems = []
+        if self.states == states:
+            problems.append("no joint_states")
+        if self.missed > missed:
+            problems.append(f"{self.missed - missed} missed cycles")
+        if self.rejected > rejected:
+            problems.append(f"{self.rejected - rejected} rejected inputs")
+        self._reported = (self.states, self.missed, self.rejected)
+        return DiagnosticStatus(
+            level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
+            name=self.get_name(),
+            message=", ".join(problems) if problems else "ok",
+            hardware_id="",
+            values=[KeyValue(key=k, value=_format(v)) for k, v in values.items()],
+        )
+
+    def publish_diagnostics(self) -> None:
+        """Publish the diagnostics of the window since the previous report."""
+        msg = DiagnosticArray(status=[self.diagnostic_status()])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
+
+
+def _format(value: object) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
+def parse_args(args: list[str] | None, kind: str | None) -> str:
+    """Answer ``--help`` (exit 0, before ROS starts) and return the controller kind.
+
+    ``args`` is the full command line (program name first; ``sys.argv`` if None). With
+    ``kind`` None (``python -m sea_controller.controller_node``) the option ``--controller``
+    chooses it.
+    """
+    kinds = [kind] if kind else sorted(NODE_NAMES)
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAMES.get(kind, "controller_node"),
+        description="SEA arm controller node: one torque_command per joint_states, from the "
+        "reference sample of the same stamp; diagnostics about once a second.",
+        epilog="\n\n".join(f"{NODE_NAMES[k]} {help_text(parameter_decls(k))}" for k in kinds),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    if kind is None:
+        parser.add_argument("--controller", choices=sorted(NODE_NAMES), default="dsc")
+    options = parser.parse_args(remove_ros_args(list(sys.argv if args is None else args))[1:])
+    return kind or options.controller
+
+
+def _spin(node: Node) -> None:
+    executor = make_executor(node.context)
+    executor.add_node(node)
+    spin_until_stopped(executor, node.context)
+
+
+def main(args: list[str] | None = None, kind: str | None = None) -> int:
+    """Run a controller node until SIGINT or SIGTERM; exit code 0, or 2 on a bad parameter.
+
+    Parameters
+    ----------
+    args : list of str, optional
+        Command line with the program name first (default ``sys.argv``), ROS arguments after
+        ``--ros-args``.
+    kind : str, optional
+        "dsc" or "bc"; ``None`` takes it from the ``--controller`` option.
+    """
+    kind = parse_args(args, kind)
+    return run_node(NODE_NAMES[kind], lambda: ControllerNode(kind), _spin, args)
+
+
+def main_dsc(args: list[str] | None = None) -> int:
+    """Entry point of ``dsc_node``."""
+    return main(args, "dsc")
+
+
+def main_bc(args: list[str] | None = None) -> int:
+    """Entry point of ``bc_node``."""
+    return main(args, "bc")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

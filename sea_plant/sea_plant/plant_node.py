@@ -1,0 +1,375 @@
+"""Plant node: the SEA arm (:class:`~sea_plant.SeaModel`) simulated at 1 kHz over ROS 2.
+
+Run it with ``ros2 run sea_plant plant_node --ros-args --params-file paper.yaml -p
+mode:=lockstep`` or ``python -m sea_plant.plant_node --ros-args ...``; stop it with SIGINT or
+SIGTERM (exit 0). A bad parameter logs one line naming it and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import Executor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from sea_plant.fast_model import FastSeaModel
+from sea_plant.model import SeaModel
+from sea_plant.params import SEA_PARAM_SPECS, SeaParams, joint_count
+from sea_plant.ros_params import (
+    ParamDecl,
+    StopRequest,
+    declare_all,
+    make_executor,
+    parse_help,
+    period_ns,
+    physics_decls,
+    run_node,
+    spin_until_stopped,
+    stamp_msg,
+)
+from sea_plant.validation import check_vector
+
+NODE_NAME = "plant_node"
+MODES = ("realtime", "lockstep")
+
+#: QoS of the loop's 1 kHz topics (joint_states, reference, torque_command) on the publisher
+#: side: RELIABLE and KEEP_LAST 100 (0.1 s) so that the recorder gets every message even if it
+#: stalls briefly; VOLATILE because a late joiner wants the current state, not the history.
+LOOP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
+#: the newest command matters in real time (lockstep has one command in flight at a time).
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: /clock (lockstep only): every tick must reach the sim-time nodes, hence RELIABLE, depth 100.
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+#: diagnostics at ~1 Hz: RELIABLE, KEEP_LAST 10.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Real-time loop: the executor is serviced until this long before a deadline (s), then the
+#: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (~50-100 us).
+SPIN_MARGIN_S = 200e-6
+#: Lockstep: period (wall s) at which the held initial state is published again until the
+#: first command arrives, so that nodes started after the plant still get a first state.
+HOLD_RESEND_PERIOD_S = 0.5
+#: Lockstep: poll period (wall s) of the subscriptions' matching before ``t_0`` is published.
+HOLD_POLL_PERIOD_S = 0.01
+#: Lockstep: wait (wall s) after the first matched subscription before ``t_0`` is published,
+#: for the other subscribers' processes to be discovered; and the longest wait for the
+#: subscriptions the ROS graph shows to match.
+HOLD_SETTLE_S = 0.25
+HOLD_MATCH_TIMEOUT_S = 1.0
+#: Period of the diagnostics message, wall s.
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
+    """The plant node's parameters: the physics of :data:`SEA_PARAM_SPECS`, then the node's."""
+    return [
+        *physics_decls(),
+        ParamDecl(
+            "initial_position",
+            [0.0] * n_joints,
+            "q0, link angles at start, rad, one per joint (default zeros); the arm is held "
+            "there (theta0 = q0 + K^-1 G(q0), at rest) until the first command",
+        ),
+        ParamDecl(
+            "sample_period",
+            1e-3,
+            "dt, time between two states and integration period of a command, s (a whole "
+            "number of ns)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl("substeps", 1, "RK4 steps per sample period", 1, 10_000),
+        ParamDecl(
+            "min_subscribers",
+            0,
+            "hold the first state (lockstep) or the start of the clock (realtime) until "
+            "joint_states has this many matched subscriptions (a recorder, a controller, ...); "
+            "0: start at once (realtime) or after a short settling wait (lockstep)",
+            0,
+            1000,
+        ),
+        ParamDecl(
+            "mode",
+            "realtime",
+            "realtime: steps on the wall clock with the latest command; lockstep: one step "
+            "per command, publishes /clock",
+            choices=MODES,
+        ),
+    ]
+
+
+class PlantNode(Node):
+    """Simulates the SEA arm with its true parameters and publishes its state at 1/dt.
+
+    Topics (relative names):
+
+    - publishes ``joint_states`` (sensor_msgs/JointState, QoS :data:`LOOP_QOS`: RELIABLE,
+      KEEP_LAST 100, VOLATILE) once per step: ``header.stamp`` = plant time ``t_k`` (sim time
+      ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
+      ``name`` = joint1..N, motor1..N; ``position`` = [q, theta] (rad); ``velocity`` =
+      [q', theta'] (rad/s); ``effort`` = [K (theta - q) (N m, spring torque on each link),
+      u (N m, torque applied on each motor: the latest valid command, 0 before the first)].
+    - subscribes ``torque_command`` (std_msgs/Float64MultiArray, :data:`COMMAND_QOS`:
+      RELIABLE, KEEP_LAST 10): N motor torques, N m. A command of another length or with a
+      non-finite value is rejected (logged at most once per second, counted); the last valid
+      command stays applied.
+    - publishes ``/clock`` (rosgraph_msgs/Clock, :data:`CLOCK_QOS`) in lockstep, just before
+      each joint_states, with the same time.
+    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
+      every second: one status named after the node with keys ``rate_hz`` (steps per wall
+      second over the last period), ``steps``, ``commands`` (received, rejected included) and
+      ``rejected``.
+
+    Modes:
+
+    - ``realtime``: a loop on absolute wall-clock deadlines ``t_0 + k dt``; at each deadline
+      it publishes ``x_k`` and integrates ``x_{k+1}`` with the latest command held over the
+      period (zero-order hold). A late tick is caught up at once, so the stamps have no gap.
+    - ``lockstep``: publishes /clock and joint_states for ``t_k``, waits for one command,
+      integrates dt with it, publishes ``t_{k+1} = t_k + dt``, ... Every command received
+      advances exactly one step (a rejected one with the last valid command). ``t_0`` is
+      published once the joint_states subscriptions of the graph have matched, and re-sent
+      every :data:`HOLD_RESEND_PERIOD_S` s until the first command, for nodes that start
+      later (a controller must answer each stamp once).
+
+    Until the first valid command the arm is held at ``initial_position`` as by a brake: the
+    state stays ``held_state(q0)`` while the time advances.
+
+    Parameters (ROS, all read-only; defaults: the paper's Table 1)
+    ----------------------------------------------------------------
+    link_mass : float list, kg, default [2.35, 1.53]
+        m_i, each in (0, inf).
+    link_length : float list, m, default [0.25, 0.25]
+        l_i, each in (0, inf).
+    link_com : float list, m, default [0.125, 0.125]
+        l_ci, distance joint i to centre of mass of link i, each in [0, l_i].
+    link_inertia : float list, kg m^2, default [0.0, 0.0]
+        I_i about the centre of mass, each in [0, inf).
+    spring_stiffness : float list, N m/rad, default [40.0, 30.0]
+        K_i, each in (0, inf).
+    motor_inertia : float list, kg m^2, default [0.0185, 0.0185]
+        J_i, each in (0, inf).
+    gravity : float, m/s^2, default 9.81
+        g along -y, in [0, inf).
+    initial_position : float list, rad, default zeros (N)
+        q0; the motors start at ``theta0 = q0 + K^-1 G(q0)``.
+    sample_period : float, s, default 0.001
+        dt, in (0, inf), a whole number of nanoseconds.
+    substeps : int, default 1
+        RK4 steps per sample period, in [1, 10000].
+    mode : string, default "realtime"
+        ``realtime`` or ``lockstep``.
+    min_subscribers : int, default 0
+        Matched joint_states subscriptions to wait for before the first state (lockstep) or
+        the start of the clock (realtime); ``sea run`` sets 4.
+
+    N is the length that most per-joint parameters share; all must have it.
+    """
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        physics = declare_all(self, physics_decls())
+        n = joint_count(physics)
+        for name, spec in SEA_PARAM_SPECS.items():
+            if spec.per_joint:
+                check_vector(name, physics[name], n)
+        self.model = SeaModel(SeaParams(**physics))
+        settings = declare_all(self, plant_decls(n)[len(SEA_PARAM_SPECS) :])
+        q0 = check_vector("initial_position", settings["initial_position"], n)
+        self.dt = settings["sample_period"]
+        self._dt_ns = period_ns("sample_period", self.dt)
+        self.mode = settings["mode"]
+        self.min_subscribers = settings["min_subscribers"]
+        # The compiled RK4 step that `sea sim` (simulation.simulate) integrates with: lockstep
+        # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
+        self._integrator = FastSeaModel(self.model).integrator(self.dt, settings["substeps"])
+
+        self._x = self.model.held_state(q0)
+        self._u = np.zeros(n)
+        self._braked = True  # until the first valid command
+        self._stamp0_ns = 0
+        #: Steps taken (= index k of the state published last in lockstep, next in realtime).
+        self.steps = 0
+        #: Commands received, rejected ones included.
+        self.commands = 0
+        #: Commands rejected (wrong length or non-finite value).
+        self.rejected = 0
+        self._diag_last = (time.monotonic(), 0)
+
+        self._names = [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+        self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
+        self._clock_pub = (
+            self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
+        )
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, "torque_command", self._on_command, COMMAND_QOS)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._hold_timer = None
+        self._held_published: float | None = None  # monotonic time of the last hold publish
+        self._first_match: float | None = None  # monotonic time of the first matched subscriber
+        self.get_logger().info(
+            f"{self.mode}, {n} joints, dt = {self.dt:g} s, {settings['substeps']} RK4 substep(s), "
+            f"held at q0 = {q0.tolist()} rad until the first command"
+        )
+
+    # -- loop ----------------------------------------------------------------------------------
+    def spin(self, executor: Executor) -> None:
+        """Run the node's loop in ``executor`` until the context shuts down."""
+        executor.add_node(self)
+        if self.mode == "lockstep":
+            self._hold_timer = self.create_timer(HOLD_POLL_PERIOD_S, self._hold)
+            spin_until_stopped(executor, self.context)
+        else:
+            self._spin_realtime(executor)
+
+    def _spin_realtime(self, executor: Executor) -> None:
+        """Publish and step on absolute deadlines ``start + k dt``, servicing ``executor``."""
+        stop = StopRequest()
+        while (
+            self._state_pub.get_subscription_count() < self.min_subscribers
+            and not stop.requested
+            and self.context.ok()
+        ):
+            executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
+        start = time.monotonic()
+        self._stamp0_ns = self.get_clock().now().nanoseconds
+        while not stop.requested and self.context.ok():
+            deadline = start + self.steps * self.dt
+            while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
+                executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
+            while time.monotonic() < deadline:
+                pass
+            self._publish_state()
+            self._advance()
+
+    def _hold(self) -> None:
+        """Lockstep, before the first command: publish ``t_0``, again every 0.5 s.
+
+        A state published before a subscription matched is lost to it, so the first publish
+        waits :data:`HOLD_SETTLE_S` after the first subscription matched (the other processes
+        are discovered within about that time) and until every joint_states subscription
+        of the ROS graph has matched, at most :data:`HOLD_MATCH_TIMEOUT_S` (one that never
+        matches, e.g. with incompatible QoS, does not block the start).
+        """
+        now = time.monotonic()
+        if self._held_published is None:
+            matched = self._state_pub.get_subscription_count()
+            if self.min_subscribers > 0:
+                if matched < self.min_subscribers:
+                    return
+            elif matched == 0:
+                return
+            if self._first_match is None:
+                self._first_match = now
+            waited = now - self._first_match
+            known = self.count_subscribers(self._state_pub.topic_name)
+            settling = waited < HOLD_SETTLE_S or (matched < known and waited < HOLD_MATCH_TIMEOUT_S)
+            if self.min_subscribers == 0 and settling:
+                return
+        elif now - self._held_published < HOLD_RESEND_PERIOD_S:
+            return
+        self._held_published = now
+        self._publish_state()
+
+    def _advance(self) -> None:
+        """Integrate one sample period with the applied torque held (the brake: no motion)."""
+        if not self._braked:
+            self._x = self._integrator.step(self._x, self._u)
+        self.steps += 1
+
+    # -- callbacks -----------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        self.commands += 1
+        u = np.asarray(msg.data, dtype=float)
+        if u.shape == self._u.shape and np.all(np.isfinite(u)):
+            self._u = u
+            self._braked = False
+        else:
+            self.rejected += 1
+            self.get_logger().warn(
+                f"rejected torque_command {list(msg.data)}: expected {self.model.n} finite "
+                f"torques (N m); keeping {self._u.tolist()} ({self.rejected} rejected)",
+                throttle_duration_sec=1.0,
+            )
+        if self.mode == "lockstep":
+            if self._hold_timer is not None:
+                self.destroy_timer(self._hold_timer)
+                self._hold_timer = None
+            self._advance()
+            self._publish_state()
+
+    def _publish_state(self) -> None:
+        stamp = stamp_msg(self._stamp0_ns + self.steps * self._dt_ns)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(Clock(clock=stamp))
+        q, qd, theta, thetad = self.model.split(self._x)
+        msg = JointState(name=self._names)
+        msg.header.stamp = stamp
+        msg.position = np.concatenate([q, theta]).tolist()
+        msg.velocity = np.concatenate([qd, thetad]).tolist()
+        msg.effort = np.concatenate([self.model.spring_torque(self._x), self._u]).tolist()
+        self._state_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        now, steps = time.monotonic(), self.steps
+        last_time, last_steps = self._diag_last
+        self._diag_last = (now, steps)
+        rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name=self.get_name(),
+            message=self.mode,
+            values=[
+                KeyValue(key="rate_hz", value=f"{rate:.1f}"),
+                KeyValue(key="steps", value=str(steps)),
+                KeyValue(key="commands", value=str(self.commands)),
+                KeyValue(key="rejected", value=str(self.rejected)),
+            ],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp_msg(self._stamp0_ns + steps * self._dt_ns)
+        self._diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``plant_node``: parse ``--help``, then run the node until stopped."""
+    parse_help(
+        NODE_NAME,
+        "Simulate the SEA arm: publish joint_states at 1/sample_period, apply torque_command.",
+        plant_decls(),
+        args,
+    )
+    return run_node(NODE_NAME, PlantNode, lambda node: node.spin(make_executor()), args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

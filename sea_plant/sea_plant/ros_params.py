@@ -1,0 +1,315 @@
+"""ROS plumbing shared by the suite's nodes: parameters, ``--help``, stamps, spinning, ``main``.
+
+A node lists its parameters once, as :class:`ParamDecl` entries (physics ones generated from
+:data:`~sea_plant.params.SEA_PARAM_SPECS` by :func:`physics_decls`); the same list gives the
+rcl_interfaces descriptors, the validation at start and the ``--help`` text. Every bad value,
+whether rclpy rejects it (wrong type, out of the descriptor's range) or a core object does,
+surfaces as one :class:`~sea_plant.validation.ParameterError`, which :func:`run_node` logs as
+its one line before exiting with code 2. Stamps are integer nanoseconds (:func:`period_ns`,
+:func:`stamp_msg`, :func:`stamp_ns`), so that ``t0 + k dt`` is exact.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+)
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from sea_plant.params import SEA_PARAM_SPECS, SeaParams
+from sea_plant.validation import ParameterError, check_scalar, check_vector, interval_text
+
+#: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
+EXIT_BAD_PARAMETER = 2
+
+# Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
+_SPIN_TIMEOUT_S = 0.1
+# IntegerRange needs both ends; this stands for "no upper bound".
+_INT_MAX = 2**63 - 1
+
+
+class ParamDecl(NamedTuple):
+    """One ROS parameter of a node: name, default (its type too), meaning and allowed values.
+
+    ``lo``/``hi``/``lo_open`` bound a number or every element of a number list (None:
+    unbounded); ``choices`` lists the allowed strings. ``description`` says what it is and its
+    unit.
+    """
+
+    name: str
+    default: object
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple[str, ...] | None = None
+    read_only: bool = True
+
+    @property
+    def interval(self) -> str:
+        """The allowed interval of a number or of each element of a list, e.g. ``(0, inf)``."""
+        return interval_text(self.lo, self.hi, self.lo_open, False)
+
+    @property
+    def allowed(self) -> str:
+        """Human-readable allowed values, as in the ParameterError messages."""
+        if self.choices is not None:
+            return " | ".join(self.choices)
+        if isinstance(self.default, bool):
+            return "true | false"
+        bounded = self.lo is not None or self.hi is not None
+        within = f" in {self.interval}" if bounded else ""
+        if isinstance(self.default, int):
+            return f"an integer{within}"
+        if isinstance(self.default, float):
+            return f"a finite floating-point number{within}"
+        if isinstance(self.default, list) and all(isinstance(v, float) for v in self.default):
+            return f"a list of finite floating-point numbers{', each' if bounded else ''}{within}"
+        return f"a {type(self.default).__name__}"
+
+
+def physics_decls(
+    prefix: str = "", defaults: SeaParams | None = None, what: str = ""
+) -> list[ParamDecl]:
+    """Declarations of the :class:`SeaParams` fields, from :data:`SEA_PARAM_SPECS`.
+
+    Parameters
+    ----------
+    prefix : str
+        Prepended to each field name (e.g. ``"nominal."`` for a controller's nominal model).
+    defaults : SeaParams, optional
+        Default values; the paper's Table 1 (``SeaParams()``) if omitted.
+    what : str
+        Prepended to each description (e.g. ``"nominal "``).
+    """
+    values = (defaults or SeaParams()).to_dict()
+    decls = []
+    for name, spec in SEA_PARAM_SPECS.items():
+        per_joint = ", one per joint" if spec.per_joint else ""
+        decls.append(
+            ParamDecl(
+                prefix + name,
+                values[name],
+                f"{what}{spec.description}, {spec.unit}{per_joint}",
+                spec.lo,
+                spec.hi,
+                spec.lo_open,
+            )
+        )
+    return decls
+
+
+def descriptor(decl: ParamDecl) -> ParameterDescriptor:
+    """The rcl_interfaces descriptor of a declaration: description with range, ranges, read-only."""
+    desc = ParameterDescriptor(
+        name=decl.name,
+        description=f"{decl.description}; allowed: {decl.allowed}",
+        read_only=decl.read_only,
+    )
+    if decl.choices is not None:
+        desc.additional_constraints = f"one of: {', '.join(decl.choices)}"
+    elif isinstance(decl.default, bool):
+        pass
+    elif isinstance(decl.default, int):
+        desc.integer_range = [
+            IntegerRange(
+                from_value=int(-_INT_MAX if decl.lo is None else decl.lo),
+                to_value=int(_INT_MAX if decl.hi is None else decl.hi),
+                step=1,
+            )
+        ]
+    elif isinstance(decl.default, float) and (decl.lo is not None or decl.hi is not None):
+        # Closed interval only: an open end (lo_open) is checked by validate_value.
+        desc.floating_point_range = [
+            FloatingPointRange(
+                from_value=-math.inf if decl.lo is None else float(decl.lo),
+                to_value=math.inf if decl.hi is None else float(decl.hi),
+                step=0.0,
+            )
+        ]
+    elif isinstance(decl.default, list) and (decl.lo is not None or decl.hi is not None):
+        desc.additional_constraints = f"each element in {decl.interval}"
+    return desc
+
+
+def validate_value(decl: ParamDecl, value: object) -> object:
+    """Check a value against its declaration; return it (numbers as float) or raise."""
+    if decl.choices is not None:
+        if value not in decl.choices:
+            raise ParameterError(decl.name, value, decl.allowed)
+        return value
+    if isinstance(decl.default, float):
+        return check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
+    if isinstance(decl.default, int) and not isinstance(decl.default, bool):
+        check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
+        return value
+    if isinstance(decl.default, list) and all(isinstance(v, float) for v in decl.default):
+        arr = check_vector(decl.name, value, None, decl.lo, decl.hi, lo_open=decl.lo_open)
+        return [float(v) for v in arr]
+    return value
+
+
+def declare(node: Node, decl: ParamDecl) -> object:
+    """Declare one parameter on ``node`` and return its validated value.
+
+    Raises
+    ------
+    ParameterError
+        The value given (override or file) has the wrong type or is out of range.
+    """
+    try:
+        value = node.declare_parameter(decl.name, decl.default, descriptor(decl)).value
+    except (InvalidParameterTypeException, InvalidParameterValueException):
+        # rclpy's exceptions do not carry the rejected value; a dynamically typed declaration
+        # without a range returns it, so that the message can show it like any other.
+        rejected = node.declare_parameter(
+            decl.name, None, ParameterDescriptor(dynamic_typing=True)
+        ).value
+        raise ParameterError(decl.name, rejected, decl.allowed) from None
+    return validate_value(decl, value)
+
+
+def declare_all(node: Node, decls: Sequence[ParamDecl]) -> dict[str, object]:
+    """Declare every parameter of ``decls``; ``{name: validated value}``."""
+    return {d.name: declare(node, d) for d in decls}
+
+
+def help_text(decls: Sequence[ParamDecl]) -> str:
+    """The parameter list of a ``--help`` text: name, type, default, meaning and range."""
+    lines = ["parameters (set with --ros-args -p name:=value or --params-file FILE):"]
+    for d in decls:
+        if isinstance(d.default, list):
+            kind = "string list" if d.default and isinstance(d.default[0], str) else "float list"
+        else:
+            kind = type(d.default).__name__
+        ro = ", read-only" if d.read_only else ""
+        lines.append(f"  {d.name} ({kind}{ro}, default {d.default!r})")
+        lines.append(f"      {d.description}; allowed: {d.allowed}")
+    return "\n".join(lines)
+
+
+def parse_help(
+    prog: str, description: str, decls: Sequence[ParamDecl], args: Sequence[str] | None
+) -> None:
+    """Answer ``--help`` (exit 0) before ROS starts; reject unknown non-ROS arguments (exit 2).
+
+    ``args`` is the full command line (program name first), ``sys.argv`` if None; the ROS
+    arguments (``--ros-args ...``) are left to rclpy.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description=description,
+        epilog=help_text(decls),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.parse_args(remove_ros_args(list(sys.argv if args is None else args))[1:])
+
+
+def period_ns(name: str, seconds: float) -> int:
+    """A period (s) as integer nanoseconds, so that stamps ``t0 + k dt`` are exact.
+
+    Raises
+    ------
+    ParameterError
+        ``seconds`` is not a whole number of nanoseconds (to 1 ppm).
+    """
+    ns = round(seconds * 1e9)
+    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-6 * seconds * 1e9:
+        raise ParameterError(name, seconds, "a whole number of nanoseconds in (0, inf) s")
+    return ns
+
+
+def stamp_msg(ns: int) -> Time:
+    """Integer nanoseconds as a builtin_interfaces/Time (``nanosec`` in [0, 1e9))."""
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns(stamp: Time) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def make_executor(context: rclpy.context.Context | None = None) -> Executor:
+    """A single-threaded executor: rclpy's EventsExecutor if available, else the classic one.
+
+    The EventsExecutor costs less CPU per callback; both run callbacks one at a time in the
+    calling thread, so a node's state needs no locking.
+    """
+    try:
+        from rclpy.experimental.events_executor import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+class StopRequest:
+    """SIGINT and SIGTERM handlers that only note the request, checked by the node's loop.
+
+    rclpy's own handlers chain to Python's, which raises KeyboardInterrupt wherever the main
+    thread is, possibly inside a callback, half-way through a step; with these the loop ends
+    between two callbacks. Install after ``rclpy.init`` (they replace rclpy's handlers).
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        signal.signal(signal.SIGINT, self._handle)
+        signal.signal(signal.SIGTERM, self._handle)
+
+    def _handle(self, _signum: int, _frame: object) -> None:
+        self.requested = True
+
+
+def spin_until_stopped(executor: Executor, context: rclpy.context.Context | None = None) -> None:
+    """Run callbacks until SIGINT, SIGTERM (see :class:`StopRequest`) or context shutdown.
+
+    A loop of bounded ``spin_once``: the EventsExecutor's ``spin()`` does not return on SIGINT
+    (rclpy 7.1), and the stop flag is checked between two waits.
+    """
+    stop = StopRequest()
+    context = context or rclpy.get_default_context()
+    while not stop.requested and context.ok():
+        executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
+
+
+def run_node(
+    name: str,
+    make_node: Callable[[], Node],
+    spin: Callable[[Node], None],
+    args: Sequence[str] | None = None,
+) -> int:
+    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, shut down; the exit code.
+
+    Returns 0 after a clean stop and :data:`EXIT_BAD_PARAMETER` (2) when ``make_node`` raises
+    :class:`ParameterError`, whose text (``invalid parameter '<name>': <value> (allowed:
+    <range>)``) is logged as one error line.
+    """
+    rclpy.init(args=None if args is None else list(args))
+    node = None
+    try:
+        node = make_node()
+        spin(node)
+        return 0
+    except ParameterError as exc:
+        rclpy.logging.get_logger(name).error(str(exc))
+        return EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

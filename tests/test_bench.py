@@ -1,0 +1,77 @@
+"""`sea bench`: the registry, tiny runs of each implemented benchmark and their JSON keys.
+
+Only the keys and the shape of the results are checked, never a timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from sea_bringup_scripts import bench, cli
+
+TINY = {
+    "step": ["--iterations", "30"],
+    "sim": ["--duration", "0.05", "--repeats", "1"],
+    "batch": ["--duration", "0.05", "--plants", "2"],
+}
+
+
+def run_bench(argv: list[str], tmp_path) -> list[dict]:
+    out = tmp_path / "bench.json"
+    assert cli.main(["bench", *argv, "--json", str(out)]) == 0
+    return json.loads(out.read_text())
+
+
+def test_issue_benchmarks_are_registered_with_their_keys():
+    assert list(bench.BENCHMARKS) == ["loop", "step", "sim", "batch", "record"]
+    keys = {name: set(b.keys) for name, b in bench.BENCHMARKS.items()}
+    assert keys["step"] == {"dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"}
+    assert {"realtime_factor", "baseline_realtime_factor"} == keys["sim"]
+    assert {"plants", "seconds"} == keys["batch"]
+    assert {"rate_hz", "latency_ms_p99", "missed_fraction", "cpu_cores"} <= keys["loop"]
+    assert {"messages_per_s", "lost", "read_messages_per_s"} == keys["record"]
+
+
+@pytest.mark.parametrize("name", sorted(TINY))
+def test_tiny_benchmark_reports_its_keys(name, tmp_path, capsys):
+    (result,) = run_bench(["--only", name, *TINY[name]], tmp_path)
+    assert result["benchmark"] == name and result["status"] == "ok"
+    for key in bench.BENCHMARKS[name].keys:
+        assert isinstance(result[key], (int, float)) and math.isfinite(result[key]), key
+    assert name in capsys.readouterr().out
+
+
+def test_sim_baseline_is_the_same_closed_loop(tmp_path):
+    """solve_ivp and the compiled RK4 integrate one loop: their states agree closely."""
+    (result,) = run_bench(["--only", "sim", *TINY["sim"]], tmp_path)
+    assert result["baseline_max_state_difference"] < 1e-5
+
+
+def test_benchmarks_not_written_yet_report_their_keys_as_null():
+    pending = [name for name, b in bench.BENCHMARKS.items() if b.run is None]
+    for result in bench.run_benchmarks(pending, argparse.Namespace()):
+        assert result["status"] == "not implemented"
+        assert all(result[k] is None for k in bench.BENCHMARKS[result["benchmark"]].keys)
+
+
+def test_several_benchmarks_in_one_json(tmp_path):
+    results = run_bench(["--only", "batch,step", *TINY["step"], *TINY["batch"]], tmp_path)
+    assert [r["benchmark"] for r in results] == ["step", "batch"]  # registry order
+
+
+def test_sea_bench_entry_point_rejects_an_unknown_benchmark():
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "bench", "--only", "nope"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "nope" in proc.stderr

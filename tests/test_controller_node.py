@@ -1,0 +1,540 @@
+"""The controller nodes as real processes: exact torques in a closed loop, gain changes, bad input.
+
+Each ROS test talks to a ``python -m sea_controller.controller_node --controller <kind>``
+subprocess from an in-process test node (its own rclpy Context, its own ROS domain) that plays
+the plant (a ZohIntegrator on the test side, stamps ``k dt`` without sim time) and the
+trajectory node. Timeouts only bound hangs; no assertion is on timing.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from contextlib import ExitStack
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
+from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from sea_controller import make_controller
+from sea_controller.controller_node import (
+    COMMAND_QOS,
+    KEY_ARRIVAL,
+    KEY_COMMANDS,
+    KEY_COMPUTE,
+    KEY_GAPS,
+    KEY_MISSED,
+    KEY_RATE,
+    KEY_REFERENCES,
+    KEY_REJECTED,
+    KEY_REPEATED,
+    KEY_STAMP,
+    KEY_STATES,
+    KEY_UNANSWERED,
+    NODE_NAMES,
+    InputError,
+    NameIndex,
+    ReferenceBuffer,
+    carry_over_state,
+    parameter_decls,
+)
+from sea_plant import SeaModel, SeaParams, ZohIntegrator
+from sea_plant.ros_params import stamp_msg
+from sea_trajectory import make_profile
+
+# Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
+__all__ = ["node_processes", "ros_domain", "ros_env"]
+
+MODULE = "sea_controller.controller_node"
+KINDS = ("dsc", "bc")
+DT_NS = 1_000_000
+DT = DT_NS * 1e-9
+# Bounds on hangs (s), not timing requirements.
+START_TIMEOUT_S = 60.0
+STEP_TIMEOUT_S = 20.0
+EXIT_TIMEOUT_S = 60.0
+
+
+# -- the test side of the loop -----------------------------------------------------------------
+class LoopDriver:
+    """Plant and trajectory for a controller node: states, references, commands, parameters."""
+
+    def __init__(self, context, kind: str, process: NodeProcess) -> None:
+        self.kind = kind
+        self.process = process
+        self.n = 2
+        self.node = rclpy.create_node("controller_test_driver", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.state_pub = self.node.create_publisher(JointState, "joint_states", COMMAND_QOS)
+        self.reference_pub = self.node.create_publisher(JointTrajectory, "reference", COMMAND_QOS)
+        self.commands: list[Float64MultiArray] = []
+        self.diagnostics: list[dict[str, str]] = []
+        self.levels: list[bytes] = []
+        self._command_sub = self.node.create_subscription(
+            Float64MultiArray, "torque_command", self.commands.append, COMMAND_QOS
+        )
+        self._diagnostics_sub = self.node.create_subscription(
+            DiagnosticArray, "diagnostics", self._on_diagnostics, 10
+        )
+        name = NODE_NAMES[kind]
+        self.set_client = self.node.create_client(SetParameters, f"/{name}/set_parameters")
+        self.get_client = self.node.create_client(GetParameters, f"/{name}/get_parameters")
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        (status,) = msg.status
+        assert status.name == NODE_NAMES[self.kind]
+        self.levels.append(status.level)
+        self.diagnostics.append({kv.key: kv.value for kv in status.values})
+
+    def wait(self, predicate, timeout: float = STEP_TIMEOUT_S) -> None:
+        """Spin until ``predicate()``; fail at once if the controller process exits."""
+        done = spin_until(self.executor, lambda: predicate() or not self.process.running, timeout)
+        assert self.process.running, self.process.output()
+        assert done, f"timed out after {timeout} s\n{self.process.output()}"
+
+    def wait_ready(self) -> None:
+        """Until every topic is matched both ways and the parameter services are up."""
+        self.wait(
+            lambda: (
+                self.state_pub.get_subscription_count() > 0
+                and self.reference_pub.get_subscription_count() > 0
+                and self._command_sub.get_publisher_count() > 0
+                and self._diagnostics_sub.get_publisher_count() > 0
+                and self.set_client.service_is_ready()
+                and self.get_client.service_is_ready()
+            ),
+            START_TIMEOUT_S,
+        )
+
+    def last_diagnostic(self, key: str) -> str | None:
+        return self.diagnostics[-1].get(key) if self.diagnostics else None
+
+    def send_state(self, stamp: int, x: np.ndarray, order: np.ndarray | None = None, **fields):
+        """Publish ``x = [q, q', theta, theta']`` at ``stamp`` (ns), names in ``order``."""
+        n = self.n
+        names = np.array([f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)])
+        position = np.concatenate([x[:n], x[2 * n : 3 * n]])
+        velocity = np.concatenate([x[n : 2 * n], x[3 * n :]])
+        order = np.arange(2 * n) if order is None else order
+        msg = JointState(
+            name=names[order].tolist(),
+            position=position[order].tolist(),
+            velocity=velocity[order].tolist(),
+            effort=[0.0] * (2 * n),
+        )
+        for key, value in fields.items():
+            setattr(msg, key, value)
+        msg.header.stamp = stamp_msg(stamp)
+        self.state_pub.publish(msg)
+
+    def send_reference(self, stamp: int, reference: np.ndarray, **fields) -> None:
+        """Publish rows pos, vel, acc of ``reference`` for ``stamp`` (ns)."""
+        point = JointTrajectoryPoint(
+            positions=reference[0].tolist(),
+            velocities=reference[1].tolist(),
+            accelerations=reference[2].tolist(),
+        )
+        msg = JointTrajectory(joint_names=[f"joint{i + 1}" for i in range(self.n)], points=[point])
+        for key, value in fields.items():
+            setattr(msg.points[0] if hasattr(point, key) else msg, key, value)
+        msg.header.stamp = stamp_msg(stamp)
+        self.reference_pub.publish(msg)
+
+    def next_command(self, count: int) -> np.ndarray:
+        """The command number ``count`` (0-based), once it arrived."""
+        self.wait(lambda: len(self.commands) > count)
+        msg = self.commands[count]
+        assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [("motors", 2, 2)]
+        return np.array(msg.data)
+
+    def set_parameter(self, name: str, value: object):
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]
+        )
+        future = self.set_client.call_async(request)
+        self.wait(future.done)
+        (result,) = future.result().results
+        return result
+
+    def get_parameter(self, name: str) -> object:
+        future = self.get_client.call_async(GetParameters.Request(names=[name]))
+        self.wait(future.done)
+        (value,) = future.result().values
+        return parameter_value_to_python(value)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def ros_arguments(params: dict[str, object]) -> list[str]:
+    args = []
+    for name, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else repr(value)
+        args += ["-p", f"{name}:={text}"]
+    return args
+
+
+@pytest.fixture
+def start_controller(node_processes):
+    """``start(kind, **params) -> LoopDriver`` of a running, connected controller node."""
+    with ExitStack() as stack:
+
+        def start(kind: str, **params: object) -> LoopDriver:
+            argv = [sys.executable, "-m", MODULE, "--controller", kind, "--ros-args"]
+            process = node_processes.start_argv(argv + ros_arguments(params), name=NODE_NAMES[kind])
+            context = stack.enter_context(rclpy_context())
+            driver = LoopDriver(context, kind, process)
+            stack.callback(driver.close)
+            driver.wait_ready()
+            return driver
+
+        yield start
+
+
+class ClosedLoop:
+    """The offline side: plant integration, reference samples, in-process expected torques."""
+
+    def __init__(self, kind: str, rng: np.random.Generator, gains: dict | None = None) -> None:
+        self.plant = SeaModel(SeaParams())
+        self.integrator = ZohIntegrator(self.plant.dynamics, DT)
+        q0 = rng.uniform(-0.5, 0.5, 2)
+        self.profile = make_profile(
+            "lspb",
+            q0,
+            q0 + rng.choice([-1.0, 1.0], 2) * rng.uniform(0.3, 1.0, 2),
+            t_accel=0.08,
+            t_cruise=0.05,
+            t_decel=0.08,
+        )
+        self.x = self.plant.held_state(q0)
+        self.kind = kind
+        self.controller = make_controller(kind, SeaParams(), gains or {}, DT)
+
+    def reference(self, stamp: int) -> np.ndarray:
+        """Rows pos, vel, acc of the profile and zero jerk and snap, as the node builds them."""
+        reference = np.zeros((5, 2))
+        reference[:3] = self.profile.sample(stamp * 1e-9)[:3]
+        return reference
+
+    def expected(self, stamp: int, x: np.ndarray) -> np.ndarray:
+        return self.controller.step(stamp * 1e-9, x, self.reference(stamp))
+
+    def set_gains(self, gains: dict) -> None:
+        new = make_controller(self.kind, SeaParams(), gains, DT)
+        carry_over_state(self.controller, new)
+        self.controller = new
+
+    def run(self, driver: LoopDriver, steps: range, rng: np.random.Generator) -> None:
+        """Lockstep over ``steps``: each torque received equals the in-process one to 1e-9.
+
+        The reference comes before or after the state at random (held sample or waiting), and
+        the joint_states names come in a new random order every 25 steps.
+        """
+        order = np.arange(4)
+        for k in steps:
+            stamp = k * DT_NS
+            if k % 25 == 0:
+                order = rng.permutation(4)
+            count = len(driver.commands)
+            if rng.random() < 0.5:
+                driver.send_reference(stamp, self.reference(stamp))
+                driver.send_state(stamp, self.x, order)
+            else:
+                driver.send_state(stamp, self.x, order)
+                driver.send_reference(stamp, self.reference(stamp))
+            u = driver.next_command(count)
+            np.testing.assert_allclose(u, self.expected(stamp, self.x), rtol=0, atol=1e-9)
+            self.x = self.integrator.step(self.x, u)
+
+
+# -- end to end ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", KINDS)
+def test_closed_loop_torques_equal_the_in_process_controller(start_controller, kind, rng):
+    driver = start_controller(kind, wait_for_reference=True)
+    loop = ClosedLoop(kind, rng)
+    loop.run(driver, range(300), rng)
+    # The node's torques took the arm to the goal (the profile ends at 0.21 s), one per state.
+    start, goal = loop.profile.sample(0.0)[0], loop.profile.sample(0.3)[0]
+    assert np.all(np.abs(loop.x[:2] - goal) < 0.01 * np.abs(goal - start))
+    assert len(driver.commands) == 300
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == "300")
+    assert driver.last_diagnostic(KEY_MISSED) == "0"
+    assert driver.process.stop(signal.SIGTERM) == 0, driver.process.output()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_gain_change_applies_at_once_and_invalid_is_refused(start_controller, kind, rng):
+    driver = start_controller(kind, wait_for_reference=True)
+    loop = ClosedLoop(kind, rng)
+    loop.run(driver, range(0, 60), rng)
+
+    c1 = float(rng.uniform(100.0, 150.0))
+    result = driver.set_parameter("c1", c1)
+    assert result.successful, result.reason
+    loop.set_gains({"c1": c1})
+    loop.run(driver, range(60, 120), rng)
+
+    refused = [("c1", -1.0), ("c1", 0.0), ("robust", "abs")]
+    if kind == "dsc":
+        refused.append(("tau1", 0.0005))  # below the control period
+    for name, value in refused:
+        result = driver.set_parameter(name, value)
+        assert not result.successful, (name, value)
+        assert name in result.reason
+    assert driver.get_parameter("c1") == c1
+    loop.run(driver, range(120, 180), rng)  # still the accepted gains
+    assert driver.set_parameter("control_period", 0.002).successful is False  # read-only
+
+
+def test_bad_inputs_publish_nothing_and_the_node_goes_on(start_controller, rng):
+    driver = start_controller("dsc", wait_for_reference=True, diagnostics_period=0.05)
+    loop = ClosedLoop("dsc", rng)
+    loop.run(driver, range(0, 10), rng)
+    bad_states = [
+        {"name": ["joint1", "joint2", "motor1", "motorX"]},
+        {"name": ["joint1", "joint1", "motor1", "motor2"]},
+        {"velocity": [float("nan"), 0.0, 0.0, 0.0]},
+        {"position": [0.0, 0.0, 0.0]},
+        {"velocity": []},
+    ]
+    bad_references = [
+        {"joint_names": ["joint1", "jointX"]},
+        {"positions": [float("inf"), 0.0]},
+        {"velocities": [0.0]},
+        {"accelerations": [0.0, 0.0, 0.0]},
+        {"points": []},
+    ]
+    count = len(driver.commands)
+    rejected = 0
+
+    def wait_rejected() -> None:
+        driver.wait(lambda: driver.last_diagnostic(KEY_REJECTED) == str(rejected))
+
+    # A bad state, with the good reference of its stamp held: rejected, nothing published.
+    for k, fields in enumerate(bad_states, start=10):
+        driver.send_reference(k * DT_NS, loop.reference(k * DT_NS))
+        driver.send_state(k * DT_NS, loop.x, **fields)
+        rejected += 1
+        wait_rejected()
+    # Bad references for a state that waits for its sample: rejected, the state still waits.
+    stamp = 15 * DT_NS
+    driver.send_state(stamp, loop.x)
+    for fields in bad_references:
+        driver.send_reference(stamp, loop.reference(stamp), **fields)
+        rejected += 1
+        wait_rejected()
+    assert len(driver.commands) == count
+    # The good sample answers the waiting state, then the loop goes on.
+    driver.send_reference(stamp, loop.reference(stamp))
+    u = driver.next_command(count)
+    np.testing.assert_allclose(u, loop.expected(stamp, loop.x), rtol=0, atol=1e-9)
+    loop.x = loop.integrator.step(loop.x, u)
+    loop.run(driver, range(16, 26), rng)
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == str(count + 11))
+    assert driver.last_diagnostic(KEY_REJECTED) == str(len(bad_states) + len(bad_references))
+    assert driver.last_diagnostic(KEY_STATES) == "26"
+    output = driver.process.output()
+    assert "rejected joint_states" in output and "rejected reference" in output
+
+
+def test_realtime_mode_uses_the_newest_older_reference(start_controller, rng):
+    driver = start_controller("dsc", diagnostics_period=0.05)  # wait_for_reference false
+    loop = ClosedLoop("dsc", rng)
+
+    def wait_count(key: str, value: int) -> None:
+        driver.wait(lambda: driver.last_diagnostic(key) == str(value))
+
+    driver.send_state(0, loop.x)  # no reference yet: no command
+    wait_count(KEY_STATES, 1)
+    assert driver.last_diagnostic(KEY_UNANSWERED) == "1"
+    held = {}  # the samples the node holds, by stamp
+    for k, new_references in [(1, [0]), (2, []), (3, [3, 5]), (4, [])]:
+        for r in new_references:
+            held[r] = loop.reference(r * DT_NS)
+            driver.send_reference(r * DT_NS, held[r])
+        wait_count(KEY_REFERENCES, len(held))
+        count = len(driver.commands)
+        driver.send_state(k * DT_NS, loop.x)
+        used = held[max(r for r in held if r <= k)]
+        expected = loop.controller.step(k * DT_NS * 1e-9, loop.x, used)
+        np.testing.assert_allclose(driver.next_command(count), expected, rtol=0, atol=1e-9)
+        loop.x = loop.integrator.step(loop.x, expected)
+    assert len(driver.commands) == 4
+
+
+@pytest.mark.parametrize("use_sim_time", [False, True])
+def test_diagnostics_report_rate_latency_misses_and_compute_time(
+    start_controller, rng, use_sim_time
+):
+    driver = start_controller(
+        "bc", wait_for_reference=True, diagnostics_period=0.05, use_sim_time=use_sim_time
+    )
+    loop = ClosedLoop("bc", rng)
+    loop.run(driver, range(0, 50), rng)
+    # A gap of 3 states, a state superseded before its reference came, a repeated stamp.
+    loop.run(driver, range(53, 60), rng)
+    driver.send_state(60 * DT_NS, loop.x)
+    driver.wait(lambda: driver.last_diagnostic(KEY_STATES) == "58")
+    driver.send_state(60 * DT_NS, loop.x)
+    driver.wait(lambda: driver.last_diagnostic(KEY_REPEATED) == "1")
+    loop.run(driver, range(61, 100), rng)
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == "96")
+
+    last = driver.diagnostics[-1]
+    assert last[KEY_STATES] == "97"
+    assert last[KEY_GAPS] == "3"
+    assert last[KEY_UNANSWERED] == "1"
+    assert last[KEY_MISSED] == "4"
+    assert last[KEY_REJECTED] == "0"
+    stats = [KEY_ARRIVAL.format(p) for p in ("p50", "p99", "max")]
+    stats += [KEY_COMPUTE.format(p) for p in ("p50", "p99")]
+    stamp_keys = [KEY_STAMP.format(p) for p in ("p50", "p99", "max")]
+    for key in [KEY_RATE, *stats]:
+        assert key in last
+    # Stamp -> publish only on the ROS clock, where stamps are wall-clock time.
+    assert all((key in last) != use_sim_time for key in stamp_keys)
+    # The rate of the 1 ms stamps, lower in the window with the gap.
+    previous_gaps = "0"
+    for d in driver.diagnostics:
+        if d[KEY_RATE] != "nan":
+            rate = float(d[KEY_RATE])
+            if d[KEY_GAPS] == previous_gaps:
+                np.testing.assert_allclose(rate, 1000.0, rtol=1e-9)
+            else:
+                assert rate < 1000.0
+        previous_gaps = d[KEY_GAPS]
+    with_commands = [d for d in driver.diagnostics if d[stats[0]] != "nan"]
+    for d in with_commands:
+        p50, p99, top = (float(d[KEY_ARRIVAL.format(p)]) for p in ("p50", "p99", "max"))
+        assert 0.0 < p50 <= p99 <= top
+        assert 0.0 < float(d[KEY_COMPUTE.format("p50")]) <= float(d[KEY_COMPUTE.format("p99")])
+    # WARN exactly for the windows with no state, or a new miss or rejection.
+    previous = {KEY_STATES: "0", KEY_MISSED: "0", KEY_REJECTED: "0"}
+    for d, level in zip(driver.diagnostics, driver.levels, strict=True):
+        problem = d[KEY_STATES] == previous[KEY_STATES] or any(
+            int(d[key]) > int(previous[key]) for key in (KEY_MISSED, KEY_REJECTED)
+        )
+        assert level == (DiagnosticStatus.WARN if problem else DiagnosticStatus.OK), d
+        previous = d
+    assert DiagnosticStatus.OK in driver.levels and DiagnosticStatus.WARN in driver.levels
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize(
+    ("param", "name"),
+    [
+        ("c1:=-5.0", "c1"),
+        ("nominal.spring_stiffness:=[0.0, 30.0]", "nominal.spring_stiffness[0]"),
+        ("nominal.link_mass:=[1.0, 2.0, 3.0]", "nominal.link_mass"),
+        ("nominal.link_com:=[0.3, 0.1]", "nominal.link_com[0]"),
+        ("robust:=abs", "robust"),
+        ("control_period:=0.0", "control_period"),
+    ],
+)
+def test_bad_parameter_exits_2_naming_it(node_processes, kind, param, name):
+    process = node_processes.start_argv(
+        [sys.executable, "-m", MODULE, "--controller", kind, "--ros-args", "-p", param],
+        name=NODE_NAMES[kind],
+    )
+    assert process.popen.wait(timeout=EXIT_TIMEOUT_S) == 2, process.output()
+    output = process.output()
+    assert f"invalid parameter '{name}'" in output
+    assert output.count("invalid parameter") == 1
+
+
+def test_tau_below_the_period_exits_2(node_processes):
+    process = node_processes.start_argv(
+        [sys.executable, "-m", MODULE, "--ros-args", "-p", "tau1:=0.0005"], name="dsc_node"
+    )
+    assert process.popen.wait(timeout=EXIT_TIMEOUT_S) == 2, process.output()
+    assert "invalid parameter 'tau1': 0.0005" in process.output()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_help_exits_0_without_ros_and_lists_parameters(node_processes, kind):
+    # An invalid domain id makes rclpy.init fail: --help must answer before it.
+    code = f"import sys; from {MODULE} import main_{kind}; sys.exit(main_{kind}())"
+    process = node_processes.start_argv(
+        [sys.executable, "-c", code, "--help"], name="help", env={"ROS_DOMAIN_ID": "none"}
+    )
+    assert process.popen.wait(timeout=EXIT_TIMEOUT_S) == 0, process.output()
+    usage = process.stdout_path.read_text()
+    assert usage.startswith(f"usage: {NODE_NAMES[kind]}")
+    for decl in parameter_decls(kind):
+        assert decl.name in usage
+    assert ("tau1" in usage) == (kind == "dsc")
+
+
+# -- the node's pure pieces ----------------------------------------------------------------------
+def test_parameters_cover_the_nominal_model_and_the_kinds_gains():
+    for kind in KINDS:
+        names = {d.name for d in parameter_decls(kind)}
+        assert {f"nominal.{k}" for k in SeaParams().to_dict()} <= names
+        assert {"c1", "c2", "c3", "c4", "robust", "control_period"} <= names
+        assert {"tau1", "tau2", "tau3"} <= names if kind == "dsc" else not names & {"tau1"}
+        defaults = {d.name: d.default for d in parameter_decls(kind)}
+        assert [defaults[f"nominal.{k}"] for k in SeaParams().to_dict()] == list(
+            SeaParams().to_dict().values()
+        )
+
+
+def test_name_index_maps_any_order_and_names_what_is_missing(rng):
+    wanted = ["joint1", "joint2", "motor1", "motor2"]
+    index = NameIndex(wanted)
+    for _ in range(10):
+        names = list(rng.permutation(wanted + ["gripper"]))
+        np.testing.assert_array_equal(np.array(names)[index(names)], wanted)
+    with pytest.raises(InputError, match="motor2"):
+        index(["joint1", "joint2", "motor1"])
+    with pytest.raises(InputError, match="duplicate"):
+        index(wanted + ["joint1"])
+
+
+def test_reference_buffer_matches_the_stamp_else_the_newest_older():
+    buffer = ReferenceBuffer(capacity=4)
+    samples = {k * DT_NS: np.full((5, 2), float(k)) for k in (1, 2, 4)}
+    for stamp, sample in samples.items():
+        buffer.add(stamp, sample)
+    assert buffer.find(2 * DT_NS, exact=True) is samples[2 * DT_NS]
+    assert buffer.find(3 * DT_NS, exact=True) is None
+    assert buffer.find(3 * DT_NS, exact=False) is samples[2 * DT_NS]
+    assert buffer.find(0, exact=False) is None
+    buffer.drop_before(3 * DT_NS)  # keeps the newest sample before: a later state may need it
+    assert buffer.find(3 * DT_NS, exact=False) is samples[2 * DT_NS]
+    assert buffer.find(2 * DT_NS - 1, exact=True) is samples[2 * DT_NS]  # within the tolerance
+    assert buffer.find(2 * DT_NS - DT_NS // 10, exact=False) is None
+    assert len(buffer) == 2
+    buffer.drop_before(4 * DT_NS)
+    assert len(buffer) == 1
+    for k in range(5, 9):
+        buffer.add(k * DT_NS, np.zeros((5, 2)))
+    assert len(buffer) == 4 and buffer.find(4 * DT_NS, exact=True) is None  # the oldest went
+
+
+@pytest.mark.parametrize("start", [0, 1, 20])
+def test_carried_over_dsc_filters_continue_as_if_nothing_changed(rng, start):
+    loop = ClosedLoop("dsc", rng)
+    continuing, x, differs = loop.controller, loop.x, False
+    for k in range(40):
+        stamp, reference = k * DT_NS, loop.reference(k * DT_NS)
+        if k == start:
+            swapped = make_controller("dsc", SeaParams(), {}, DT)
+            carry_over_state(continuing, swapped)
+            restarted = make_controller("dsc", SeaParams(), {}, DT)
+        u = continuing.step(stamp * 1e-9, x, reference)
+        if k >= start:
+            np.testing.assert_array_equal(swapped.step(stamp * 1e-9, x, reference), u)
+            differs |= not np.allclose(restarted.step(stamp * 1e-9, x, reference), u)
+        x = loop.integrator.step(x, u)
+    # Without the carry-over the filters would restart: a visible change (but at k = 0).
+    assert differs == (start > 0)

@@ -1,0 +1,799 @@
+"""MCAP recording, reading and replay (sea_bringup_scripts.mcap_io, recorder_node, replay).
+
+The end-to-end tests run the recorder (and the replay) as real subprocesses in the test's own
+ROS domain; the test process publishes or subscribes from an rclpy context of its own. Every
+wait is bounded; no assertion is on a timing threshold (the replay's rate is reported).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import rclpy
+from builtin_interfaces.msg import Duration as DurationMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.reader import make_reader
+from mcap.writer import CompressionType
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as McapRos2Writer
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from ros_helpers import NodeProcesses, rclpy_context, spin_until, wait_until
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosReliability
+from rosbags.rosbag2.metadata import parse_qos
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from sea_bringup_scripts import replay as replay_module
+from sea_bringup_scripts.mcap_io import (
+    CLOCK_TYPE,
+    DEFINITION_SEPARATOR,
+    DIAGNOSTICS_TYPE,
+    JOINT_STATE_TYPE,
+    REFERENCE_TYPE,
+    TORQUE_COMMAND_TYPE,
+    BagReader,
+    McapRecordWriter,
+    cdr_size,
+    load_run,
+    message_definition,
+    offered_qos_yaml,
+    type_hash,
+    typestore_for,
+)
+from sea_bringup_scripts.recorder_node import (
+    DEFAULT_TOPICS,
+    METADATA_NAME,
+    RECORDER_QOS,
+    qos_to_rosbag2,
+)
+from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
+from sea_plant.validation import ParameterError
+
+# The fixtures ros_domain, ros_env and node_processes.
+pytest_plugins = ("ros_helpers",)
+
+RECORDER = "sea_bringup_scripts.recorder_node"
+ALL_TYPES = [JOINT_STATE_TYPE, REFERENCE_TYPE, TORQUE_COMMAND_TYPE, DIAGNOSTICS_TYPE, CLOCK_TYPE]
+N_JOINTS = 2
+JOINT_NAMES = [f"joint{i + 1}" for i in range(N_JOINTS)] + [
+    f"motor{i + 1}" for i in range(N_JOINTS)
+]
+# Bounds on hangs (s), not timing thresholds.
+DISCOVERY_TIMEOUT_S = 30.0
+ACK_TIMEOUT_S = 20.0
+EXIT_TIMEOUT_S = 30.0
+RECEIVE_TIMEOUT_S = 60.0
+
+# The test publishers offer the loop's RELIABLE/VOLATILE with a deeper history than the loop's
+# 100: what is tested is that the recorder writes what it is sent, and 1000 samples bridge a
+# second of the recorder being starved of CPU on a busy test machine (a KEEP_LAST writer drops
+# samples a starved reader has not acknowledged yet).
+LOOP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+# --- messages -------------------------------------------------------------------------------
+
+
+def make_message(type_name: str, rng: np.random.Generator, i: int) -> object:
+    """Message number ``i`` of a type, with random values and a stamp of i ms."""
+    sec, nanosec = divmod(i * 1_000_000, 1_000_000_000)
+    if type_name == JOINT_STATE_TYPE:
+        msg = JointState(name=JOINT_NAMES)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        msg.position, msg.velocity, msg.effort = (rng.normal(size=2 * N_JOINTS) for _ in range(3))
+        return msg
+    if type_name == REFERENCE_TYPE:
+        point = JointTrajectoryPoint(
+            positions=rng.normal(size=N_JOINTS),
+            velocities=rng.normal(size=N_JOINTS),
+            accelerations=rng.normal(size=N_JOINTS),
+            time_from_start=DurationMsg(sec=sec, nanosec=nanosec),
+        )
+        msg = JointTrajectory(joint_names=JOINT_NAMES[:N_JOINTS], points=[point])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        return msg
+    if type_name == TORQUE_COMMAND_TYPE:
+        return Float64MultiArray(data=rng.normal(size=N_JOINTS))
+    if type_name == DIAGNOSTICS_TYPE:
+        level = bytes([int(rng.integers(0, 4))])
+        status = DiagnosticStatus(
+            level=level,
+            name=f"sea_plant: state {i}",
+            message="ok" if level == b"\x00" else "degraded",
+            hardware_id="sea",
+            values=[KeyValue(key="step", value=str(i)), KeyValue(key="x", value=str(rng.random()))],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        return msg
+    if type_name == CLOCK_TYPE:
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = sec, nanosec
+        return msg
+    raise AssertionError(type_name)
+
+
+def _floats(values: Sequence[float]) -> tuple[float, ...]:
+    return tuple(float(v) for v in values)
+
+
+def _byte(value: object) -> int:
+    return value[0] if isinstance(value, bytes) else int(value)
+
+
+def _time(t: object) -> tuple[int, int]:
+    return int(t.sec), int(t.nanosec)
+
+
+def plain(type_name: str, msg: object) -> tuple:
+    """The content of a message as a tuple of Python values, whatever library decoded it
+    (rclpy, rosbags, mcap_ros2): equal tuples mean equal messages, bit for bit.
+    """
+    if type_name == JOINT_STATE_TYPE:
+        return (
+            _time(msg.header.stamp),
+            msg.header.frame_id,
+            tuple(msg.name),
+            _floats(msg.position),
+            _floats(msg.velocity),
+            _floats(msg.effort),
+        )
+    if type_name == REFERENCE_TYPE:
+        points = tuple(
+            (
+                _floats(p.positions),
+                _floats(p.velocities),
+                _floats(p.accelerations),
+                _floats(p.effort),
+                _time(p.time_from_start),
+            )
+            for p in msg.points
+        )
+        return (_time(msg.header.stamp), tuple(msg.joint_names), points)
+    if type_name == TORQUE_COMMAND_TYPE:
+        dims = tuple((d.label, d.size, d.stride) for d in msg.layout.dim)
+        return (dims, int(msg.layout.data_offset), _floats(msg.data))
+    if type_name == DIAGNOSTICS_TYPE:
+        statuses = tuple(
+            (
+                _byte(s.level),
+                s.name,
+                s.message,
+                s.hardware_id,
+                tuple((kv.key, kv.value) for kv in s.values),
+            )
+            for s in msg.status
+        )
+        return (_time(msg.header.stamp), statuses)
+    if type_name == CLOCK_TYPE:
+        return _time(msg.clock)
+    raise AssertionError(type_name)
+
+
+def to_dict(msg: object) -> object:
+    """An rclpy message as nested dicts/lists of plain values (mcap_ros2's encoder input)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {f: to_dict(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
+    if isinstance(msg, bytes) and len(msg) == 1:
+        return msg[0]
+    if isinstance(msg, (list, tuple)):
+        return [to_dict(m) for m in msg]
+    if hasattr(msg, "tolist"):  # array.array and numpy arrays of primitive sequences
+        return msg.tolist()
+    return msg
+
+
+# --- message_definition ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+def test_message_definition_layout(type_name: str) -> None:
+    text = message_definition(type_name)
+    package, _, name = type_name.split("/")
+    root = (Path(sys.prefix) / "share" / package / "msg" / f"{name}.msg").read_text()
+    assert text.startswith(root)
+    sections = text.split(f"\n{DEFINITION_SEPARATOR}\n")
+    headers = [s.split("\n", 1)[0] for s in sections[1:]]
+    assert all(h.startswith("MSG: ") and h.count("/") == 1 for h in headers)
+    assert len(headers) == len(set(headers)), "each dependency once"
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+def test_message_definition_parses_to_the_installed_type(type_name: str) -> None:
+    # rosbags parses the text into types whose RIHS01 hash is the one rosidl generated for the
+    # installed type: same fields, same types, same nesting.
+    store = typestore_for([type_name])
+    assert store.hash_rihs01(type_name) == type_hash(type_name)
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+def test_mcap_ros2_encoded_messages_decode_in_rosbags_and_rclpy(
+    type_name: str, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    from rclpy.serialization import deserialize_message
+
+    sent = [make_message(type_name, rng, i) for i in range(20)]
+    path = tmp_path / "mcap_ros2.mcap"
+    with open(path, "wb") as f:
+        writer = McapRos2Writer(f, compression=CompressionType.NONE)
+        schema = writer.register_msgdef(type_name, message_definition(type_name))
+        for i, msg in enumerate(sent):
+            writer.write_message("/t", schema, to_dict(msg), log_time=i, publish_time=i)
+        writer.finish()
+    expected = [plain(type_name, m) for m in sent]
+    with AnyReader([path]) as reader:
+        rows = list(reader.messages())
+        assert [plain(type_name, reader.deserialize(raw, type_name)) for _, _, raw in rows] == (
+            expected
+        )
+    # The CDR bytes mcap_ros2 wrote from the definition are the installed type's encoding.
+    cls = message_class(type_name)
+    assert [plain(type_name, deserialize_message(raw, cls)) for _, _, raw in rows] == expected
+
+
+# --- CDR size and the writer, offline ------------------------------------------------------
+
+
+def _with_empty_arrays(type_name: str, msg: object) -> object:
+    if type_name == JOINT_STATE_TYPE:
+        msg.effort = []
+    elif type_name == TORQUE_COMMAND_TYPE:
+        msg.data = []
+    elif type_name == REFERENCE_TYPE:
+        msg.points[0].accelerations = []
+    return msg
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+@pytest.mark.parametrize("empty", [False, True])
+def test_cdr_size_is_the_true_cdr_length(
+    type_name: str, empty: bool, rng: np.random.Generator
+) -> None:
+    store = typestore_for([type_name])
+    for i in range(10):
+        msg = make_message(type_name, rng, i)
+        if empty:
+            msg = _with_empty_arrays(type_name, msg)
+        data = serialize_message(msg)  # rclpy: may carry padding past the CDR data
+        size = cdr_size(data, type_name, store)
+        decoded = store.deserialize_cdr(data[:size], type_name)
+        assert plain(type_name, decoded) == plain(type_name, msg)
+        assert size == len(store.serialize_cdr(decoded, type_name))
+
+
+def test_cdr_size_rejects_data_of_another_type() -> None:
+    store = typestore_for([JOINT_STATE_TYPE])
+    with pytest.raises(ValueError, match="JointState"):
+        cdr_size(serialize_message(Float64MultiArray(data=[1.0])), JOINT_STATE_TYPE, store)
+    with pytest.raises(ValueError, match="encapsulation"):
+        cdr_size(b"\x07\x07\x00\x00", JOINT_STATE_TYPE, store)
+
+
+def _write_bag(path: Path, topics: dict[str, str], rng: np.random.Generator, n: int, dt_ns: int):
+    """Write ``n`` messages per topic, one every ``dt_ns``, as rclpy's serialized bytes
+    (padded past the CDR data: each message has the empty arrays of ``_with_empty_arrays``).
+
+    Returns ``{topic: [(log_time_ns, plain), ...]}``.
+    """
+    sent: dict[str, list[tuple[int, tuple]]] = {t: [] for t in topics}
+    with McapRecordWriter(path, chunk_duration=0.05) as writer:
+        channels = {
+            t: writer.add_channel(t, ty, [qos_to_rosbag2(LOOP_QOS)]) for t, ty in topics.items()
+        }
+        for i in range(n):
+            for topic, type_name in topics.items():
+                msg = _with_empty_arrays(type_name, make_message(type_name, rng, i))
+                log_time = 1_000_000_000 + i * dt_ns
+                assert writer.write(channels[topic], serialize_message(msg), log_time)
+                sent[topic].append((log_time, plain(type_name, msg)))
+    return sent
+
+
+def _read_plain(path: Path) -> dict[str, list[tuple[int, tuple]]]:
+    got: dict[str, list[tuple[int, tuple]]] = {}
+    with BagReader(path) as bag:
+        for m in bag.messages():
+            got.setdefault(m.topic, []).append(
+                (m.log_time_ns, plain(bag.topics[m.topic].type_name, m.msg))
+            )
+    return got
+
+
+def test_writer_round_trip_with_rclpy_padding(tmp_path: Path, rng: np.random.Generator) -> None:
+    topics = {
+        "/joint_states": JOINT_STATE_TYPE,
+        "/torque_command": TORQUE_COMMAND_TYPE,
+        "/reference": REFERENCE_TYPE,
+        "/diagnostics": DIAGNOSTICS_TYPE,
+        "/clock": CLOCK_TYPE,
+    }
+    path = tmp_path / "offline.mcap"
+    sent = _write_bag(path, topics, rng, 200, 1_000_000)
+    assert _read_plain(path) == sent
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    # Chunks are bounded by chunk_duration (0.05 s of log time).
+    spans = [c.message_end_time - c.message_start_time for c in summary.chunk_indexes]
+    assert len(spans) > 1
+    assert max(spans) <= 50_000_000
+
+
+def test_file_of_a_killed_writer_is_readable_up_to_its_last_chunk(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    path, copy = tmp_path / "live.mcap", tmp_path / "killed.mcap"
+    writer = McapRecordWriter(path, chunk_duration=3600.0)
+    channel = writer.add_channel("/torque_command", TORQUE_COMMAND_TYPE)
+    msgs = [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(50)]
+    for i, msg in enumerate(msgs[:30]):
+        writer.write(channel, serialize_message(msg), i)
+    writer.flush()  # what chunk_duration does after each chunk
+    for i, msg in enumerate(msgs[30:], start=30):
+        writer.write(channel, serialize_message(msg), i)
+    shutil.copy(path, copy)  # the file as a SIGKILL would leave it: no summary, no footer
+    writer.close()
+    with BagReader(copy) as bag:
+        assert not bag.complete
+        assert bag.topics["/torque_command"].message_count == 30
+        got = [plain(TORQUE_COMMAND_TYPE, m.msg) for m in bag.messages()]
+    assert got == [plain(TORQUE_COMMAND_TYPE, m) for m in msgs[:30]]
+    with BagReader(path) as bag:
+        assert bag.complete
+        assert bag.topics["/torque_command"].message_count == 50
+
+
+def test_load_run_arrays(tmp_path: Path, rng: np.random.Generator) -> None:
+    topics = {
+        "/robot/joint_states": JOINT_STATE_TYPE,
+        "/robot/torque_command": TORQUE_COMMAND_TYPE,
+        "/robot/reference": REFERENCE_TYPE,
+        "/robot/diagnostics": DIAGNOSTICS_TYPE,
+    }
+    path = tmp_path / "run.mcap"
+    n, dt_ns = 100, 1_000_000
+    sent = _write_bag(path, topics, rng, n, dt_ns)
+    run = load_run(path)
+    assert run.joint_names == JOINT_NAMES
+    js = sent["/robot/joint_states"]
+    np.testing.assert_allclose(run.joint_states_time, np.arange(n) * dt_ns * 1e-9, atol=1e-12)
+    np.testing.assert_allclose(run.joint_states_stamp, np.arange(n) * 1e-3, atol=1e-12)
+    np.testing.assert_allclose(run.position, [p[3] for _, p in js], rtol=0, atol=0)
+    np.testing.assert_allclose(run.velocity, [p[4] for _, p in js], rtol=0, atol=0)
+    assert run.effort.shape == (n, 2 * N_JOINTS) and np.isnan(run.effort).all()  # left empty
+    ref = sent["/robot/reference"]
+    np.testing.assert_allclose(run.reference_stamp, np.arange(n) * 1e-3, atol=1e-12)
+    np.testing.assert_allclose(run.reference_position, [p[2][0][0] for _, p in ref], rtol=0)
+    np.testing.assert_allclose(run.reference_velocity, [p[2][0][1] for _, p in ref], rtol=0)
+    assert np.isnan(run.reference_acceleration).all()
+    assert run.torque_command.shape == (n, 0)  # every command left empty
+    diagnostics = [p[1][0] for _, p in sent["/robot/diagnostics"]]
+    assert [(d.level, d.name, d.message, d.hardware_id) for d in run.diagnostics] == [
+        status[:4] for status in diagnostics
+    ]
+    assert [d.values for d in run.diagnostics] == [dict(status[4]) for status in diagnostics]
+    assert run.clock.size == 0
+    assert load_run(path, namespace="/robot").joint_names == JOINT_NAMES
+    assert load_run(path, namespace="/other").position.shape == (0, 0)
+
+
+def test_load_run_needs_the_namespace_when_ambiguous(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    path = tmp_path / "two.mcap"
+    topics = {"/a/joint_states": JOINT_STATE_TYPE, "/b/joint_states": JOINT_STATE_TYPE}
+    _write_bag(path, topics, rng, 3, 1)
+    with pytest.raises(ParameterError, match="namespace"):
+        load_run(path)
+    assert load_run(path, namespace="/b").position.shape == (3, 2 * N_JOINTS)
+
+
+# --- the recorder node, end to end -----------------------------------------------------------
+
+
+def _publish_loop(
+    publishers: dict[str, rclpy.publisher.Publisher],
+    messages: dict[str, list[object]],
+    period_s: float,
+) -> None:
+    """Publish message k of every topic at start + k * period (absolute deadlines)."""
+    n = max(len(m) for m in messages.values())
+    start = time.monotonic()
+    for k in range(n):
+        delay = start + k * period_s - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        for topic, msgs in messages.items():
+            if k < len(msgs):
+                publishers[topic].publish(msgs[k])
+
+
+def _record(
+    node_processes: NodeProcesses,
+    tmp_path: Path,
+    messages: dict[str, list[object]],
+    types: dict[str, type],
+    stop_signal: int,
+) -> Path:
+    """Run the recorder while the test publishes ``messages``; return the closed bag."""
+    bag = tmp_path / "recorded.mcap"
+    recorder = node_processes.start(RECORDER, ["-p", f"output:={bag}"], name="recorder")
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        publishers = {
+            topic: node.create_publisher(
+                types[topic], topic, DIAGNOSTICS_QOS if topic == "/diagnostics" else LOOP_QOS
+            )
+            for topic in messages
+        }
+        matched = wait_until(
+            lambda: (
+                all(p.get_subscription_count() > 0 for p in publishers.values())
+                or not recorder.running
+            ),
+            DISCOVERY_TIMEOUT_S,
+        )
+        assert matched and recorder.running, recorder.output()
+        _publish_loop(publishers, messages, period_s=1e-3)
+        unacked = [
+            topic
+            for topic, pub in publishers.items()
+            if not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+        ]
+        # The publishers outlive the recording, as the loop's do: the recorder reads their
+        # offered QoS from the ROS graph when it handles a topic's first message.
+        code = recorder.stop(stop_signal, timeout=EXIT_TIMEOUT_S)
+        node.destroy_node()
+    assert not unacked, f"not acknowledged: {unacked}\n{recorder.output()}"
+    assert code == 0, recorder.output()
+    return bag
+
+
+def _loop_messages(rng: np.random.Generator, n: int) -> dict[str, list[object]]:
+    return {
+        "/joint_states": [make_message(JOINT_STATE_TYPE, rng, i) for i in range(n)],
+        "/reference": [make_message(REFERENCE_TYPE, rng, i) for i in range(n)],
+        "/torque_command": [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(n)],
+        # ~1 Hz in the loop; a few, spread over the run, here.
+        "/diagnostics": [make_message(DIAGNOSTICS_TYPE, rng, i) for i in range(3)],
+    }
+
+
+TYPE_OF = {
+    "/joint_states": JOINT_STATE_TYPE,
+    "/reference": REFERENCE_TYPE,
+    "/torque_command": TORQUE_COMMAND_TYPE,
+    "/diagnostics": DIAGNOSTICS_TYPE,
+}
+CLASS_OF = {t: message_class(ty) for t, ty in TYPE_OF.items()}
+
+
+def _check_bag_holds(bag: Path, messages: dict[str, list[object]]) -> None:
+    expected = {t: [plain(TYPE_OF[t], m) for m in msgs] for t, msgs in messages.items()}
+    total = sum(len(m) for m in messages.values())
+    with open(bag, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == total
+        assert {s.name: s.encoding for s in summary.schemas.values()} == {
+            TYPE_OF[t]: "ros2msg" for t in messages
+        }
+        for schema in summary.schemas.values():
+            assert schema.data.decode() == message_definition(schema.name)
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "cdr"
+            offered = parse_qos(channel.metadata["offered_qos_profiles"])
+            assert [q.reliability for q in offered] == [QosReliability.RELIABLE]
+            assert channel.metadata["topic_type_hash"] == type_hash(TYPE_OF[channel.topic])
+        decoded: dict[str, list[tuple]] = {t: [] for t in messages}
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            decoded[channel.topic].append(plain(TYPE_OF[channel.topic], msg))
+        assert decoded == expected, "mcap_ros2 decoding"
+        counts = {r.name: r.metadata for r in reader.iter_metadata()}[METADATA_NAME]
+    # Every default topic has counts; those never published (/clock here) have no channel.
+    assert {t: json.loads(c) for t, c in counts.items()} == {
+        **{"/" + t.lstrip("/"): {"received": 0, "written": 0} for t in DEFAULT_TOPICS},
+        **{t: {"received": len(m), "written": len(m)} for t, m in messages.items()},
+    }
+    with AnyReader([bag]) as reader:
+        assert {c.topic for c in reader.connections} == set(messages)
+        got: dict[str, list[tuple]] = {t: [] for t in messages}
+        for conn, _, raw in reader.messages():
+            got[conn.topic].append(
+                plain(TYPE_OF[conn.topic], reader.deserialize(raw, conn.msgtype))
+            )
+    assert got == expected, "rosbags decoding"
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_recorder_writes_every_message(
+    stop_signal: int,
+    node_processes: NodeProcesses,
+    tmp_path: Path,
+    rng: np.random.Generator,
+) -> None:
+    messages = _loop_messages(rng, 1000)
+    bag = _record(node_processes, tmp_path, messages, CLASS_OF, stop_signal)
+    _check_bag_holds(bag, messages)
+
+
+def test_recorder_killed_leaves_a_readable_file(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    chunk_duration = 0.2
+    bag, snapshot = tmp_path / "killed.mcap", tmp_path / "snapshot.mcap"
+    messages = {"/torque_command": [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(300)]}
+    recorder = node_processes.start(
+        RECORDER, ["-p", f"output:={bag}", "-p", f"chunk_duration:={chunk_duration}"]
+    )
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
+        assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+        _publish_loop({"/torque_command": pub}, messages, period_s=1e-3)
+        assert pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+
+        def flushed() -> bool:
+            # The recorder's timer closes the last chunk chunk_duration after its first message.
+            shutil.copy(bag, snapshot)
+            with BagReader(snapshot) as reader:
+                info = reader.topics.get("/torque_command")
+                return info is not None and info.message_count == 300
+
+        assert wait_until(flushed, RECEIVE_TIMEOUT_S, poll=chunk_duration), recorder.output()
+        recorder.send(signal.SIGKILL)
+        assert recorder.popen.wait(timeout=EXIT_TIMEOUT_S) == -signal.SIGKILL
+        node.destroy_node()
+    with BagReader(bag) as reader:
+        assert not reader.complete
+        got = [plain(TORQUE_COMMAND_TYPE, m.msg) for m in reader.messages()]
+    assert got == [plain(TORQUE_COMMAND_TYPE, m) for m in messages["/torque_command"]]
+
+
+def test_recorder_round_trips_empty_arrays_sent_as_rclpy_bytes(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    # Bytes from serialize_message carry padding past the CDR data when a float64 array is
+    # empty; published as they are, they reach the recorder with it.
+    objects = {
+        "/joint_states": [
+            _with_empty_arrays(JOINT_STATE_TYPE, make_message(JOINT_STATE_TYPE, rng, i))
+            for i in range(20)
+        ],
+        "/torque_command": [Float64MultiArray(data=[]) for _ in range(10)]
+        + [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(10)],
+    }
+    wire = {
+        t: [serialize_message(m) if i % 2 else m for i, m in enumerate(msgs)]
+        for t, msgs in objects.items()
+    }
+    bag = _record(node_processes, tmp_path, wire, CLASS_OF, signal.SIGINT)
+    _check_bag_holds(bag, objects)
+    run = load_run(bag)
+    assert np.isnan(run.effort).all()
+    assert np.isnan(run.torque_command[:10]).all()
+    np.testing.assert_allclose(
+        run.torque_command[10:], [m.data for m in objects["/torque_command"][10:]], rtol=0
+    )
+
+
+def test_recorder_parameters_are_described_and_read_only(tmp_path: Path, ros_env: dict) -> None:
+    from rclpy.parameter import Parameter
+
+    from sea_bringup_scripts.recorder_node import RecorderNode
+
+    with rclpy_context() as context:
+        node = RecorderNode(
+            context=context,
+            parameter_overrides=[Parameter("output", value=str(tmp_path / "sub" / "p.mcap"))],
+        )
+        try:
+            descriptors = node.describe_parameters(["output", "topics", "chunk_duration"])
+            assert all(d.read_only and d.description for d in descriptors)
+            assert "chunk, s" in descriptors[2].description  # the unit
+            result = node.set_parameters([Parameter("chunk_duration", value=1.0)])[0]
+            assert not result.successful
+            assert node.get_parameter("topics").value == DEFAULT_TOPICS
+        finally:
+            node.close()
+            node.destroy_node()
+    with BagReader(tmp_path / "sub" / "p.mcap") as bag:
+        assert bag.complete and not bag.topics
+
+
+def test_recorder_without_output_exits_with_the_parameter_named(
+    node_processes: NodeProcesses,
+) -> None:
+    recorder = node_processes.start(RECORDER, name="recorder")
+    assert wait_until(lambda: not recorder.running, EXIT_TIMEOUT_S)
+    assert recorder.popen.returncode == 2
+    assert "'output'" in recorder.stderr_path.read_text()
+
+
+# --- replay -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("reliability", [ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT])
+@pytest.mark.parametrize(
+    "durability", [DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL]
+)
+def test_replay_qos_restores_the_recorded_offer(
+    reliability: ReliabilityPolicy, durability: DurabilityPolicy
+) -> None:
+    offered = QoSProfile(depth=7, reliability=reliability, durability=durability)
+    recorded = parse_qos(offered_qos_yaml([qos_to_rosbag2(offered), qos_to_rosbag2(offered)]))
+    qos = replay_qos(recorded)
+    assert (qos.reliability, qos.durability, qos.depth) == (reliability, durability, 7)
+    # DDS discovery reports no history: the default depth applies.
+    unknown = parse_qos(
+        offered_qos_yaml([{**qos_to_rosbag2(offered), "history": "unknown", "depth": 0}])
+    )
+    assert replay_qos(unknown).depth == DEFAULT_QOS.depth
+
+
+def test_replay_qos_falls_back_on_mixed_or_missing_offers() -> None:
+    mixed = parse_qos(
+        offered_qos_yaml(
+            [
+                qos_to_rosbag2(QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)),
+                qos_to_rosbag2(RECORDER_QOS),
+            ]
+        )
+    )
+    assert replay_qos(mixed) == DEFAULT_QOS
+    assert replay_qos([]) == DEFAULT_QOS
+
+
+class _FakeClock:
+    """monotonic_ns and sleep of a clock that only moves when slept on."""
+
+    def __init__(self) -> None:
+        self.now_ns = 5_000_000_000
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns
+
+    def sleep(self, seconds: float) -> None:
+        self.now_ns += max(1, round(seconds * 1e9))
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0, 2.0, 7.3])
+def test_replay_publishes_at_absolute_deadlines(
+    rate: float, tmp_path: Path, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "bag.mcap"
+    sent = _write_bag(
+        path, {"/clock": CLOCK_TYPE, "/torque_command": TORQUE_COMMAND_TYPE}, rng, 30, 3_000_000
+    )
+    clock = _FakeClock()
+    monkeypatch.setattr(
+        replay_module,
+        "time",
+        SimpleNamespace(
+            monotonic_ns=clock.monotonic_ns,
+            sleep=clock.sleep,
+            monotonic=lambda: clock.now_ns * 1e-9,
+        ),
+    )
+    published: list[tuple[str, int, bytes]] = []
+    stop = threading.Event()
+
+    class FakePublisher:
+        def __init__(self, topic: str) -> None:
+            self.topic = topic
+
+        def publish(self, data: bytes) -> None:
+            published.append((self.topic, clock.now_ns, data))
+            if len(published) == 3 * 60 // 2:  # halfway through the second pass
+                stop.set()
+
+        def get_subscription_count(self) -> int:
+            return 1
+
+        def wait_for_all_acked(self, timeout: Duration) -> bool:
+            return True
+
+    node = SimpleNamespace(
+        context=SimpleNamespace(ok=lambda: True),
+        create_publisher=lambda cls, topic, qos: FakePublisher(topic),
+        destroy_publisher=lambda pub: None,
+    )
+    total = replay_module.replay(path, rate=rate, loop=True, node=node, stop_event=stop)
+    assert total == len(published) == 90
+    first_pass = published[:60]
+    log_times = [t for topic in ("/clock", "/torque_command") for t, _ in sent[topic]]
+    log_times = sorted(log_times)
+    t0 = first_pass[0][1]
+    expected = [t0 + int((lt - log_times[0]) / rate) for lt in log_times]
+    # The fake clock moves only by sleeping to the next deadline: publish times are the
+    # deadlines, whatever the rate, with no accumulated rounding.
+    assert [t for _, t, _ in first_pass] == expected
+    with BagReader(path) as bag:
+        assert [(r.topic, r.data) for r in bag.raw_messages()] == [(p[0], p[2]) for p in first_pass]
+
+
+def test_replay_rejects_unknown_topics_and_rates(tmp_path: Path, rng: np.random.Generator) -> None:
+    path = tmp_path / "bag.mcap"
+    _write_bag(path, {"/clock": CLOCK_TYPE}, rng, 3, 1)
+    node = SimpleNamespace(create_publisher=lambda *a: None, destroy_publisher=lambda p: None)
+    with pytest.raises(ParameterError, match="rate"):
+        replay_module.replay(path, rate=0.0, node=node)
+    with pytest.raises(ParameterError, match="topics"):
+        replay_module.replay(path, topics=["/nope"], node=node)
+
+
+_REPLAY = """
+import sys
+from sea_bringup_scripts.replay import replay
+n = replay(sys.argv[1], rate=float(sys.argv[2]), wait_for_subscribers=float(sys.argv[3]))
+print(f"published {n}")
+"""
+
+
+def test_replay_republishes_the_bag_in_order(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    rate, n, dt_ns = 2.0, 200, 5_000_000
+    bag = tmp_path / "short.mcap"
+    topics = {"/joint_states": JOINT_STATE_TYPE, "/clock": CLOCK_TYPE}
+    sent = _write_bag(bag, topics, rng, n, dt_ns)
+    received: dict[str, list[tuple[float, tuple]]] = {t: [] for t in topics}
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_subscriber", context=context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, type_name in topics.items():
+            node.create_subscription(
+                message_class(type_name),
+                topic,
+                lambda msg, t=topic, ty=type_name: received[t].append(
+                    (time.monotonic(), plain(ty, msg))
+                ),
+                qos,
+            )
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        player = node_processes.start_argv(
+            [sys.executable, "-c", _REPLAY, str(bag), str(rate), str(DISCOVERY_TIMEOUT_S)],
+            name="replay",
+        )
+        # The subscriber stays until the player exits: it waits for its messages to be acked.
+        exited = spin_until(executor, lambda: not player.running, RECEIVE_TIMEOUT_S)
+        executor.shutdown()
+        node.destroy_node()
+    assert exited, player.output()
+    assert player.popen.returncode == 0, player.output()
+    # (Fast DDS prints its own errors on stdout too.)
+    assert f"published {2 * n}" in player.stdout_path.read_text().splitlines()
+    for topic in topics:
+        assert [p for _, p in received[topic]] == [p for _, p in sent[topic]]
+    arrivals = np.array([t for t, _ in received["/joint_states"]])
+    ratio = np.median(np.diff(arrivals)) / (dt_ns * 1e-9 / rate)
+    print(f"replay at rate {rate}: median inter-arrival / expected = {ratio:.3f}")

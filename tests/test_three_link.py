@@ -1,0 +1,64 @@
+"""The three-link configuration through ``sea sim``: every controller, bounded error."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sea_bringup_scripts.config import build_experiment, load_config, physics_params
+
+CONFIG = "three_link.yaml"
+
+
+def sea_sim(tmp_path, *args: str) -> dict:
+    """Run ``sea sim --config three_link.yaml ARGS --json FILE``; the JSON it wrote."""
+    out = tmp_path / "run.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "sim", "--config", CONFIG, *args]
+        + ["--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(out.read_text())
+
+
+def test_three_link_config_is_one_experiment_for_every_controller():
+    config = load_config(CONFIG)
+    true = physics_params(config["plant_node"])
+    assert true.n_joints == 3
+    for kind in ("dsc", "bc", "adaptive"):
+        exp = build_experiment(config, kind)
+        assert exp.nominal == true  # the controllers' nominal model is the plant's
+        assert exp.profile.n_joints == 3
+        assert np.all(exp.profile.qf != exp.profile.q0)  # a motion for each joint
+        assert exp.duration > exp.profile.t_end
+
+
+@pytest.mark.parametrize("controller", ["dsc", "bc", "adaptive"])
+def test_sea_sim_three_link_tracks_within_one_sample_of_motion(controller, tmp_path):
+    """Exact model: each joint's error stays below the distance the fastest joint moves in
+    one control period (``v_max dt``), the bound of the two-link exact-model test."""
+    data = sea_sim(tmp_path, "--controller", controller)
+    exp = build_experiment(load_config(CONFIG), controller)
+    v_max = np.abs(exp.profile.peak_velocity).max()
+    assert data["settings"]["controller"] == controller
+    assert len(data["max_abs_error"]) == 3
+    assert max(data["max_abs_error"]) < v_max * exp.dt
+
+
+@pytest.mark.parametrize("controller", ["dsc", "adaptive"])
+def test_sea_sim_three_link_with_twenty_percent_error_stays_bounded(controller, tmp_path):
+    """+20 % model error: bounded (below the 0.05 rad of a failed run), torque below 3x the
+    holding torque of the horizontal arm's shoulder."""
+    data = sea_sim(tmp_path, "--controller", controller, "--case", "param-error")
+    exp = build_experiment(load_config(CONFIG), controller)
+    hold = exp.plant.gravity(exp.profile.q0)[0]
+    assert max(data["max_abs_error"]) < 0.05
+    assert max(data["max_abs_torque"]) < 3 * hold

@@ -1,0 +1,296 @@
+"""The trajectory node as a real process, fed fake joint_states from an in-process test node.
+
+The node's samples must be the profile's at ``stamp - t0``, one sample period ahead of each
+state; ``repeat`` alternates the motion; ``start_on:=trigger`` starts on the ``start``
+service. The schedule behind ``repeat`` is also checked directly, without ROS.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from sea_plant.plant_node import LOOP_QOS
+from sea_plant.ros_params import stamp_msg, stamp_ns
+from sea_trajectory import make_profile
+from sea_trajectory.trajectory_node import ReferenceSchedule, trajectory_decls
+
+# Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
+__all__ = ["node_processes", "ros_domain", "ros_env"]
+
+MODULE = "sea_trajectory.trajectory_node"
+DT_NS = 1_000_000
+# Bound on hangs (s), not a timing requirement.
+TIMEOUT_S = 60.0
+
+
+class FakePlant:
+    """Publishes joint_states with chosen stamps and collects the node's reference samples."""
+
+    def __init__(self, context, process: NodeProcess) -> None:
+        self.process = process
+        self.node = rclpy.create_node("fake_plant", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.references: list[JointTrajectory] = []
+        self.fed: list[int] = []
+        self.pub = self.node.create_publisher(JointState, "joint_states", LOOP_QOS)
+        self.sub = self.node.create_subscription(
+            JointTrajectory, "reference", self.references.append, 1000
+        )
+        self.start_client = self.node.create_client(Trigger, "start")
+        # Both directions matched before the first state, so that nothing is lost.
+        self.wait(lambda: self.pub.get_subscription_count() > 0)
+        self.wait(lambda: self.sub.get_publisher_count() > 0)
+
+    def wait(self, predicate) -> None:
+        done = spin_until(self.executor, lambda: predicate() or not self.process.running, TIMEOUT_S)
+        assert self.process.running, self.process.output()
+        assert done, f"timed out after {TIMEOUT_S} s\n{self.process.output()}"
+
+    def feed(self, stamp: int) -> None:
+        """Publish a state stamped ``stamp`` (ns), wait for the sample one period ahead.
+
+        The first state, and a state with the previous one's stamp, get two samples: for the
+        stamp itself, then one period ahead.
+        """
+        first_or_repeated = not self.fed or stamp == self.fed[-1]
+        expected = len(self.references) + (2 if first_or_repeated else 1)
+        self.fed.append(stamp)
+        msg = JointState(name=["joint1", "joint2", "motor1", "motor2"])
+        msg.header.stamp = stamp_msg(stamp)
+        msg.position = msg.velocity = msg.effort = [0.0] * 4
+        self.pub.publish(msg)
+        self.wait(lambda: len(self.references) >= expected)
+        assert stamp_ns(self.references[-1].header.stamp) == stamp + DT_NS
+
+    def trigger(self) -> Trigger.Response:
+        assert self.start_client.wait_for_service(timeout_sec=TIMEOUT_S)
+        future = self.start_client.call_async(Trigger.Request())
+        self.wait(future.done)
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def start_node(node_processes, params: dict[str, object]) -> NodeProcess:
+    args = [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
+    return node_processes.start(MODULE, args)
+
+
+def samples(references: list[JointTrajectory]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps (ns), time_from_start (ns) and rows pos/vel/acc (M, 3, N) of the samples."""
+    stamps = np.array([stamp_ns(r.header.stamp) for r in references])
+    since = np.array([stamp_ns(r.points[0].time_from_start) for r in references])
+    rows = np.array(
+        [
+            [r.points[0].positions, r.points[0].velocities, r.points[0].accelerations]
+            for r in references
+        ]
+    )
+    return stamps, since, rows
+
+
+def random_stamps(rng, first: int, span_s: float, max_step: int) -> list[int]:
+    """Increasing stamps (ns) from ``first`` over ``span_s``, random steps of 1..max_step dt."""
+    steps = rng.integers(1, max_step + 1, size=int(2 * span_s / (DT_NS * 1e-9) / max_step))
+    stamps = first + np.concatenate([[0], np.cumsum(steps)]) * DT_NS
+    return [int(s) for s in stamps if s - first <= span_s * 1e9]
+
+
+@pytest.mark.parametrize(
+    "timing",
+    [
+        {"profile": "lspb", "t_accel": 0.05, "t_cruise": 0.03, "t_decel": 0.04, "t_start": 0.02},
+        {"profile": "nonic", "duration": 0.12, "t_start": 0.0},
+    ],
+    ids=["lspb", "nonic"],
+)
+def test_samples_are_the_profile_one_period_ahead(node_processes, rng, timing):
+    q0, qf = rng.uniform(-1.0, 1.0, 2), rng.uniform(-3.0, 3.0, 2)
+    kind = timing["profile"]
+    profile = make_profile(kind, q0, qf, **{k: v for k, v in timing.items() if k != "profile"})
+    positions = {"start_position": q0.tolist(), "goal_position": qf.tolist()}
+    process = start_node(node_processes, {**timing, **positions})
+    first = int(rng.integers(1, 10**6)) * 1_000 + 7  # any stamp, not on a ms boundary
+    fed = random_stamps(rng, first, profile.t_end + 0.05, 5)
+    with rclpy_context() as context:
+        plant = FakePlant(context, process)
+        for stamp in fed:
+            plant.feed(stamp)
+        plant.close()
+    assert process.stop(signal.SIGTERM) == 0, process.output()
+
+    stamps, since, rows = samples(plant.references)
+    assert stamps.tolist() == [first] + [s + DT_NS for s in fed]
+    np.testing.assert_array_equal(since, stamps - first)
+    expected = np.array([profile.sample((s - first) / 1e9, order=2) for s in stamps])
+    np.testing.assert_allclose(rows, expected, rtol=0, atol=1e-12)
+    assert all(list(r.joint_names) == ["joint1", "joint2"] for r in plant.references)
+    assert all(len(r.points) == 1 for r in plant.references)
+    # The feed covered the hold before, the motion and the hold after.
+    assert np.any(np.abs(rows[:, 1]).max(axis=1) > 0)
+    np.testing.assert_allclose(rows[-1, 0], qf, rtol=0, atol=1e-12)
+
+
+def test_repeat_goes_back_and_forth(node_processes, rng):
+    q0, qf = np.array([0.1, -0.2]), np.array([1.3, 0.7])
+    timing = {"duration": 0.05, "t_start": 0.01}
+    hold = 0.02
+    forward = make_profile("quintic", q0, qf, **timing)
+    backward = make_profile("quintic", qf, q0, **timing)
+    period = forward.t_end + hold
+    params = {
+        "profile": "quintic",
+        **timing,
+        "start_position": q0.tolist(),
+        "goal_position": qf.tolist(),
+        "repeat": True,
+        "hold_time": hold,
+    }
+    process = start_node(node_processes, params)
+    first = 3 * 10**9
+    fed = random_stamps(rng, first, 3.5 * period, 4)
+    with rclpy_context() as context:
+        plant = FakePlant(context, process)
+        for stamp in fed:
+            plant.feed(stamp)
+        plant.close()
+    assert process.stop(signal.SIGINT) == 0, process.output()
+
+    stamps, since, rows = samples(plant.references)
+    tau = (stamps - first) / 1e9
+    cycles = np.floor(tau / period).astype(int)
+    assert set(cycles) == {0, 1, 2, 3}
+    for t, cycle, row in zip(tau, cycles, rows, strict=True):
+        profile = forward if cycle % 2 == 0 else backward
+        np.testing.assert_allclose(row, profile.sample(t - cycle * period, 2), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(since, stamps - first)
+
+
+@pytest.mark.parametrize("states_before", [0, 5])
+def test_trigger_starts_the_motion(node_processes, states_before):
+    q0, qf = np.array([0.2, 0.4]), np.array([-0.5, 1.0])
+    timing = {"duration": 0.02, "t_start": 0.0}
+    profile = make_profile("septic", q0, qf, **timing)
+    params = {
+        "profile": "septic",
+        **timing,
+        "start_position": q0.tolist(),
+        "goal_position": qf.tolist(),
+        "start_on": "trigger",
+    }
+    process = start_node(node_processes, params)
+    first = 10**9
+    with rclpy_context() as context:
+        plant = FakePlant(context, process)
+        for k in range(states_before):
+            plant.feed(first + k * DT_NS)
+        held = len(plant.references)
+        assert plant.trigger().success
+        assert not plant.trigger().success  # already started
+        for k in range(states_before, states_before + 30):
+            plant.feed(first + k * DT_NS)
+        plant.close()
+
+    stamps, since, rows = samples(plant.references)
+    hold = np.zeros((3, 2))
+    hold[0] = q0
+    for row, t in zip(rows[:held], since[:held], strict=True):
+        np.testing.assert_array_equal(row, hold)
+        assert t == 0
+    # The origin: the first sample published after the trigger.
+    t0 = stamps[held]
+    np.testing.assert_array_equal(since[held:], stamps[held:] - t0)
+    expected = np.array([profile.sample((s - t0) / 1e9, order=2) for s in stamps[held:]])
+    np.testing.assert_allclose(rows[held:], expected, rtol=0, atol=1e-12)
+    assert np.any(np.abs(rows[held:, 1]).max(axis=1) > 0)
+
+
+def test_resent_state_gets_the_same_samples_again(node_processes):
+    process = start_node(node_processes, {"profile": "quintic", "duration": 0.01})
+    with rclpy_context() as context:
+        plant = FakePlant(context, process)
+        plant.feed(0)
+        plant.feed(0)  # the lockstep plant re-sends t_0 until the first command
+        plant.feed(DT_NS)
+        plant.close()
+    stamps, since, rows = samples(plant.references)
+    assert stamps.tolist() == [0, DT_NS, 0, DT_NS, 2 * DT_NS]
+    np.testing.assert_array_equal(rows[2:4], rows[:2])
+    np.testing.assert_array_equal(since, stamps)
+
+
+@pytest.mark.parametrize(
+    ("params", "name"),
+    [
+        ({"goal_position": [1.0]}, "goal_position"),
+        ({"start_position": [0.0, math.nan]}, "start_position[1]"),
+        ({"profile": "cubic"}, "profile"),
+        ({"profile": "quintic", "duration": 0.0}, "duration"),
+        ({"t_accel": 0.0}, "t_accel"),
+        ({"t_start": -1.0}, "t_start"),
+        ({"hold_time": -0.5}, "hold_time"),
+        ({"start_on": "later"}, "start_on"),
+        ({"sample_period": 0.0}, "sample_period"),
+    ],
+)
+def test_bad_parameter_exits_2_naming_it(node_processes, params, name):
+    process = start_node(node_processes, params)
+    assert process.popen.wait(timeout=TIMEOUT_S) == 2, process.output()
+    output = process.output()
+    assert f"invalid parameter '{name}'" in output
+    assert output.count("invalid parameter") == 1
+
+
+def test_help_exits_0_without_ros_and_lists_parameters(node_processes):
+    # An invalid domain id makes rclpy.init fail: --help must answer before it.
+    process = node_processes.start_argv(
+        [sys.executable, "-m", MODULE, "--help"], name="help", env={"ROS_DOMAIN_ID": "none"}
+    )
+    assert process.popen.wait(timeout=TIMEOUT_S) == 0, process.output()
+    usage = process.stdout_path.read_text()
+    assert usage.startswith("usage: trajectory_node")
+    for decl in trajectory_decls():
+        assert decl.name in usage
+
+
+def test_schedule_without_repeat_is_the_profile(rng):
+    profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
+    schedule = ReferenceSchedule(profile)
+    for t in rng.uniform(-1.0, 2 * profile.t_end, 50):
+        np.testing.assert_array_equal(schedule.sample(t, 4), profile.sample(t, 4))
+
+
+@pytest.mark.parametrize("kind", ["lspb", "quintic", "nonic"])
+def test_schedule_with_repeat_is_continuous_and_2_periodic(rng, kind):
+    timing = {"duration": 1.5} if kind != "lspb" else {}
+    q0, qf = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
+    forward = make_profile(kind, q0, qf, t_start=0.3, **timing)
+    backward = make_profile(kind, qf, q0, t_start=0.3, **timing)
+    hold = float(rng.uniform(0.0, 1.0))
+    schedule = ReferenceSchedule(forward, backward, hold)
+    period = schedule.period
+    assert period == forward.t_end + hold
+    for t in rng.uniform(0.0, 2 * period, 50):
+        np.testing.assert_allclose(
+            schedule.sample(t + 2 * period, 2), schedule.sample(t, 2), rtol=0, atol=1e-9
+        )
+    # Across each cycle boundary the position and its derivatives do not jump.
+    eps = 1e-9
+    for i in range(1, 5):
+        before, after = schedule.sample(i * period - eps, 2), schedule.sample(i * period, 2)
+        np.testing.assert_allclose(after, before, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(after[0], q0 if i % 2 == 0 else qf, rtol=0, atol=1e-12)
