@@ -54,7 +54,7 @@ $(PACKAGES_STAMP): $(REQUIREMENTS_STAMP) $(PACKAGE_SOURCES)
 	touch $@
 
 run: $(PACKAGES_STAMP)
-	sea sim --all
+	sea run
 
 test: $(PACKAGES_STAMP)
 	pytest tests/ -q --timeout=$(PYTEST_TIMEOUT)
