@@ -36,7 +36,7 @@ def declarations() -> dict[str, list]:
 
 def table(decls: list) -> str:
     """A markdown table: name, default, meaning with unit, allowed values, read-only."""
-    lines = ["| parameter | default | meaning, unit | allowed | read-only |", "|---|---|---|---|---|"]
+    lines = ["| parameter | default | meaning, unit | allowed | read-only |", "|---" * 5 + "|"]
     for d in decls:
         allowed = d.allowed.replace(" | ", " or ")
         ro = "yes" if d.read_only else "no (validated at run time)"
