@@ -7,13 +7,18 @@ wait is bounded; no assertion is on a timing threshold (the replay's rate is rep
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import re
 import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -22,7 +27,10 @@ import pytest
 import rclpy
 from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as McapRos2Writer
@@ -369,6 +377,143 @@ def test_file_of_a_killed_writer_is_readable_up_to_its_last_chunk(
         assert bag.topics["/torque_command"].message_count == 50
 
 
+# --- write errors (a full disk) ------------------------------------------------------------
+
+
+@contextmanager
+def small_tmpfs(directory: Path, size: str = "200k") -> Iterator[Path]:
+    """A tmpfs of ``size`` mounted on ``directory`` (a real full disk); skip without root."""
+    directory.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs (a full disk) needs root")
+    mount = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(directory)],
+        capture_output=True,
+        text=True,
+    )
+    if mount.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {mount.stderr.strip()}")
+    try:
+        yield directory
+    finally:
+        subprocess.run(["umount", "-l", str(directory)], check=False)
+
+
+def _fd_of(path: Path) -> int:
+    """The file descriptor of this process open on ``path`` (Linux /proc)."""
+    for entry in Path("/proc/self/fd").iterdir():
+        try:
+            if Path(os.readlink(entry)) == path:
+                return int(entry.name)
+        except OSError:  # the fd of the directory listing itself is gone
+            continue
+    raise AssertionError(f"{path} is not open")
+
+
+def _chunks(path: Path) -> list[Chunk]:
+    """The complete Chunk records of an MCAP file, up to where it was cut off."""
+    chunks = []
+    with open(path, "rb") as f:
+        records = StreamReader(f, emit_chunks=True).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return chunks
+            except (McapError, EOFError, ValueError, OSError):  # the cut-off record
+                return chunks
+            if isinstance(record, Chunk):
+                chunks.append(record)
+
+
+def _fill(writer: McapRecordWriter, rng: np.random.Generator, n: int) -> list[tuple]:
+    """Write ``n`` random joint_states (1 ms apart) to a new channel; return them (plain)."""
+    channel = writer.add_channel("/joint_states", JOINT_STATE_TYPE)
+    sent = []
+    for i in range(n):
+        msg = make_message(JOINT_STATE_TYPE, rng, i)
+        writer.write(channel, serialize_message(msg), 1_000_000_000 + i * 1_000_000)
+        sent.append(plain(JOINT_STATE_TYPE, msg))
+    return sent
+
+
+def _check_stopped_file(path: Path, writer: McapRecordWriter, sent: list[tuple]) -> None:
+    """The counts add up and the file holds exactly the written messages, a prefix of ``sent``."""
+    counts = writer.counts["/joint_states"]
+    assert counts.received == len(sent)
+    assert counts.lost > 0 and counts.written + counts.lost == counts.received
+    with BagReader(path) as bag:
+        assert not bag.complete
+        got = [plain(JOINT_STATE_TYPE, m.msg) for m in bag.messages()]
+    assert got == sent[: counts.written]
+
+
+def test_writer_on_a_full_disk_keeps_its_complete_chunks(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    with small_tmpfs(tmp_path / "small") as disk:
+        path = disk / "full.mcap"
+        writer = McapRecordWriter(path, chunk_duration=0.05)
+        # 200 kB hold ~1300 random joint_states (lz4 barely compresses random floats).
+        sent = _fill(writer, rng, 3000)
+        assert writer.error is not None and writer.error.errno == errno.ENOSPC
+        text = writer.error_text()
+        assert str(path) in text and "ENOSPC" in text and "No space left" in text
+        writer.close()  # no exception: the file is closed, without summary
+        assert writer.closed
+        _check_stopped_file(path, writer, sent)
+        # Cut at the end of its last complete chunk, the size the error line reports.
+        assert path.stat().st_size == int(re.search(r"\((\d+) bytes\)", text).group(1))
+
+
+@pytest.mark.parametrize("phase", ["chunk", "summary"])
+def test_writer_stops_at_an_injected_write_error(
+    phase: str, tmp_path: Path, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "injected.mcap"
+    writer = McapRecordWriter(path, chunk_duration=0.05)
+    fd, real_write = _fd_of(path), os.write
+    failing = threading.Event()
+
+    def write(target: int, data: bytes) -> int:
+        if target == fd and failing.is_set():
+            raise OSError(errno.EDQUOT, os.strerror(errno.EDQUOT))
+        return real_write(target, data)
+
+    monkeypatch.setattr(os, "write", write)
+    sent = _fill(writer, rng, 200)
+    assert writer.error is None
+    failing.set()
+    if phase == "chunk":
+        sent += _fill_more(writer, rng, 200)
+        assert writer.error is not None and writer.error.errno == errno.EDQUOT
+        writer.close()
+    else:
+        writer.close()  # the open chunk and the summary fail
+    assert writer.error is not None and "EDQUOT" in writer.error_text()
+    monkeypatch.undo()
+    _check_stopped_file(path, writer, sent)
+
+
+def _fill_more(writer: McapRecordWriter, rng: np.random.Generator, n: int) -> list[tuple]:
+    """Like :func:`_fill` on the existing channel, continuing its log times."""
+    channel = writer.channel_id("/joint_states")
+    start = writer.counts["/joint_states"].received
+    sent = []
+    for i in range(start, start + n):
+        msg = make_message(JOINT_STATE_TYPE, rng, i)
+        ok = writer.write(channel, serialize_message(msg), 1_000_000_000 + i * 1_000_000)
+        assert ok == (writer.error is None)
+        sent.append(plain(JOINT_STATE_TYPE, msg))
+    return sent
+
+
+def test_writer_that_cannot_start_raises_naming_the_file(tmp_path: Path) -> None:
+    with pytest.raises(OSError) as info:
+        McapRecordWriter("/dev/full")  # every write: ENOSPC
+    assert info.value.errno == errno.ENOSPC and info.value.filename == "/dev/full"
+
+
 def test_load_run_arrays(tmp_path: Path, rng: np.random.Generator) -> None:
     topics = {
         "/robot/joint_states": JOINT_STATE_TYPE,
@@ -520,8 +665,8 @@ def _check_bag_holds(bag: Path, messages: dict[str, list[object]]) -> None:
         counts = {r.name: r.metadata for r in reader.iter_metadata()}[METADATA_NAME]
     # Every default topic has counts; those never published (/clock here) have no channel.
     assert {t: json.loads(c) for t, c in counts.items()} == {
-        **{"/" + t.lstrip("/"): {"received": 0, "written": 0} for t in DEFAULT_TOPICS},
-        **{t: {"received": len(m), "written": len(m)} for t, m in messages.items()},
+        **{"/" + t.lstrip("/"): {"received": 0, "written": 0, "lost": 0} for t in DEFAULT_TOPICS},
+        **{t: {"received": len(m), "written": len(m), "lost": 0} for t, m in messages.items()},
     }
     with AnyReader([bag]) as reader:
         assert {c.topic for c in reader.connections} == set(messages)
@@ -576,6 +721,96 @@ def test_recorder_killed_leaves_a_readable_file(
         assert not reader.complete
         got = [plain(TORQUE_COMMAND_TYPE, m.msg) for m in reader.messages()]
     assert got == [plain(TORQUE_COMMAND_TYPE, m) for m in messages["/torque_command"]]
+
+
+def test_recorder_on_a_full_disk_keeps_running_and_counts_what_it_lost(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    n = 3000  # 3 s at 1 kHz: the 200 kB disk is full after about a third
+    messages = {"/joint_states": [make_message(JOINT_STATE_TYPE, rng, i) for i in range(n)]}
+    with small_tmpfs(tmp_path / "small") as disk:
+        bag = disk / "full.mcap"
+        recorder = node_processes.start(
+            RECORDER, ["-p", f"output:={bag}", "-p", "chunk_duration:=0.05"], name="recorder"
+        )
+        with rclpy_context() as context:
+            node = rclpy.create_node("test_publisher", context=context)
+            pub = node.create_publisher(JointState, "/joint_states", LOOP_QOS)
+            assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+            _publish_loop({"/joint_states": pub}, messages, period_s=1e-3)
+            # The recorder went on acknowledging every message after the disk filled up: a
+            # publisher of the loop is never held back by it.
+            acked = pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+            running = recorder.running
+            code = recorder.stop(signal.SIGINT, timeout=EXIT_TIMEOUT_S)
+            node.destroy_node()
+        assert acked and running, recorder.output()
+        assert code == 1, recorder.output()
+        log = recorder.stderr_path.read_text() + recorder.stdout_path.read_text()
+        errors = [line for line in log.splitlines() if "cannot write" in line]
+        assert len(errors) == 1, log  # one line, naming the file and the cause
+        assert str(bag) in errors[0] and "No space left on device (ENOSPC)" in errors[0]
+        counts = re.search(r"/joint_states: received (\d+), written (\d+), lost (\d+)", log)
+        assert counts is not None, log
+        received, written, lost = map(int, counts.groups())
+        assert received == n and lost > 0 and written + lost == n
+        print(
+            f"full 200 kB disk: {n} published, {received} received, {written} written, {lost} lost"
+        )
+        with BagReader(bag) as reader:
+            assert not reader.complete
+            got = [plain(JOINT_STATE_TYPE, m.msg) for m in reader.messages()]
+        assert got == [plain(JOINT_STATE_TYPE, m) for m in messages["/joint_states"][:written]]
+
+
+def test_recorder_killed_mid_run_keeps_every_closed_chunk(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    # SIGKILL while messages keep coming: the open chunk is lost, every closed one is in the
+    # file, and no chunk spans more than chunk_duration of log time.
+    chunk_duration = 0.1
+    bag, snapshot = tmp_path / "killed.mcap", tmp_path / "snapshot.mcap"
+    messages = [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(4000)]
+    recorder = node_processes.start(
+        RECORDER, ["-p", f"output:={bag}", "-p", f"chunk_duration:={chunk_duration}"]
+    )
+
+    def chunks_written() -> bool:
+        # About ten chunks: a quarter of the messages.
+        shutil.copy(bag, snapshot)
+        with BagReader(snapshot) as reader:
+            info = reader.topics.get("/torque_command")
+            return info is not None and info.message_count >= len(messages) // 4
+
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
+        assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+        publisher = threading.Thread(
+            target=_publish_loop,
+            args=({"/torque_command": pub}, {"/torque_command": messages}, 1e-3),
+        )
+        publisher.start()
+        try:
+            written = wait_until(chunks_written, RECEIVE_TIMEOUT_S, poll=chunk_duration)
+            recorder.send(signal.SIGKILL)  # while the publisher is still publishing
+            killed_while_publishing = publisher.is_alive()
+        finally:
+            publisher.join()
+        assert recorder.popen.wait(timeout=EXIT_TIMEOUT_S) == -signal.SIGKILL
+        node.destroy_node()
+    assert written, recorder.output()
+    with BagReader(bag) as reader:
+        assert not reader.complete
+        got = [plain(TORQUE_COMMAND_TYPE, m.msg) for m in reader.messages()]
+    assert got and got == [plain(TORQUE_COMMAND_TYPE, m) for m in messages[: len(got)]]
+    chunks = _chunks(bag)
+    assert chunks
+    assert max(c.message_end_time - c.message_start_time for c in chunks) <= chunk_duration * 1e9
+    print(
+        f"SIGKILL {'while publishing' if killed_while_publishing else 'after the last publish'}:"
+        f" {len(got)} of {len(messages)} messages in {len(chunks)} chunks"
+    )
 
 
 def test_recorder_round_trips_empty_arrays_sent_as_rclpy_bytes(
@@ -636,6 +871,16 @@ def test_recorder_without_output_exits_with_the_parameter_named(
     assert wait_until(lambda: not recorder.running, EXIT_TIMEOUT_S)
     assert recorder.popen.returncode == 2
     assert "'output'" in recorder.stderr_path.read_text()
+
+
+def test_recorder_that_cannot_create_its_file_exits_1_naming_it(
+    node_processes: NodeProcesses,
+) -> None:
+    recorder = node_processes.start(RECORDER, ["-p", "output:=/dev/full"], name="recorder")
+    assert wait_until(lambda: not recorder.running, EXIT_TIMEOUT_S)
+    assert recorder.popen.returncode == 1, recorder.output()
+    errors = [line for line in recorder.stderr_path.read_text().splitlines() if "/dev/full" in line]
+    assert errors == ["recorder_node: cannot write /dev/full: No space left on device (ENOSPC)"]
 
 
 # --- replay -----------------------------------------------------------------------------------

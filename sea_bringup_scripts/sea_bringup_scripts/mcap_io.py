@@ -10,7 +10,9 @@ Foxglove, rosbags and mcap_ros2 all read them:
 - messages in chunks closed after at most ``chunk_duration`` seconds of log time or
   ``chunk_size`` bytes and flushed to the operating system, so a recorder killed with SIGKILL
   leaves a file readable up to its last closed chunk (:class:`BagReader` reads such files);
-- summary, statistics, chunk and metadata indexes written by :meth:`McapRecordWriter.close`.
+- summary, statistics, chunk and metadata indexes written by :meth:`McapRecordWriter.close`;
+- on a write error (a full disk: ENOSPC), the writer stops writing, truncates the file to its
+  last complete chunk (still readable, without summary) and counts the messages it lost.
 
 Reading (:class:`BagReader`, :func:`read_bag`, :func:`load_run`) uses rosbags, with a type
 store built from the definitions stored in the bag itself, and mcap's stream reader for files
@@ -19,8 +21,10 @@ without a footer.
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
+import os
 import re
 import struct
 from collections.abc import Iterator, Mapping, Sequence
@@ -274,11 +278,53 @@ class ChannelCounts:
     received : int
         Messages handed to the recorder.
     written : int
-        Messages written to the file (``received`` minus malformed ones).
+        Messages in the file (in a complete chunk, or in the open chunk that :meth:`close`
+        writes).
+    lost : int
+        Messages not in the file because of a write error (their chunk failed, or they came
+        after the error). ``received - written - lost`` messages were malformed.
     """
 
     received: int = 0
     written: int = 0
+    lost: int = 0
+
+
+class _FileSink:
+    """The output file without user-space buffering, knowing how many bytes reached it.
+
+    mcap's writer batches its records, so each ``write`` is one chunk or a few records; going
+    straight to ``os.write`` means that after an error no buffered tail can be written later
+    (at close, when space may be back) behind a truncated record.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.offset = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            written = os.write(self.fd, view)
+            self.offset += written
+            view = view[written:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self.offset
+
+    def flush(self) -> None:
+        """Nothing buffered here: the bytes are the operating system's already."""
+
+    def truncate(self, offset: int) -> None:
+        os.ftruncate(self.fd, offset)
+        os.lseek(self.fd, offset, os.SEEK_SET)
+        self.offset = offset
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
 
 
 @dataclass
@@ -297,18 +343,31 @@ class McapRecordWriter:
     path : str or Path
         Output file (overwritten).
     chunk_duration : float
-        Longest log-time span of a chunk, s, in (0, 3600]. A chunk is closed and flushed to the
-        operating system when a message arrives this long after the chunk's first one, or by
-        :meth:`flush_if_due`.
+        Log-time span of a chunk, s, in (0, 3600]: a chunk spans less. It is closed and written
+        to the operating system before a message that comes this long after the chunk's first
+        one, or by :meth:`flush_if_due`.
     chunk_size : int
         Largest uncompressed chunk, bytes, in [1024, 2**30].
     compression : {"lz4", "none"}
         Chunk compression.
 
+    Raises
+    ------
+    OSError
+        If the file cannot be created or its header written (e.g. a full disk at start).
+
     Notes
     -----
     Payloads are trimmed to their true CDR size (:func:`cdr_size`); a payload that is not a CDR
     encoding of its channel's type is counted as received but not written.
+
+    Write errors: the first ``OSError`` of the file (ENOSPC on a full disk, EIO, EDQUOT, ...)
+    stops the recording. It is kept in :attr:`error`; the file is truncated to the end of the
+    last chunk written completely (readable by :class:`BagReader`, without summary); the
+    messages of the failed chunk and every later one are counted as ``lost``; later calls
+    return at once without touching the file (so the caller's callbacks stay fast), and
+    :meth:`close` only closes the file. Nothing raises after the constructor.
+
     Not thread safe: call it from one thread (the recorder's executor).
     """
 
@@ -326,10 +385,21 @@ class McapRecordWriter:
             raise ParameterError("compression", compression, "one of " + ", ".join(_COMPRESSION))
         self._chunk_duration_ns = int(duration_s * 1e9)
         self._chunk_size = int(chunk_size)
-        self._stream = open(path, "wb")  # closed by close()
+        self.path = Path(path)
+        self._stream = _FileSink(path)  # closed by close()
         # Chunks are closed by this class (size and duration), never by mcap's own size check.
         self._writer = Writer(self._stream, chunk_size=2**62, compression=_COMPRESSION[compression])
-        self._writer.start(profile=PROFILE, library=LIBRARY)
+        try:
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+        except OSError as exc:
+            self._stream.close()
+            exc.filename = exc.filename or str(path)  # os.write does not name the file
+            raise
+        #: End of the last chunk written completely (where a write error truncates to), bytes.
+        self._good_offset = self._stream.tell()
+        self._error: OSError | None = None
+        # Messages per topic in the open chunk: written if it is, lost if its write fails.
+        self._in_chunk: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._channels: dict[int, _Channel] = {}
         self._topics: dict[str, int] = {}
@@ -341,13 +411,42 @@ class McapRecordWriter:
 
     @property
     def counts(self) -> dict[str, ChannelCounts]:
-        """Received and written message counts per topic (a copy)."""
-        return {t: ChannelCounts(c.received, c.written) for t, c in self._counts.items()}
+        """Received, written and lost message counts per topic (a copy)."""
+        return {t: ChannelCounts(c.received, c.written, c.lost) for t, c in self._counts.items()}
 
     @property
     def closed(self) -> bool:
         """Whether :meth:`close` has run."""
         return self._closed
+
+    @property
+    def error(self) -> OSError | None:
+        """The write error that stopped the recording, or None."""
+        return self._error
+
+    def error_text(self) -> str:
+        """One line naming the file and the cause of :attr:`error` ("" without an error)."""
+        if self._error is None:
+            return ""
+        code = errno.errorcode.get(self._error.errno or 0, "?")
+        return (
+            f"cannot write {self.path}: {self._error.strerror or self._error} ({code}); "
+            f"recording stopped, file truncated to its last complete chunk "
+            f"({self._good_offset} bytes)"
+        )
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop recording after a write error: count the open chunk lost, cut the file."""
+        self._error = exc
+        for topic, k in self._in_chunk.items():
+            self._counts[topic].written -= k
+            self._counts[topic].lost += k
+        self._in_chunk.clear()
+        try:
+            # Drops the partial record and gives the space back.
+            self._stream.truncate(self._good_offset)
+        except OSError:
+            pass  # the file then ends in a partial record, which BagReader stops before
 
     def add_channel(
         self, topic: str, type_name: str, offered_qos: Sequence[Mapping[str, object]] = ()
@@ -414,11 +513,20 @@ class McapRecordWriter:
         channel = self._channels[channel_id]
         counts = self._counts[channel.topic]
         counts.received += 1
+        if self._error is not None:
+            counts.lost += 1
+            return False
         try:
             size = cdr_size(data, channel.type_name, self._typestore)
         except ValueError:
             return False
         payload = bytes(memoryview(data)[:size])
+        # A message chunk_duration or more after the chunk's first one starts the next chunk:
+        # a chunk spans less than chunk_duration of log time.
+        self.flush_if_due(log_time_ns)
+        if self._error is not None:
+            counts.lost += 1
+            return False
         channel.sequence += 1
         self._writer.add_message(
             channel_id=channel_id,
@@ -428,14 +536,13 @@ class McapRecordWriter:
             sequence=channel.sequence,
         )
         counts.written += 1
+        self._in_chunk[channel.topic] = self._in_chunk.get(channel.topic, 0) + 1
         if self._chunk_start_ns is None:
             self._chunk_start_ns = log_time_ns
         self._chunk_bytes += size + _MESSAGE_RECORD_OVERHEAD
         if self._chunk_bytes >= self._chunk_size:
             self.flush()
-        else:
-            self.flush_if_due(log_time_ns)
-        return True
+        return self._error is None
 
     def flush_if_due(self, now_ns: int) -> None:
         """Close the open chunk if it spans ``chunk_duration`` up to ``now_ns`` (log time, ns)."""
@@ -445,25 +552,52 @@ class McapRecordWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Close the open chunk (if any) and flush the file to the operating system."""
-        self._writer.flush()
+        """Close the open chunk (if any) and write it to the operating system.
+
+        A write error stops the recording (see the class notes); nothing is raised.
+        """
         self._chunk_start_ns = None
         self._chunk_bytes = 0
+        if self._error is not None:
+            return
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self._good_offset = self._stream.tell()
+        self._in_chunk.clear()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        """Write an MCAP metadata record (string keys and values)."""
-        self._writer.add_metadata(name, dict(data))
+        """Write an MCAP metadata record (string keys and values); skipped after a write error.
+
+        The open chunk is written first, so that the record follows every message so far.
+        """
+        self.flush()
+        if self._error is not None:
+            return
+        try:
+            self._writer.add_metadata(name, dict(data))
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self._good_offset = self._stream.tell()
 
     def close(self) -> None:
         """Write the summary (schemas, channels, statistics, indexes) and close the file.
 
-        Idempotent.
+        After a write error (before or during the summary) the file is only closed, ending
+        with its last complete chunk. Idempotent; nothing is raised.
         """
         if self._closed:
             return
         self._closed = True
+        self.flush()
         try:
-            self._writer.finish()
+            if self._error is None:
+                self._writer.finish()
+        except OSError as exc:
+            self._fail(exc)
         finally:
             self._stream.close()
 

@@ -2,16 +2,19 @@
 
 Run it with ``ros2 run sea_bringup_scripts recorder_node --ros-args -p output:=run.mcap`` or
 ``python -m sea_bringup_scripts.recorder_node --ros-args -p output:=run.mcap``; stop it with
-SIGINT (Ctrl-C) or SIGTERM. It prints one line per topic with the received and written counts.
+SIGINT (Ctrl-C) or SIGTERM. It prints one line per topic with the received, written and lost
+counts. Exit codes: 0, 1 after a write error (e.g. a full disk), 2 on a bad parameter.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import signal
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -28,7 +31,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_bringup_scripts.mcap_io import McapRecordWriter
+from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
 from sea_plant.ros_params import ParamDecl, declare_all, parse_help
 from sea_plant.validation import ParameterError
 
@@ -145,7 +148,14 @@ class RecorderNode(Node):
         of the open chunk: those of the last 1.5 chunk_duration at most.
 
     :meth:`close` writes the MCAP metadata record ``sea_recorder``: one key per topic, value the
-    JSON ``{"received": n, "written": m}``.
+    JSON ``{"received": n, "written": m, "lost": k}``.
+
+    Write errors (a full disk, ENOSPC): the recording stops at the first one, with one error
+    log line naming the file and the cause; the file is cut to its last complete chunk (readable
+    by :class:`~sea_bringup_scripts.mcap_io.BagReader`); the node keeps running and receiving,
+    so its publishers (the control loop) see a subscriber that keeps acknowledging, and counts
+    each message it could not write as ``lost``. At the stop it closes the file (no summary)
+    and logs the counts; the process exits with code 1.
     """
 
     def __init__(self, **kwargs: object) -> None:
@@ -168,6 +178,7 @@ class RecorderNode(Node):
         # Closes the chunk of a topic gone quiet: a chunk stays open 1.5 chunk_duration at most.
         self._timer = self.create_timer(chunk_duration / 2, self._on_timer)
         self.received = 0
+        self._error_logged = False
         self.get_logger().info(f"recording {', '.join(self._types)} to {output}")
 
     def _now_ns(self) -> int:
@@ -182,13 +193,31 @@ class RecorderNode(Node):
             offered = [qos_to_rosbag2(p.qos_profile) for p in publishers]
             channel = self._writer.add_channel(topic, self._types[topic], offered)
         if not self._writer.write(channel, data, log_time):
-            self.get_logger().warn(
-                f"{topic}: dropped a message that is not a CDR {self._types[topic]}",
-                throttle_duration_sec=1.0,
-            )
+            if self._writer.error is not None:
+                self._log_write_error()
+            else:
+                self.get_logger().warn(
+                    f"{topic}: dropped a message that is not a CDR {self._types[topic]}",
+                    throttle_duration_sec=1.0,
+                )
 
     def _on_timer(self) -> None:
         self._writer.flush_if_due(self._now_ns())
+        if self._writer.error is not None:
+            self._log_write_error()
+
+    def _log_write_error(self) -> None:
+        """Log the write error once: every later message is only counted as lost."""
+        if not self._error_logged:
+            self._error_logged = True
+            self.get_logger().error(
+                f"{self._writer.error_text()}; still receiving, counting the lost messages"
+            )
+
+    @property
+    def error(self) -> OSError | None:
+        """The write error that stopped the recording, or None."""
+        return self._writer.error
 
     def close(self) -> dict[str, dict[str, int]]:
         """Write the counts record and the summary, close the file and log the counts.
@@ -196,29 +225,34 @@ class RecorderNode(Node):
         Returns
         -------
         dict
-            ``{topic: {"received": n, "written": m}}`` for every subscribed topic.
+            ``{topic: {"received": n, "written": m, "lost": k}}`` for every subscribed topic.
         """
         if not self._writer.closed:
             self._writer.add_metadata(
                 METADATA_NAME, {t: json.dumps(c) for t, c in self.counts.items()}
             )
             self._writer.close()
+            if self._writer.error is not None:
+                self._log_write_error()  # also when the summary was what failed
             for topic, c in self.counts.items():
-                self.get_logger().info(f"{topic}: received {c['received']}, written {c['written']}")
-            self.get_logger().info(f"closed {self.output}")
+                self.get_logger().info(
+                    f"{topic}: received {c['received']}, written {c['written']}, lost {c['lost']}"
+                )
+            if self._writer.error is None:
+                self.get_logger().info(f"closed {self.output}")
+            else:
+                lost = sum(c["lost"] for c in self.counts.values())
+                self.get_logger().error(
+                    f"closed {self.output} without summary after a write error: {lost} messages "
+                    "lost"
+                )
         return self.counts
 
     @property
     def counts(self) -> dict[str, dict[str, int]]:
-        """``{topic: {"received": n, "written": m}}`` of every subscribed topic so far."""
-        written = self._writer.counts
-        zero = {"received": 0, "written": 0}
-        return {
-            t: {"received": written[t].received, "written": written[t].written}
-            if t in written
-            else dict(zero)
-            for t in self._types
-        }
+        """``{topic: {"received": n, "written": m, "lost": k}}`` of every subscribed topic."""
+        counts = self._writer.counts
+        return {t: asdict(counts.get(t, ChannelCounts())) for t in self._types}
 
 
 def make_executor(context: rclpy.context.Context | None = None) -> Executor:
@@ -249,7 +283,11 @@ def spin_until_stopped(
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder until SIGINT or SIGTERM, then close the file with its summary."""
+    """Run the recorder until SIGINT or SIGTERM, then close the file with its summary.
+
+    Returns 0, or 1 when a write error stopped the recording (or the file cannot be created),
+    2 on a bad parameter.
+    """
     # rclpy's own handlers would shut the context down at once, losing the messages still in
     # the subscription queues; ours only request the stop and the loop drains the queues first.
     parse_help(
@@ -275,15 +313,19 @@ def main(args: list[str] | None = None) -> int:
         executor = make_executor()
         executor.add_node(node)
         spin_until_stopped(executor, stop_requested, lambda: node.received)
-        return 0
     except (ParameterError, InvalidParameterTypeException) as exc:
         print(f"recorder_node: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the file cannot be created or its header written
+        cause = f"{exc.strerror} ({errno.errorcode.get(exc.errno or 0, '?')})"
+        print(f"recorder_node: cannot write {exc.filename}: {cause}", file=sys.stderr)
+        return 1
     finally:
         if node is not None:
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0 if node.error is None else 1
 
 
 if __name__ == "__main__":

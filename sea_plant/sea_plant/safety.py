@@ -1,0 +1,418 @@
+"""Safety core of the suite: torque limits, watchdogs, input checks (numpy only, no rclpy).
+
+The plant and controller nodes call these classes from their callbacks (see
+``docs/safety.md``); everything here is plain state plus arithmetic, so it is tested without
+ROS and costs a few microseconds per sample.
+
+- :class:`TorqueLimiter`: per-motor torque magnitude and rate limits, with per-motor counts of
+  the clipped samples.
+- :class:`CommandWatchdog`: the plant's fallback to a safe torque when no valid command came
+  for ``timeout``, with logged transitions.
+- :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
+  or out-of-order state stamps.
+- :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
+
+Times given to the watchdogs are integer nanoseconds (ROS time or a monotonic clock, one clock
+per watchdog); time constants are seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from sea_plant.validation import ParameterError, check_scalar, check_vector
+
+#: Default ``command_timeout`` of the plant's watchdog, s (issue 5: 20 ms).
+DEFAULT_COMMAND_TIMEOUT_S = 0.02
+#: Watchdog transition kinds, as recorded in :class:`WatchdogEvent`.
+TRIPPED = "tripped"
+RECOVERED = "recovered"
+
+
+def array_error(values: Sequence[float] | np.ndarray, size: int, what: str) -> str | None:
+    """Why ``values`` is not ``size`` finite numbers, or None when it is.
+
+    Parameters
+    ----------
+    values : sequence of float or ndarray
+        The array to check (e.g. a message field).
+    size : int
+        Required number of values.
+    what : str
+        Name of the array in the reason, e.g. ``"torque_command"``.
+
+    Returns
+    -------
+    str or None
+        A reason such as ``"torque_command has 3 values, expected 2"``; None if usable.
+    """
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return f"{what} is not an array of numbers"
+    if arr.ndim != 1:
+        return f"{what} has shape {arr.shape}, expected ({size},)"
+    if arr.size != size:
+        return f"{what} has {arr.size} values, expected {size}"
+    if not np.isfinite(arr).all():
+        bad = [i for i in range(size) if not np.isfinite(arr[i])]
+        return f"{what} has non-finite values at {bad}: {arr.tolist()}"
+    return None
+
+
+def validate_command(u: Sequence[float] | np.ndarray, n: int) -> str | None:
+    """Why a torque command is unusable (N finite motor torques, N m), or None.
+
+    The check of the plant on each ``torque_command`` and of the controller on each torque it
+    computed before publishing it (a non-finite torque is never forwarded).
+    """
+    return array_error(u, n, "torque_command")
+
+
+def validate_state(
+    position: Sequence[float] | np.ndarray,
+    velocity: Sequence[float] | np.ndarray,
+    size: int,
+) -> str | None:
+    """Why the arrays of a joint_states message are unusable, or None.
+
+    Parameters
+    ----------
+    position, velocity : sequence of float or ndarray
+        ``JointState.position`` (rad) and ``.velocity`` (rad/s).
+    size : int
+        Number of names of the message: each array must have one finite value per name.
+    """
+    return array_error(position, size, "position") or array_error(velocity, size, "velocity")
+
+
+def _per_motor(name: str, value: float | Sequence[float], n: int) -> np.ndarray:
+    """``value`` (a scalar for every motor, or one per motor) as n values in (0, inf)."""
+    values = [value] * n if np.ndim(value) == 0 else value
+    return check_vector(name, values, n, 0.0, None, lo_open=True)
+
+
+class TorqueLimiter:
+    """Per-motor torque magnitude and rate limits, counting what they clip.
+
+    ``apply`` returns ``u_k = clip(v, u_{k-1} - R h, u_{k-1} + R h)`` with ``v = clip(u, -L, L)``
+    element-wise, so ``|u_k| <= L`` and ``|u_k - u_{k-1}| <= R h`` always hold (``u_{k-1}``
+    itself is within ``[-L, L]``, so is the clipped rate step).
+
+    Parameters
+    ----------
+    limit : float or sequence of float
+        ``L``, largest torque magnitude per motor, N m, each in (0, inf).
+    rate_limit : float or sequence of float
+        ``R``, largest torque rate per motor, N m/s, each in (0, inf).
+    dt : float
+        Nominal time between two samples, s, in (0, inf): the ``h`` of :meth:`apply` by default.
+    n : int, optional
+        Number of motors; needed only when both limits are scalars (default: their length).
+
+    Attributes
+    ----------
+    clipped_magnitude : ndarray of int, shape (n,)
+        Samples per motor whose magnitude was limited.
+    clipped_rate : ndarray of int, shape (n,)
+        Samples per motor whose change was limited (after the magnitude limit).
+    samples : int
+        Samples applied.
+
+    Notes
+    -----
+    Until the first sample (or after ``reset(None)``) there is no previous torque: the first
+    sample is magnitude-limited only. ``reset(u0)`` makes ``u0`` the previous torque (e.g. the
+    zero torque a plant applies before the first command), so that the first command is also
+    rate-limited from it.
+    """
+
+    def __init__(
+        self,
+        limit: float | Sequence[float],
+        rate_limit: float | Sequence[float],
+        dt: float,
+        *,
+        n: int | None = None,
+    ) -> None:
+        sizes = [np.size(v) for v in (limit, rate_limit) if np.ndim(v) > 0]
+        if n is None:
+            n = sizes[0] if sizes else 1
+        self.n = int(check_scalar("n", n, 1, None))
+        self.limit = _per_motor("torque_limit", limit, self.n)
+        self.rate_limit = _per_motor("torque_rate_limit", rate_limit, self.n)
+        self.dt = check_scalar("dt", dt, 0.0, None, lo_open=True)
+        self._neg_limit = -self.limit
+        self._step = self.rate_limit * self.dt  # the largest change over dt, N m
+        self.clipped_magnitude = np.zeros(self.n, dtype=np.int64)
+        self.clipped_rate = np.zeros(self.n, dtype=np.int64)
+        self.samples = 0
+        self._previous: np.ndarray | None = None
+
+    def reset(self, u: Sequence[float] | np.ndarray | None = None) -> None:
+        """Set the previous torque (N m, magnitude-limited first), or forget it with None.
+
+        The counters are kept: they count since construction.
+        """
+        if u is None:
+            self._previous = None
+            return
+        reason = validate_command(u, self.n)
+        if reason is not None:
+            raise ParameterError("u", u, f"{self.n} finite torques (N m)")
+        self._previous = np.clip(np.asarray(u, dtype=float), -self.limit, self.limit)
+
+    def apply(self, u: Sequence[float] | np.ndarray, h: float | None = None) -> np.ndarray:
+        """The torque to apply, N m: ``u`` limited in magnitude, then in change since the last.
+
+        Parameters
+        ----------
+        u : array_like, shape (n,)
+            Requested torques, N m, finite (check them with :func:`validate_command` first:
+            a non-finite value raises ValueError here rather than reaching a motor).
+        h : float, optional
+            Time since the previous sample, s, in [0, inf); default ``dt``.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            A new array (the previous torque of the next call).
+        """
+        u = np.asarray(u, dtype=float)
+        # The sum is finite when every value is (np.isfinite costs 3x more at this size); only
+        # a sum that is not (or an overflowing one) needs the element-wise check.
+        if u.shape != (self.n,) or (not math.isfinite(u.sum()) and not np.isfinite(u).all()):
+            raise ValueError(validate_command(u, self.n))
+        if h is None:
+            step = self._step
+        elif h >= 0.0:  # also rejects NaN
+            step = self.rate_limit * h
+        else:
+            raise ParameterError("h", h, "[0, inf)")
+        # np.minimum/np.maximum: the same as np.clip, at a third of its cost on small arrays.
+        out = np.minimum(np.maximum(u, self._neg_limit), self.limit)
+        clipped = out != u
+        if clipped.any():
+            self.clipped_magnitude += clipped
+        if self._previous is not None:
+            limited = np.minimum(np.maximum(out, self._previous - step), self._previous + step)
+            clipped = limited != out
+            if clipped.any():
+                self.clipped_rate += clipped
+            out = limited
+        self.samples += 1
+        self._previous = out
+        return out.copy()
+
+
+class WatchdogEvent(NamedTuple):
+    """A watchdog transition, for the node to log once.
+
+    Attributes
+    ----------
+    kind : str
+        :data:`TRIPPED` or :data:`RECOVERED`.
+    time_ns : int
+        When it was detected (the ``now_ns`` of that call), ns.
+    last_ns : int
+        Time of the last input fed before the transition (for a trip: the silence is
+        ``time_ns - last_ns``), ns.
+    """
+
+    kind: str
+    time_ns: int
+    last_ns: int
+
+
+class _Silence:
+    """Time since the last input against a timeout, with its transitions (shared core)."""
+
+    def __init__(self, name: str, timeout: float) -> None:
+        self.timeout = check_scalar(name, timeout, 0.0, None, lo_open=True)
+        self.timeout_ns = round(self.timeout * 1e9)
+        self.last_ns: int | None = None
+        self.tripped = False
+        self.trips = 0
+        self.events: list[WatchdogEvent] = []
+
+    def fed(self, now_ns: int) -> None:
+        if self.tripped:
+            self.tripped = False
+            self.events.append(WatchdogEvent(RECOVERED, now_ns, self.last_ns))
+        self.last_ns = now_ns
+
+    def silent(self, now_ns: int) -> bool:
+        """True when nothing was fed yet or more than ``timeout`` passed since the last input."""
+        if self.last_ns is None:
+            return True
+        if not self.tripped and now_ns - self.last_ns > self.timeout_ns:
+            self.tripped = True
+            self.trips += 1
+            self.events.append(WatchdogEvent(TRIPPED, now_ns, self.last_ns))
+        return self.tripped
+
+    def pop_events(self) -> list[WatchdogEvent]:
+        events, self.events = self.events, []
+        return events
+
+
+class CommandWatchdog:
+    """The plant's command watchdog: a safe torque when no valid command came for ``timeout``.
+
+    Parameters
+    ----------
+    timeout : float
+        ``command_timeout``, s, in (0, inf); default 0.02 (issue 5).
+    safe_torque : float or sequence of float, optional
+        Torque applied while tripped, N m, one per motor (a scalar for every motor); default
+        zeros of the command's size.
+
+    Notes
+    -----
+    Call :meth:`feed` on each valid command and :meth:`command` at each step of the plant.
+    The watchdog trips at the first :meth:`command` more than ``timeout`` after the last feed
+    (a silence of exactly ``timeout`` does not trip) and recovers at the next :meth:`feed`.
+    Before the first feed it returns the safe torque but reports nothing (a plant holds the
+    arm until its first command anyway). Each transition is appended once to ``events``;
+    :meth:`pop_events` hands them to the node to log.
+    """
+
+    def __init__(
+        self,
+        timeout: float = DEFAULT_COMMAND_TIMEOUT_S,
+        safe_torque: float | Sequence[float] | None = None,
+    ) -> None:
+        self._silence = _Silence("command_timeout", timeout)
+        self.timeout = self._silence.timeout
+        self.safe_torque = None if safe_torque is None else check_vector("safe_torque", safe_torque)
+
+    @property
+    def tripped(self) -> bool:
+        """Whether the safe torque is applied because the commands stopped."""
+        return self._silence.tripped
+
+    @property
+    def trips(self) -> int:
+        """Number of trips since construction."""
+        return self._silence.trips
+
+    @property
+    def last_command_ns(self) -> int | None:
+        """Time of the last valid command, ns (None before the first)."""
+        return self._silence.last_ns
+
+    def feed(self, now_ns: int) -> None:
+        """Note a valid command received at ``now_ns`` (ns); recovers a tripped watchdog."""
+        self._silence.fed(now_ns)
+
+    def command(self, now_ns: int, u_latest: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The torque to apply at ``now_ns`` (ns): ``u_latest`` or, when silent, the safe one.
+
+        Parameters
+        ----------
+        now_ns : int
+            Current time, ns, on the clock of :meth:`feed`.
+        u_latest : ndarray, shape (n,)
+            The latest valid command, N m.
+
+        Returns
+        -------
+        u : ndarray, shape (n,)
+            ``u_latest`` itself, or the safe torque (a new array).
+        silent : bool
+            True when the safe torque is returned (tripped, or no command yet).
+        """
+        if not self._silence.silent(now_ns):
+            return u_latest, False
+        if self.safe_torque is None:
+            return np.zeros_like(u_latest, dtype=float), True
+        return np.broadcast_to(self.safe_torque, np.shape(u_latest)).copy(), True
+
+    def pop_events(self) -> list[WatchdogEvent]:
+        """The transitions since the previous call, oldest first (each is returned once)."""
+        return self._silence.pop_events()
+
+
+class StateWatchdog:
+    """The controller's state watchdog: stale when no new state came for ``timeout``.
+
+    Parameters
+    ----------
+    timeout : float
+        ``state_timeout``, s, in (0, inf).
+
+    Attributes
+    ----------
+    accepted : int
+        States accepted.
+    out_of_order : int
+        States rejected because their stamp was not newer than the last accepted one (a
+        repeat or a reordered message).
+    stale : int
+        States rejected because their stamp was older than ``timeout`` when they arrived.
+
+    Notes
+    -----
+    :meth:`accept` each state on arrival; call :meth:`expired` (e.g. from a timer, and before
+    commanding) to know whether states stopped; the transitions are in ``events`` as for
+    :class:`CommandWatchdog`. An accepted state after an expiry records the recovery.
+    """
+
+    def __init__(self, timeout: float) -> None:
+        self._silence = _Silence("state_timeout", timeout)
+        self.timeout = self._silence.timeout
+        self.last_stamp_ns: int | None = None
+        self.accepted = 0
+        self.out_of_order = 0
+        self.stale = 0
+
+    @property
+    def tripped(self) -> bool:
+        """Whether the last :meth:`expired` call found the states stopped."""
+        return self._silence.tripped
+
+    @property
+    def trips(self) -> int:
+        """Number of expiries since construction."""
+        return self._silence.trips
+
+    def accept(self, stamp_ns: int, now_ns: int | None = None) -> bool:
+        """Whether a state with ``stamp_ns`` arriving at ``now_ns`` is new and fresh.
+
+        Parameters
+        ----------
+        stamp_ns : int
+            ``header.stamp`` of the state, ns.
+        now_ns : int, optional
+            Arrival time on the stamps' clock (ROS time, sim time in lockstep), ns; without it
+            the age is not checked (clocks of plant and controller not comparable) and the
+            arrival time is taken to be the stamp.
+
+        Returns
+        -------
+        bool
+            False, and counted, for a stamp not newer than the last accepted (``out_of_order``)
+            or older than ``timeout`` at ``now_ns`` (``stale``).
+        """
+        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+            self.out_of_order += 1
+            return False
+        if now_ns is not None and now_ns - stamp_ns > self._silence.timeout_ns:
+            self.stale += 1
+            return False
+        self.last_stamp_ns = stamp_ns
+        self.accepted += 1
+        self._silence.fed(stamp_ns if now_ns is None else now_ns)
+        return True
+
+    def expired(self, now_ns: int) -> bool:
+        """True when no state was accepted yet, or none in the ``timeout`` before ``now_ns``."""
+        return self._silence.silent(now_ns)
+
+    def pop_events(self) -> list[WatchdogEvent]:
+        """The transitions since the previous call, oldest first (each is returned once)."""
+        return self._silence.pop_events()
