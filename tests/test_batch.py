@@ -13,7 +13,6 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import batch_metrics, simulate, simulate_batch
 from sea_bringup_scripts.study import (
     DEFAULT_MAX_ERROR_RAD,
-    DEFAULT_TORQUE_LIMIT_NM,
     PERTURBED,
     perturbed_params,
     run_study,
@@ -30,7 +29,7 @@ def perturbed(rng: np.random.Generator, count: int) -> list[SeaParams]:
     return [SeaParams().scaled(e) for e in rng.uniform(-0.3, 0.3, count)]
 
 
-@pytest.mark.parametrize("kind", ["dsc", "bc"])
+@pytest.mark.parametrize("kind", ["dsc", "bc", "adaptive"])
 @pytest.mark.parametrize("side", ["controller", "plant", "both"])
 def test_a_batch_equals_single_runs(kind, side, rng):
     """Member i of the batch is `simulate` of plant i with controller i, to 1e-9."""
@@ -114,7 +113,7 @@ def test_study_reports_each_controller_on_the_same_samples():
         per = r["per_sample"]
         assert all(len(v) == 4 for v in per.values())
         err, torque = np.array(per["max_error_rad"]), np.array(per["max_torque_Nm"])
-        stable = (err < DEFAULT_MAX_ERROR_RAD) & (torque < DEFAULT_TORQUE_LIMIT_NM)
+        stable = (err < DEFAULT_MAX_ERROR_RAD) & np.isfinite(torque)
         assert per["stable"] == stable.tolist()
         assert r["stable_fraction"] == pytest.approx(stable.mean())
         for key in ("max_error_rad", "max_torque_Nm"):

@@ -7,13 +7,15 @@ default as in the paper), runs the configuration's experiment (true plant, refer
 for every sample at once with :func:`~sea_bringup_scripts.simulation.simulate_batch`, and
 reports per controller how many runs stay stable and the spread of their tracking error and
 torque. Every controller sees the same samples.
+``--sweep`` repeats this at a range of error levels, one batch per level (:func:`run_sweep`),
+and plots the stable fraction and the 95th-percentile max error against the level.
 
-A run counts as **stable** when its state and torque stay finite, its largest tracking error
-``max_t,i |q_d,i - q_i|`` stays below ``--max-error`` (default 0.1 rad) and its largest torque
-``max_t,i |u_i|`` below ``--torque-limit`` (default 500 N m). The default limit flags a runaway,
-not saturation: a bounded run of the paper's arm with +-20 % errors peaks at about 300 N m (BC's
-start-up transient; DSC-BC stays near 20 N m), a diverging one leaves every bound behind. Pass an
-actuator's real torque limit to count saturating runs as failures too.
+A run counts as **stable** when its state and torque stay finite and its largest tracking
+error ``max_t,i |q_d,i - q_i|`` stays below ``--max-error`` (default 0.05 rad, 3 deg: a visibly
+failed tracking run), the definition of ``docs/robustness.md``. ``--torque-limit`` (none by
+default) adds a bound on the largest torque ``max_t,i |u_i|``: pass an actuator's real limit to
+count saturating runs as failures too. A diverging member (overflow, NaN) is counted as unstable
+with infinite maxima; it does not stop the other members of its batch.
 """
 
 from __future__ import annotations
@@ -42,9 +44,8 @@ from sea_plant.validation import ParameterError, check_scalar
 PERTURBED = ("link_mass", "link_length", "link_com", "link_inertia", "spring_stiffness")
 #: Most arms simulated in one batch (bounds memory: a 6 s run keeps ~0.5 MB per arm).
 CHUNK = 1000
-#: Default stability thresholds: largest tracking error (rad) and largest |torque| (N m).
-DEFAULT_MAX_ERROR_RAD = 0.1
-DEFAULT_TORQUE_LIMIT_NM = 500.0
+#: Default stability threshold: largest tracking error (rad); no torque limit by default.
+DEFAULT_MAX_ERROR_RAD = 0.05
 #: Quantiles reported for the error and the torque.
 SUMMARY = {"median": 0.5, "p95": 0.95, "max": 1.0}
 
@@ -86,6 +87,103 @@ def summarize(max_error: np.ndarray, max_torque: np.ndarray, stable: np.ndarray)
     }
 
 
+def _experiments(config: dict, controllers: list[str], duration: float | None) -> dict:
+    """The experiment of each controller kind (validated), with its gains and sample count."""
+    if not controllers:
+        raise ParameterError("controllers", controllers, "at least one controller")
+    for kind in controllers:
+        if kind not in CONTROLLER_NODES:
+            raise ParameterError("controllers", kind, f"among {sorted(CONTROLLER_NODES)}")
+    return {kind: build_experiment(config, kind, None, duration) for kind in controllers}
+
+
+def _check_options(samples: int, max_error: float, torque_limit: float | None) -> tuple:
+    """``samples``, ``max_error`` and ``torque_limit`` validated (ParameterError if not)."""
+    if isinstance(samples, bool) or int(samples) != samples or samples < 1:
+        raise ParameterError("samples", samples, "an integer >= 1")
+    max_error = check_scalar("max_error", max_error, 0.0, None, lo_open=True)
+    if torque_limit is not None:
+        torque_limit = check_scalar("torque_limit", torque_limit, 0.0, None, lo_open=True)
+    return int(samples), max_error, torque_limit
+
+
+def _steps(exp) -> int:
+    """Samples of one run of ``exp`` (what the progress bar counts per chunk)."""
+    return int(round(exp.duration / exp.dt)) + 1
+
+
+def _chunks(samples: int) -> int:
+    return -(-samples // CHUNK)
+
+
+def _run_members(exp, kind: str, nominal: list[SeaParams], progress) -> tuple:
+    """Max tracking error (rad) and max |torque| (N m) of each nominal model, inf if diverged.
+
+    All members in one :func:`simulate_batch`; a member whose state or torque leaves the
+    finite numbers is marked with infinite maxima (numpy carries its NaN/inf on without
+    touching the others).
+    """
+    err, torque = [], []
+    for i in range(0, len(nominal), CHUNK):
+        controller = make_controller(
+            kind, nominal[i : i + CHUNK], exp.controller.gains.to_dict(), exp.dt
+        )
+        with np.errstate(all="ignore"):  # diverging runs overflow; they are counted
+            run = simulate_batch(
+                exp.plant,
+                controller,
+                exp.profile,
+                exp.duration,
+                exp.x0,
+                exp.dt,
+                exp.substeps,
+                progress=progress,
+            )
+            m = batch_metrics(run)
+            finite = np.isfinite(run.x).all(axis=(0, 2)) & np.isfinite(run.u).all(axis=(0, 2))
+            err += np.where(finite, m["max_abs_error"].max(axis=1), np.inf).tolist()
+            torque += np.where(finite, m["max_abs_torque"].max(axis=1), np.inf).tolist()
+    return np.array(err), np.array(torque)
+
+
+def _stable(err: np.ndarray, torque: np.ndarray, max_error: float, limit: float | None):
+    """The stability test of the module docstring, per run."""
+    ok = np.isfinite(torque) & (err < max_error)
+    return ok if limit is None else ok & (torque < limit)
+
+
+def _settings(
+    controllers, samples, seed, vary_motor_inertia, max_error, torque_limit, experiments
+) -> dict:
+    return {
+        "controllers": controllers,
+        "samples": samples,
+        "seed": seed,
+        "vary_motor_inertia": vary_motor_inertia,
+        "perturbed": list(PERTURBED) + (["motor_inertia"] if vary_motor_inertia else []),
+        "max_error_rad": max_error,
+        "torque_limit_Nm": torque_limit,
+        "duration_s": next(iter(experiments.values())).duration,
+        "stable_definition": STABLE_DEFINITION,
+    }
+
+
+#: The stability test, as written into the JSON.
+STABLE_DEFINITION = (
+    "state and torque finite, max tracking error < max_error_rad (and max |torque| < "
+    "torque_limit_Nm unless null) over the whole run and every joint"
+)
+
+
+def _progress_bar(enabled: bool, total: int, desc: str):
+    """A tqdm bar on stderr counting simulated samples, or None."""
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", leave=False)
+
+
 def run_study(
     config: dict,
     controllers: list[str],
@@ -95,7 +193,7 @@ def run_study(
     *,
     vary_motor_inertia: bool = False,
     max_error: float = DEFAULT_MAX_ERROR_RAD,
-    torque_limit: float = DEFAULT_TORQUE_LIMIT_NM,
+    torque_limit: float | None = None,
     duration: float | None = None,
     progress: bool = False,
 ) -> dict:
@@ -107,7 +205,7 @@ def run_study(
         A loaded configuration (:func:`~sea_bringup_scripts.config.load_config`): true plant,
         reference, gains and control period.
     controllers : list of str
-        Controller kinds, e.g. ``["dsc", "bc"]``.
+        Controller kinds, e.g. ``["dsc", "bc", "adaptive"]``.
     error : float
         Bound of the relative error of each parameter, in [0, 1).
     samples : int
@@ -116,88 +214,181 @@ def run_study(
         Seed of the random draws.
     vary_motor_inertia : bool
         Perturb the motor inertia too (exact by default).
-    max_error, torque_limit : float
-        Stability thresholds: tracking error (rad) and torque (N m), > 0.
+    max_error : float
+        Stability threshold of the tracking error (rad), > 0.
+    torque_limit : float, optional
+        Stability threshold of the torque (N m), > 0; none by default.
     duration : float, optional
         Run length (s); default the configuration's.
     progress : bool
         Show a progress bar per controller (tqdm, on stderr).
     """
     error = check_scalar("error", error, 0.0, 1.0, hi_open=True)
-    max_error = check_scalar("max_error", max_error, 0.0, None, lo_open=True)
-    torque_limit = check_scalar("torque_limit", torque_limit, 0.0, None, lo_open=True)
-    if isinstance(samples, bool) or int(samples) != samples or samples < 1:
-        raise ParameterError("samples", samples, "an integer >= 1")
-    if not controllers:
-        raise ParameterError("controllers", controllers, "at least one controller")
-    for kind in controllers:
-        if kind not in CONTROLLER_NODES:
-            raise ParameterError("controllers", kind, f"among {sorted(CONTROLLER_NODES)}")
+    samples, max_error, torque_limit = _check_options(samples, max_error, torque_limit)
+    experiments = _experiments(config, controllers, duration)
     rng = np.random.default_rng(seed)
     true = physics_params(config["plant_node"])
     draws = [perturbed_params(true, error, rng, vary_motor_inertia) for _ in range(samples)]
     results = {}
-    for kind in controllers:
-        exp = build_experiment(config, kind, None, duration)
-        gains = exp.controller.gains.to_dict()
-        n_steps = int(round(exp.duration / exp.dt)) + 1
-        chunks = [draws[i : i + CHUNK] for i in range(0, samples, CHUNK)]
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=n_steps * len(chunks), desc=kind, unit="step", leave=False)
-        per_run = {"max_error_rad": [], "max_torque_Nm": [], "stable": []}
+    for kind, exp in experiments.items():
+        bar = _progress_bar(progress, _steps(exp) * _chunks(samples), kind)
         try:
-            for chunk in chunks:
-                controller = make_controller(kind, [p for p, _ in chunk], gains, exp.dt)
-                with np.errstate(all="ignore"):  # diverging runs overflow; they are counted
-                    run = simulate_batch(
-                        exp.plant,
-                        controller,
-                        exp.profile,
-                        exp.duration,
-                        exp.x0,
-                        exp.dt,
-                        exp.substeps,
-                        progress=None if bar is None else bar.update,
-                    )
-                    m = batch_metrics(run)
-                    finite = np.isfinite(run.x).all(axis=(0, 2))
-                    finite &= np.isfinite(run.u).all(axis=(0, 2))
-                    err = np.where(finite, m["max_abs_error"].max(axis=1), np.inf)
-                    torque = np.where(finite, m["max_abs_torque"].max(axis=1), np.inf)
-                per_run["max_error_rad"] += err.tolist()
-                per_run["max_torque_Nm"] += torque.tolist()
-                per_run["stable"] += ((err < max_error) & (torque < torque_limit)).tolist()
+            err, torque = _run_members(
+                exp, kind, [p for p, _ in draws], None if bar is None else bar.update
+            )
         finally:
             if bar is not None:
                 bar.close()
-        summary = summarize(
-            np.array(per_run["max_error_rad"]),
-            np.array(per_run["max_torque_Nm"]),
-            np.array(per_run["stable"]),
-        )
-        results[kind] = {**summary, "per_sample": per_run}
+        stable = _stable(err, torque, max_error, torque_limit)
+        per_run = {
+            "max_error_rad": err.tolist(),
+            "max_torque_Nm": torque.tolist(),
+            "stable": stable.tolist(),
+        }
+        results[kind] = {**summarize(err, torque, stable), "per_sample": per_run}
+    settings = _settings(
+        controllers, samples, seed, vary_motor_inertia, max_error, torque_limit, experiments
+    )
     return {
-        "settings": {
-            "controllers": controllers,
-            "error": error,
-            "samples": samples,
-            "seed": seed,
-            "vary_motor_inertia": vary_motor_inertia,
-            "perturbed": list(PERTURBED) + (["motor_inertia"] if vary_motor_inertia else []),
-            "max_error_rad": max_error,
-            "torque_limit_Nm": torque_limit,
-            "duration_s": exp.duration,
-            "stable_definition": (
-                "state and torque finite, max tracking error < max_error_rad and max |torque| "
-                "< torque_limit_Nm over the whole run and every joint"
-            ),
-        },
+        "settings": {**settings, "error": error},
         "results": results,
         "parameter_errors": [rel for _, rel in draws],
     }
+
+
+def sweep_levels(text: str) -> list[float]:
+    """``"start:stop:step"`` -> the error levels ``start, start + step, ..., stop`` (inclusive).
+
+    Raises ParameterError for a malformed text, a step <= 0 or levels outside [0, 1).
+    """
+    try:
+        start, stop, step = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ParameterError("sweep", text, "start:stop:step, e.g. 0:0.6:0.05") from None
+    start = check_scalar("sweep start", start, 0.0, 1.0, hi_open=True)
+    stop = check_scalar("sweep stop", stop, start, 1.0, hi_open=True)
+    step = check_scalar("sweep step", step, 0.0, None, lo_open=True)
+    count = int(math.floor((stop - start) / step + 1e-9)) + 1
+    return [round(start + i * step, 12) for i in range(count)]
+
+
+def run_sweep(
+    config: dict,
+    controllers: list[str],
+    levels: list[float],
+    samples: int,
+    seed: int,
+    *,
+    vary_motor_inertia: bool = False,
+    max_error: float = DEFAULT_MAX_ERROR_RAD,
+    torque_limit: float | None = None,
+    duration: float | None = None,
+    progress: bool = False,
+) -> dict:
+    """:func:`run_study` at each error level: one batch of ``samples`` models per level.
+
+    Every level draws with the same ``seed`` (common random numbers: the same random
+    directions, scaled), so the curves against the level are smooth. Parameters as for
+    :func:`run_study`, with ``levels`` the error bounds (each in [0, 1)). Returns the
+    settings, ``levels`` and per controller a list of summaries (:func:`summarize`), one per
+    level.
+    """
+    levels = [check_scalar("sweep level", e, 0.0, 1.0, hi_open=True) for e in levels]
+    if not levels:
+        raise ParameterError("sweep", levels, "at least one level")
+    samples, max_error, torque_limit = _check_options(samples, max_error, torque_limit)
+    experiments = _experiments(config, controllers, duration)
+    true = physics_params(config["plant_node"])
+    total = sum(_steps(exp) for exp in experiments.values()) * _chunks(samples) * len(levels)
+    bar = _progress_bar(progress, total, "sweep")
+    results = {kind: [] for kind in experiments}
+    try:
+        for error in levels:
+            rng = np.random.default_rng(seed)
+            draws = [
+                perturbed_params(true, error, rng, vary_motor_inertia)[0] for _ in range(samples)
+            ]
+            for kind, exp in experiments.items():
+                if bar is not None:
+                    bar.set_description(f"{kind} +-{error:.0%}")
+                err, torque = _run_members(exp, kind, draws, None if bar is None else bar.update)
+                stable = _stable(err, torque, max_error, torque_limit)
+                results[kind].append({"error": error, **summarize(err, torque, stable)})
+    finally:
+        if bar is not None:
+            bar.close()
+    settings = _settings(
+        controllers, samples, seed, vary_motor_inertia, max_error, torque_limit, experiments
+    )
+    return {"settings": {**settings, "levels": levels}, "results": results}
+
+
+def plot_study(study: dict, path: str | Path) -> Path:
+    """Distributions of one study: empirical CDF of max error and of max torque per controller.
+
+    Diverged runs are off the (log) axes: each curve ends at its stable-or-bounded fraction.
+    """
+    plt = _pyplot()
+    fig, (ax_e, ax_u) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for kind, r in study["results"].items():
+        for ax, key in ((ax_e, "max_error_rad"), (ax_u, "max_torque_Nm")):
+            v = np.sort(np.array(r["per_sample"][key], dtype=float))
+            frac = np.arange(1, v.size + 1) / v.size
+            ax.step(v[np.isfinite(v)], frac[np.isfinite(v)], where="post", label=kind)
+    ax_e.axvline(study["settings"]["max_error_rad"], color="k", ls=":", lw=1, label="stable limit")
+    for ax, label in ((ax_e, "max tracking error (rad)"), (ax_u, "max |torque| (N m)")):
+        ax.set_xscale("log")
+        ax.set_xlabel(label)
+        ax.set_ylabel("fraction of runs <= x")
+        ax.set_ylim(0, 1.02)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    s = study["settings"]
+    fig.suptitle(f"{s['samples']} models, parameter error +-{s['error']:.0%}, seed {s['seed']}")
+    return _save(fig, path)
+
+
+def plot_sweep(sweep: dict, path: str | Path) -> Path:
+    """Stable fraction and p95 max tracking error (log) against the error level.
+
+    A diverged 95th percentile (more than 5 % of runs diverged) is not drawn: its line stops.
+    """
+    plt = _pyplot()
+    fig, (ax_s, ax_e) = plt.subplots(1, 2, figsize=(11, 4.5), sharex=True)
+    levels = 100 * np.array(sweep["settings"]["levels"])
+    for kind, rows in sweep["results"].items():
+        ax_s.plot(levels, [r["stable_fraction"] for r in rows], "o-", label=kind)
+        p95 = np.array([r["max_error_rad"]["p95"] for r in rows], dtype=float)
+        ax_e.plot(levels, np.where(np.isfinite(p95), p95, np.nan), "o-", label=kind)
+    ax_e.axhline(sweep["settings"]["max_error_rad"], color="k", ls=":", lw=1, label="stable limit")
+    ax_e.set_yscale("log")
+    ax_s.set_ylim(-0.02, 1.02)
+    for ax, label in ((ax_s, "stable fraction"), (ax_e, "p95 of max tracking error (rad)")):
+        ax.set_xlabel("parameter error bound (%)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    s = sweep["settings"]
+    fig.suptitle(f"{s['samples']} models per level, seed {s['seed']}")
+    return _save(fig, path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _pyplot().close(fig)
+    return path
 
 
 def _json_value(v):
@@ -211,28 +402,45 @@ def _json_value(v):
     return v
 
 
-def format_table(study: dict) -> str:
-    """One line per controller: stable fraction and the spread of error and torque."""
-    s = study["settings"]
-    head = (
-        f"{'controller':<10} {'stable':>12} {'max|e| rad: median':>19} {'p95':>9} {'max':>9} "
-        f"{'max|u| N m: median':>19} {'p95':>8} {'max':>8}"
+def _stable_text(s: dict) -> str:
+    limit = s["torque_limit_Nm"]
+    torque = "" if limit is None else f", max|u| < {limit:g} N m"
+    return f"stable: finite, max|e| < {s['max_error_rad']:g} rad{torque}"
+
+
+def _row(label: str, r: dict) -> str:
+    e, u = r["max_error_rad"], r["max_torque_Nm"]
+    return (
+        f"{label:<14} {r['stable']:>5}/{r['samples']:<6} {e['median']:>19.5f} {e['p95']:>9.5f} "
+        f"{e['max']:>9.4g} {u['median']:>19.2f} {u['p95']:>8.2f} {u['max']:>8.4g}"
     )
-    lines = [
-        f"{s['samples']} nominal models, each parameter off by U(+-{s['error']:.0%})"
-        f"{' incl. motor inertia' if s['vary_motor_inertia'] else ' (motor inertia exact)'}, "
-        f"seed {s['seed']}; stable: finite, max|e| < {s['max_error_rad']:g} rad, "
-        f"max|u| < {s['torque_limit_Nm']:g} N m",
-        head,
-        "-" * len(head),
-    ]
-    for kind, r in study["results"].items():
-        e, u = r["max_error_rad"], r["max_torque_Nm"]
-        lines.append(
-            f"{kind:<10} {r['stable']:>5}/{r['samples']:<6} {e['median']:>19.5f} {e['p95']:>9.5f} "
-            f"{e['max']:>9.4g} {u['median']:>19.2f} {u['p95']:>8.2f} {u['max']:>8.4g}"
-        )
-    return "\n".join(lines)
+
+
+_HEAD = (
+    f"{'':<14} {'stable':>12} {'max|e| rad: median':>19} {'p95':>9} {'max':>9} "
+    f"{'max|u| N m: median':>19} {'p95':>8} {'max':>8}"
+)
+
+
+def format_table(study: dict) -> str:
+    """One line per controller (a sweep: per controller and level): stable count and spreads."""
+    s = study["settings"]
+    motor = " incl. motor inertia" if s["vary_motor_inertia"] else " (motor inertia exact)"
+    if "levels" in s:
+        lines = [f"{s['samples']} nominal models per level{motor}, seed {s['seed']}; "]
+        rows = [
+            _row(f"{kind} +-{r['error']:.0%}", r)
+            for kind, per_level in study["results"].items()
+            for r in per_level
+        ]
+    else:
+        lines = [
+            f"{s['samples']} nominal models, each parameter off by U(+-{s['error']:.0%}){motor}, "
+        ]
+        lines[0] += f"seed {s['seed']}; "
+        rows = [_row(kind, r) for kind, r in study["results"].items()]
+    lines[0] += _stable_text(s)
+    return "\n".join([*lines, _HEAD, "-" * len(_HEAD), *rows])
 
 
 def _controller_list(text: str) -> list[str]:
@@ -241,11 +449,20 @@ def _controller_list(text: str) -> list[str]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``sea study``."""
+    parser.description = (
+        "Monte Carlo over random errors of the controllers' nominal model, on the batch "
+        "simulator. A run is stable when its state and torque stay finite and its largest "
+        f"tracking error stays below --max-error (default {DEFAULT_MAX_ERROR_RAD} rad), and "
+        "its largest |torque| below --torque-limit if one is given (the definition of "
+        "docs/robustness.md). Reports per controller the stable fraction and the median, 95th "
+        "percentile and max of the runs' max tracking error and max torque (a diverged run "
+        "counts as infinite)."
+    )
     parser.add_argument(
         "--controllers",
         type=_controller_list,
-        default=["dsc", "bc"],
-        help="comma-separated controller kinds (default dsc,bc)",
+        default=list(CONTROLLER_NODES),
+        help="comma-separated controller kinds among dsc, bc, adaptive (default: all three)",
     )
     parser.add_argument(
         "--error",
@@ -253,9 +470,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.2,
         help="each parameter off by a relative error uniform in +-ERROR (default 0.2)",
     )
-    parser.add_argument("--samples", type=int, default=1000, help="random models (default 1000)")
+    parser.add_argument(
+        "--sweep",
+        metavar="START:STOP:STEP",
+        help="instead of --error: one batch per error level START, START+STEP, ..., STOP",
+    )
+    parser.add_argument(
+        "--samples", type=int, default=1000, help="random models (per level; default 1000)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
-    parser.add_argument("--json", help="write settings, summaries and per-sample values here")
+    parser.add_argument("--json", help="write settings and summaries (and per-sample values) here")
+    parser.add_argument(
+        "--plot",
+        help="write a PNG here: the CDFs of max error and torque, or for --sweep the stable "
+        "fraction and the p95 max error against the error level",
+    )
     parser.add_argument(
         "--vary-motor-inertia",
         action="store_true",
@@ -270,9 +499,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--torque-limit",
         type=float,
-        default=DEFAULT_TORQUE_LIMIT_NM,
-        help=f"stable: largest |torque| below this (N m, default {DEFAULT_TORQUE_LIMIT_NM:g}: "
-        "a runaway, not saturation)",
+        help="stable: largest |torque| below this too (N m; default: no limit)",
     )
     parser.add_argument("--duration", type=float, help="run length in s (default: config)")
     parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
@@ -282,22 +509,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run ``sea study``; returns the exit code."""
     config_path = resolve_config(args.config)
-    study = run_study(
-        load_config(config_path),
-        args.controllers,
-        args.error,
-        args.samples,
-        args.seed,
-        vary_motor_inertia=args.vary_motor_inertia,
-        max_error=args.max_error,
-        torque_limit=args.torque_limit,
-        duration=args.duration,
-        progress=not args.no_progress,
-    )
+    options = {
+        "vary_motor_inertia": args.vary_motor_inertia,
+        "max_error": args.max_error,
+        "torque_limit": args.torque_limit,
+        "duration": args.duration,
+        "progress": not args.no_progress,
+    }
+    config = load_config(config_path)
+    if args.sweep is not None:
+        levels = sweep_levels(args.sweep)
+        study = run_sweep(config, args.controllers, levels, args.samples, args.seed, **options)
+    else:
+        study = run_study(config, args.controllers, args.error, args.samples, args.seed, **options)
     study["settings"]["config"] = str(config_path)
     print(f"config: {config_path}")
     print(format_table(study))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(_json_value(study), indent=1))
+    if args.plot:
+        plotted = (plot_sweep if args.sweep is not None else plot_study)(study, args.plot)
+        print(f"plot: {plotted}")
     return 0
