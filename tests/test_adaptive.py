@@ -316,6 +316,30 @@ def test_batch_equals_single_controllers(rng):
     assert not np.allclose(batch.estimates, make_controller("adaptive", nominal, gains).estimates)
 
 
+def test_carried_filter_states_continue_and_estimates_restart():
+    """A controller handed another's DSC filter states (as a node's gain change does) continues
+    the filters and starts its estimates at the nominal model: it then equals a DSC-BC
+    controller handed the same states, and differs from a fresh start."""
+    plant = SeaModel(SeaParams())
+    nominal = SeaParams().scaled(0.2)
+    running = make_controller("adaptive", nominal, {})
+    profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
+    *_, (t, x, _) = drive(plant, [running], profile, plant.held_state([0.0, 0.0]), 400)
+    t_next = t + 1e-3
+    ref = profile.sample(t_next)
+    handed = make_controller("adaptive", nominal, {"adapt_gain": 0.05})
+    dsc = DscController(SeaModel(nominal), DscGains())
+    for c in (handed, dsc):
+        c._F, c._Fb, c._t = running.filter_states, running._Fb.copy(), running._t
+    u = handed.step(t_next, x, ref)
+    np.testing.assert_allclose(u, dsc.step(t_next, x, ref), rtol=1e-10, atol=1e-10)
+    np.testing.assert_array_equal(
+        handed.estimates, make_controller("adaptive", nominal, {}).estimates
+    )
+    fresh = make_controller("adaptive", nominal, {"adapt_gain": 0.05})
+    assert not np.allclose(fresh.step(t_next, x, ref), u)
+
+
 def test_registry_gains_and_estimate_names():
     assert CONTROLLERS["adaptive"] == (AdaptiveDscController, AdaptiveDscGains)
     ctrl = make_controller("adaptive", THREE_LINK, {})

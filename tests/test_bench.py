@@ -12,6 +12,8 @@ import subprocess
 import sys
 
 import pytest
+from domain_coordinator import domain_id
+from ros_helpers import ros_environment
 
 from sea_bringup_scripts import bench, cli
 
@@ -53,11 +55,38 @@ def test_sim_baseline_is_the_same_closed_loop(tmp_path):
     assert result["baseline_max_state_difference"] < 1e-5
 
 
-def test_benchmarks_not_written_yet_report_their_keys_as_null():
-    pending = [name for name, b in bench.BENCHMARKS.items() if b.run is None]
-    for result in bench.run_benchmarks(pending, argparse.Namespace()):
-        assert result["status"] == "not implemented"
-        assert all(result[k] is None for k in bench.BENCHMARKS[result["benchmark"]].keys)
+def test_benchmarks_not_written_yet_report_their_keys_as_null(monkeypatch):
+    unwritten = bench.Benchmark("later", "not written yet", ("a", "b"))
+    monkeypatch.setitem(bench.BENCHMARKS, unwritten.name, unwritten)
+    (result,) = bench.run_benchmarks([unwritten.name], argparse.Namespace())
+    assert result["status"] == "not implemented"
+    assert result["a"] is None and result["b"] is None
+
+
+def test_every_issue_benchmark_is_written():
+    assert all(b.run is not None for b in bench.BENCHMARKS.values())
+
+
+@pytest.mark.parametrize("controller", ["dsc", "bc"])
+def test_tiny_realtime_loop_and_record_report_their_keys(controller, tmp_path, monkeypatch):
+    """Short realtime runs (real processes): the keys are there and sane, no timing bound."""
+    with domain_id() as domain:
+        for name, value in ros_environment(domain).items():
+            monkeypatch.setenv(name, value)  # the in-process sea run reads its environment
+        results = run_bench(
+            ["--only", "loop,record", "--loop-duration", "0.5", "--record-duration", "0.5"]
+            + ["--loop-controller", controller, "--domain-id", str(domain)],
+            tmp_path,
+        )
+    loop, record = results
+    assert loop["benchmark"] == "loop" and record["benchmark"] == "record"
+    for key in ("rate_hz", "latency_ms_p50", "latency_ms_p99", "latency_ms_max", "cpu_cores"):
+        assert math.isfinite(loop[key]) and loop[key] > 0, key
+    assert loop["latency_ms_p50"] <= loop["latency_ms_p99"] <= loop["latency_ms_max"]
+    assert 0.0 <= loop["missed_fraction"] <= 1.0
+    assert loop["steps"] >= loop["commands"] > 0
+    assert record["lost"] == 0
+    assert record["messages_per_s"] > 0 and record["read_messages_per_s"] > 0
 
 
 def test_several_benchmarks_in_one_json(tmp_path):

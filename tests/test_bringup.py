@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from ros_helpers import rclpy_context, ros_environment, spin_until, wait_until
 from rosbags.highlevel import AnyReader
 
-from sea_bringup_scripts import cli
+from sea_bringup_scripts import bringup, cli
 from sea_bringup_scripts.analyze import analyze_bag, format_report, plant_steps, table_rows
 from sea_bringup_scripts.bringup import (
     CONTROLLER_SPECS,
@@ -525,3 +525,36 @@ def test_replay_republishes_the_recorded_states(lockstep_runs, ros_env, tmp_path
     assert received, output
     remaining = iter(expected)
     assert all(stamp in remaining for stamp in received)  # an ordered subsequence
+
+
+def test_realtime_plant_writes_its_stats_next_to_the_bag(tmp_path):
+    bag = tmp_path / "run.mcap"
+    realtime = bringup.node_parameters(bringup.PLANT, "realtime", bag)
+    assert realtime["stats_output"] == str(bringup.plant_stats_path(bag))
+    assert bringup.plant_stats_path(bag).parent == bringup.logs_dir(bag)
+    assert "stats_output" not in bringup.node_parameters(bringup.PLANT, "lockstep", bag)
+
+
+def test_process_cpu_seconds_reads_this_process():
+    busy_until = time.process_time() + 0.05
+    while time.process_time() < busy_until:
+        pass
+    # Clock ticks (1/100 s) against the exact process time: a tick apart at most.
+    assert abs(bringup.process_cpu_seconds(os.getpid()) - time.process_time()) < 0.5
+    assert bringup.process_cpu_seconds(2**22 + 12345) == 0.0  # no such process
+
+
+def test_realtime_priority_set_and_undone_on_a_child():
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        error = bringup.set_realtime_priority(child.pid, 5)
+        if error is None:  # permitted here (CAP_SYS_NICE)
+            assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO
+            assert os.sched_getparam(child.pid).sched_priority == 5
+        assert bringup.set_realtime_priority(child.pid, 0) in (None, error)
+        if error is None:
+            assert os.sched_getscheduler(child.pid) == os.SCHED_OTHER
+    finally:
+        child.kill()
+        child.wait()
+    assert bringup.set_realtime_priority(child.pid, 5) is not None  # gone: the reason

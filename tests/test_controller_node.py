@@ -45,6 +45,7 @@ from sea_controller.controller_node import (
     ReferenceBuffer,
     carry_over_state,
     parameter_decls,
+    warmed_up,
 )
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.ros_params import stamp_msg
@@ -538,3 +539,17 @@ def test_carried_over_dsc_filters_continue_as_if_nothing_changed(rng, start):
         x = loop.integrator.step(x, u)
     # Without the carry-over the filters would restart: a visible change (but at k = 0).
     assert differs == (start > 0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_warmed_up_controller_steps_as_a_fresh_one(rng, kind):
+    """The warm-up steps leave no trace: the same torques as a controller never stepped."""
+    loop = ClosedLoop(kind, rng)
+    warm_x = loop.x + rng.normal(scale=0.1, size=loop.x.shape)  # any state will do
+    warm = warmed_up(make_controller(kind, SeaParams(), {}, DT), warm_x, np.zeros((5, 2)))
+    fresh, x = make_controller(kind, SeaParams(), {}, DT), loop.x
+    for k in range(30):
+        stamp, reference = k * DT_NS, loop.reference(k * DT_NS)
+        u = fresh.step(stamp * 1e-9, x, reference)
+        np.testing.assert_array_equal(warm.step(stamp * 1e-9, x, reference), u)
+        x = loop.integrator.step(x, u)

@@ -7,6 +7,7 @@ assertion of the real-time test is a loose sanity bound.
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import time
@@ -16,6 +17,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
 from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -23,7 +25,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.plant_node import LOOP_QOS, plant_decls
-from sea_plant.ros_params import stamp_ns
+from sea_plant.ros_params import decode_joint_state, joint_state_stamp_ns, stamp_ns
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -293,3 +295,65 @@ def test_help_exits_0_without_ros_and_lists_parameters(node_processes):
     assert usage.startswith("usage: plant_node")
     for decl in plant_decls():
         assert decl.name in usage
+
+
+# -- the realtime loop statistics and the raw JointState decoding --------------------------------
+def test_realtime_stats_output_counts_the_loop(node_processes, model, tmp_path):
+    """The JSON of ``stats_output``: every command answers a state, the figures are sane."""
+    stats_file = tmp_path / "plant_stats.json"
+    u = model.gravity(np.zeros(model.n))
+    sent = 20
+    with rclpy_context() as context:
+        client = PlantClient(context)
+        plant = node_processes.start(MODULE, ["-p", f"stats_output:={stats_file}"])
+        client.wait(lambda: len(client.states) > 0, plant)
+        for _ in range(sent):
+            count = len(client.states)
+            client.send(u)
+            client.wait(lambda count=count: len(client.states) > count, plant)
+        client.wait(lambda: client.last_diagnostics("commands") == str(sent), plant)
+        assert plant.stop() == 0, plant.output()
+        client.close()
+    stats = json.loads(stats_file.read_text())
+    assert stats["commands"] == sent and stats["rejected"] == 0
+    assert stats["steps"] >= len(client.states) - 1
+    # Each command answers the state before it, at most once: none is paired twice.
+    assert 1 <= stats["latencies"] <= sent
+    assert 0.0 <= stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
+    assert 0.0 <= stats["missed_fraction"] <= 1.0
+    assert 500.0 < stats["rate_hz"] < 1500.0  # sanity only: about 1 kHz
+
+
+def random_joint_state(rng) -> JointState:
+    n = int(rng.integers(0, 6))
+    msg = JointState(name=[f"{'j' * int(rng.integers(0, 8))}{i}" for i in range(n)])
+    msg.header.stamp.sec = int(rng.integers(0, 2**31))
+    msg.header.stamp.nanosec = int(rng.integers(0, 10**9))
+    msg.header.frame_id = "f" * int(rng.integers(0, 9))
+    msg.position = rng.normal(size=int(rng.choice([0, n]))).tolist()
+    msg.velocity = rng.normal(size=int(rng.integers(0, n + 2))).tolist()
+    msg.effort = rng.normal(size=int(rng.integers(0, 5))).tolist()
+    return msg
+
+
+def test_decode_joint_state_equals_rclpy_deserialization(rng):
+    for _ in range(200):
+        msg = random_joint_state(rng)
+        data = serialize_message(msg)
+        view = decode_joint_state(data)
+        assert view.stamp_ns == stamp_ns(msg.header.stamp) == joint_state_stamp_ns(data)
+        assert list(view.name) == list(msg.name)
+        for field in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(view, field), getattr(msg, field))
+
+
+def test_decode_joint_state_rejects_what_is_not_one(rng):
+    msg = random_joint_state(rng)
+    msg.effort = [1.0, 2.0]
+    data = serialize_message(msg)
+    with pytest.raises(ValueError):
+        decode_joint_state(data[: len(data) - 16])  # the last array cut short
+    with pytest.raises(ValueError):
+        decode_joint_state(b"\x00\x07" + data[2:])  # not plain CDR
+    with pytest.raises(ValueError):
+        joint_state_stamp_ns(data[:6])

@@ -1,5 +1,5 @@
-# The paper's two-link SEA arm (Table 1), its 2-1-2 trajectory and both controllers, with the
-# controllers' nominal model equal to the plant (section 4.1, "no parameter error").
+# The paper's two-link SEA arm (Table 1), its 2-1-2 trajectory and the three controllers, with
+# the controllers' nominal model equal to the plant (section 4.1, "no parameter error").
 # A ROS 2 parameter file: `--ros-args --params-file paper.yaml`; `sea sim` reads it too.
 # Units: kg, m, kg m^2, N m/rad, m/s^2, rad, s, 1/s, N m. Derivation of the gains:
 # docs/paper_reproduction.md.

@@ -1,5 +1,5 @@
-# The paper's two-link SEA arm (Table 1), its 2-1-2 trajectory and both controllers, with the
-# controllers' nominal model 20 % off (section 4.2): every model parameter except the motor
+# The paper's two-link SEA arm (Table 1), its 2-1-2 trajectory and the three controllers, with
+# the controllers' nominal model 20 % off (section 4.2): every model parameter except the motor
 # inertia J is 1.2 times the plant's (masses, lengths, centre-of-mass distances, link
 # inertias, stiffnesses; g is exact). Same as `sea sim --case param-error --error 0.2`.
 # A ROS 2 parameter file: `--ros-args --params-file paper.yaml`; `sea sim` reads it too.

@@ -10,15 +10,21 @@ carries ``load_average`` (the 1-minute load average when it started) and, where 
 tell the code's cost from the machine's load, the process CPU time.
 
 Adding a benchmark: write ``run(args) -> dict`` returning the benchmark's keys (and, if it
-needs options, ``add_arguments(parser)``), and register it in :data:`BENCHMARKS`. ``loop`` and
-``record`` are registered with their keys and no ``run`` yet: they belong to the node suite.
+needs options, ``add_arguments(parser)``), and register it in :data:`BENCHMARKS`.
+
+``loop`` and ``record`` run ``sea run --mode realtime`` (:func:`realtime_run`: all the nodes as
+processes on this machine, the loop's under SCHED_FIFO when permitted) and read the figures
+the run leaves next to its bag: the plant's loop statistics (``plant_stats.json``, measured at
+the plant) and the nodes' CPU (``run_stats.json``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts import bringup
+from sea_bringup_scripts.analyze import analyze_bag
 from sea_bringup_scripts.config import build_experiment, load_config, physics_params
 from sea_bringup_scripts.sim import run_case
 from sea_bringup_scripts.simulation import SimResult, simulate, simulate_batch
@@ -184,6 +192,107 @@ def bench_batch(args: argparse.Namespace) -> dict:
     }
 
 
+def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tuple[Path, dict]:
+    """One ``sea run --mode realtime`` of ``duration`` s into ``folder``; its bag and figures.
+
+    The figures: the plant's :meth:`~sea_plant.plant_node.PlantNode.loop_statistics` plus
+    ``cpu_cores`` (CPU time of the four node processes over the loop's wall time).
+
+    Raises
+    ------
+    RuntimeError
+        The run failed (its exit code and output are in ``folder``).
+    """
+    bag = folder / f"bench_{args.loop_controller}_realtime.mcap"
+    parser = argparse.ArgumentParser()
+    bringup.add_arguments(parser)
+    argv = ["--mode", "realtime", "--controller", args.loop_controller, "--bag", str(bag)]
+    argv += ["--duration", str(duration), "--rt-priority", str(args.rt_priority)]
+    if args.config:
+        argv += ["--config", args.config]
+    if args.domain_id is not None:
+        argv += ["--domain-id", str(args.domain_id)]
+    code = bringup.main(parser.parse_args(argv))
+    if code != 0:
+        raise RuntimeError(f"sea run {' '.join(argv)} failed with exit code {code}")
+    stats = json.loads(bringup.plant_stats_path(bag).read_text())
+    stats.update(json.loads(bringup.run_stats_path(bag).read_text()))
+    return bag, stats
+
+
+def _max_error_rad(bag: Path, duration: float, controller: str) -> float:
+    error = analyze_bag(bag, duration, controller).metrics["max_abs_error"]
+    return float(max(error)) if all(math.isfinite(e) for e in error) else math.nan
+
+
+def bench_loop(args: argparse.Namespace) -> dict:
+    """``sea run --mode realtime`` with the recorder: rate, latency, misses, CPU, tracking."""
+    with tempfile.TemporaryDirectory(prefix="sea_bench_loop_") as folder:
+        bag, stats = realtime_run(args, args.loop_duration, Path(folder))
+        max_error = _max_error_rad(bag, args.loop_duration, args.loop_controller)
+    keys = ("rate_hz", "latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_fraction")
+    result = {k: stats[k] for k in keys}
+    result.update(
+        cpu_cores=stats["cpu_cores"],
+        **{f"cpu_cores_{name}": cores for name, cores in stats["node_cpu_cores"].items()},
+        controller=args.loop_controller,
+        duration_s=args.loop_duration,
+        steps=stats["steps"],
+        commands=stats["commands"],
+        missed=stats["missed"],
+        late_ticks=stats["late_ticks"],
+        lateness_ms_max=stats["lateness_ms_max"],
+        max_error_rad=max_error,
+        rt_priority=args.rt_priority,
+    )
+    return result
+
+
+def bench_record(args: argparse.Namespace) -> dict:
+    """The recorder under a realtime run (3 topics at 1 kHz), and ``sea analyze``'s reading."""
+    with tempfile.TemporaryDirectory(prefix="sea_bench_record_") as folder:
+        bag, stats = realtime_run(args, args.record_duration, Path(folder))
+        start, cpu = time.perf_counter(), time.process_time()
+        analysis = analyze_bag(bag)
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    counts = analysis.recorder_counts
+    written = sum(c["written"] for c in counts.values())
+    lost = sum(c["received"] - c["written"] for c in counts.values()) + analysis.steps.missing
+    messages = sum(analysis.message_counts.values())
+    return {
+        "messages_per_s": written / stats["loop_wall_s"],
+        "lost": lost,
+        "read_messages_per_s": messages / seconds,
+        "read_cpu_seconds": cpu,
+        "messages": messages,
+        "duration_s": args.record_duration,
+        "note": "messages_per_s: the rate the realtime loop offers (3 topics at 1 kHz), "
+        "not the recorder's limit",
+    }
+
+
+def _add_loop_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--loop-duration", type=float, default=30.0, help="loop: run length, s (default 30)"
+    )
+    parser.add_argument(
+        "--loop-controller", choices=("dsc", "bc"), default="dsc", help="loop, record: controller"
+    )
+    parser.add_argument("--domain-id", type=int, help="loop, record: ROS_DOMAIN_ID")
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=20,
+        help="loop, record: SCHED_FIFO priority of the plant (sea run --rt-priority; 0: none)",
+    )
+
+
+def _add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--record-duration", type=float, default=10.0, help="record: run length, s (default 10)"
+    )
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -224,6 +333,8 @@ BENCHMARKS: dict[str, Benchmark] = {
                 "missed_fraction",
                 "cpu_cores",
             ),
+            bench_loop,
+            _add_loop_arguments,
         ),
         Benchmark(
             "step",
@@ -250,6 +361,8 @@ BENCHMARKS: dict[str, Benchmark] = {
             "record",
             "recorder sustained messages/s with none lost, and `sea analyze` decode speed",
             ("messages_per_s", "lost", "read_messages_per_s"),
+            bench_record,
+            _add_record_arguments,
         ),
     )
 }

@@ -103,6 +103,40 @@ def run_nodes(controller: str) -> tuple[NodeSpec, ...]:
 #: joint_states subscriptions of a run: recorder, controller, trajectory, the run's watcher.
 RUN_SUBSCRIBERS = 4
 
+#: Real time: SCHED_FIFO priority of the run's processes, relative to ``--rt-priority`` (the
+#: plant's): the plant's clock first, then the controller, then the trajectory node, which has
+#: a period of slack; the recorder and ``sea run``'s own watcher last. These two read the
+#: plant's states too: left at normal priority, starved by the others, they held Fast DDS's
+#: shared-memory locks while preempted and blocked the plant's publish for up to 25 ms
+#: (measured: plant ticks late by up to 25 ms, then 11 ms with the recorder under FIFO).
+RT_PRIORITY_OFFSETS = {
+    "plant_node": 0,
+    "dsc_node": -1,
+    "bc_node": -1,
+    "trajectory_node": -2,
+    "sea_recorder": -3,
+    "sea_run_watcher": -4,
+}
+
+
+def set_realtime_priority(pid: int, priority: int) -> str | None:
+    """Put every thread of process ``pid`` under SCHED_FIFO ``priority``; None, or why not.
+
+    ``priority`` 0 puts them back under normal scheduling (SCHED_OTHER).
+
+    On a loaded 2-core machine the loop's processes otherwise share the cores with anything
+    else running; under SCHED_FIFO they run as soon as a message or deadline wakes them (the
+    kernel's RT throttling still leaves 5 % of each second to the others). Threads created
+    afterwards (Fast DDS's) inherit the policy.
+    """
+    try:
+        policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:  # no CAP_SYS_NICE, not Linux, or gone
+        return str(exc)
+    return None
+
 
 def node_parameters(spec: NodeSpec, mode: str, bag: str | Path) -> dict[str, object]:
     """Parameters set on top of the config file for ``spec`` in ``mode``.
@@ -117,7 +151,10 @@ def node_parameters(spec: NodeSpec, mode: str, bag: str | Path) -> dict[str, obj
     lockstep = mode == "lockstep"
     if spec == PLANT:
         # Recorder, controller, trajectory and the run's watcher: the first state reaches all.
-        return {"mode": mode, "min_subscribers": RUN_SUBSCRIBERS}
+        params = {"mode": mode, "min_subscribers": RUN_SUBSCRIBERS}
+        if not lockstep:
+            params["stats_output"] = str(plant_stats_path(bag))
+        return params
     params: dict[str, object] = {"use_sim_time": lockstep}
     if spec.package == "sea_controller":
         params["wait_for_reference"] = lockstep
@@ -160,6 +197,16 @@ def default_bag_path(controller: str, mode: str, now: datetime.datetime | None =
 def logs_dir(bag: str | Path) -> Path:
     """Folder of a run's node logs: ``<bag>.logs``."""
     return Path(f"{bag}.logs")
+
+
+def run_stats_path(bag: str | Path) -> Path:
+    """``sea run``'s own figures of a run (``cpu_cores``: CPU of the nodes / wall time)."""
+    return logs_dir(bag) / "run_stats.json"
+
+
+def plant_stats_path(bag: str | Path) -> Path:
+    """The real-time plant's loop statistics of a run (its ``stats_output``), in the logs folder."""
+    return logs_dir(bag) / "plant_stats.json"
 
 
 def run_environment(domain_id: int | None, base: Mapping[str, str] | None = None) -> dict[str, str]:
@@ -317,14 +364,21 @@ def ros_context(domain_id: int | None) -> object:
     return context
 
 
+#: Node name of ``sea run``'s :class:`LoopWatcher`.
+WATCHER = "sea_run_watcher"
+
+
 class LoopWatcher:
     """An in-process ROS node that follows the loop's stamps and the ROS graph.
 
     It takes the stamps of the plant's ``joint_states`` and of the trajectory's ``reference``:
     the run's time is the newest state's stamp minus the oldest reference's (the trajectory's
     start; a real-time plant may run braked for a while before the trajectory node gets its
-    first state). Its subscriptions are BEST_EFFORT, KEEP_LAST 1: a stamp or two more or less
-    make no difference here, and they must never slow the loop's RELIABLE publishers down.
+    first state). Its subscriptions are BEST_EFFORT, KEEP_LAST 1, raw: a stamp or two more or
+    less make no difference here, and they must never slow the loop's RELIABLE publishers down.
+    They are polled (:meth:`spin_once` takes the newest message of each and decodes only its
+    stamp), not run by an executor: an executor woke up and deserialized every message, 2000
+    a second, which took ~40 % of a core, a fifth of this 2-core machine, from the loop.
     rclpy's signal handlers are off: ``sea run`` handles SIGINT/SIGTERM itself.
 
     Parameters
@@ -335,36 +389,51 @@ class LoopWatcher:
 
     def __init__(self, domain_id: int | None) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
         self._rclpy = rclpy
         self.context = ros_context(domain_id)
-        self.node = rclpy.create_node("sea_run_watcher", context=self.context)
+        self.node = rclpy.create_node(WATCHER, context=self.context)
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT
         )
-        self.node.create_subscription(JointState, "joint_states", self._on_state, qos)
-        self.node.create_subscription(JointTrajectory, "reference", self._on_reference, qos)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+
+        def unused(_msg: object) -> None:  # polled, never called by an executor
+            pass
+
+        self._state_sub = self.node.create_subscription(
+            JointState, "joint_states", unused, qos, raw=True
+        )
+        self._reference_sub = self.node.create_subscription(
+            JointTrajectory, "reference", unused, qos, raw=True
+        )
         #: Oldest reference stamp and newest state stamp seen, s (None before the first).
         self.start: float | None = None
         self.last_state: float | None = None
         #: Wall (monotonic) time of the last new state, s.
         self.last_progress = time.monotonic()
 
-    def _on_state(self, msg: object) -> None:
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        if self.last_state is None or stamp > self.last_state:
+    @staticmethod
+    def _take_stamp(subscription: object) -> float | None:
+        """``header.stamp`` (s) of the newest message of ``subscription``, None if none came."""
+        from sea_plant.ros_params import joint_state_stamp_ns
+
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, True)
+        # Both types start with a std_msgs/Header: the stamp is at the same place.
+        return None if taken is None else joint_state_stamp_ns(taken[0]) * 1e-9
+
+    def poll(self) -> None:
+        """Take the newest state and reference stamps."""
+        stamp = self._take_stamp(self._state_sub)
+        if stamp is not None and (self.last_state is None or stamp > self.last_state):
             self.last_state = stamp
             self.last_progress = time.monotonic()
-
-    def _on_reference(self, msg: object) -> None:
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self.start = stamp if self.start is None else min(self.start, stamp)
+        stamp = self._take_stamp(self._reference_sub)
+        if stamp is not None:
+            self.start = stamp if self.start is None else min(self.start, stamp)
 
     @property
     def elapsed(self) -> float | None:
@@ -374,8 +443,9 @@ class LoopWatcher:
         return self.last_state - self.start
 
     def spin_once(self, timeout_s: float) -> None:
-        """Handle the pending messages, waiting at most ``timeout_s``."""
-        self.executor.spin_once(timeout_sec=timeout_s)
+        """Wait ``timeout_s``, then :meth:`poll`."""
+        time.sleep(timeout_s)
+        self.poll()
 
     def endpoints(self, topic: str) -> set[tuple[str, str]]:
         """``(node name, "publisher" | "subscription")`` of the endpoints of ``/<topic>``."""
@@ -386,9 +456,21 @@ class LoopWatcher:
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
-        self.executor.shutdown()
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """User + system CPU time (s) of process ``pid`` (all its threads), 0 if it is gone.
+
+    Read from ``/proc/<pid>/stat`` (fields 14 and 15, clock ticks).
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": field 3 is fields[0]
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class RunError(Exception):
@@ -446,19 +528,32 @@ class Supervisor:
             "torque_command": {(controller.name, "publisher"), (recorder.name, "subscription")},
         }
         self.signal_received: int | None = None
+        #: SCHED_FIFO priority of the plant (0: normal scheduling), see RT_PRIORITY_OFFSETS.
+        self.rt_priority = 0
+        self.node_cpu_cores: dict[str, float] = {}
+        self.loop_wall_s: float | None = None
 
     def on_signal(self, signum: int, _frame: object) -> None:
         """Signal handler: remember the request, the supervision loop acts on it."""
         self.signal_received = signum
 
     def start(self, spec: NodeSpec) -> NodeProcess:
-        """Start one node."""
+        """Start one node (under SCHED_FIFO if :attr:`rt_priority` and it is in the loop)."""
         process = NodeProcess(
             spec, self.commands[spec.name], self.log_dir / f"{spec.name}.log", self.env
         )
         self.processes[spec.name] = process
-        print(f"started {spec.name} (pid {process.pid}), log {process.log_path}", flush=True)
+        note = ""
+        if self.rt_priority and spec.name in RT_PRIORITY_OFFSETS:
+            priority = self.rt_priority + RT_PRIORITY_OFFSETS[spec.name]
+            error = set_realtime_priority(process.pid, priority)
+            note = f", SCHED_FIFO {priority}" if error is None else f", normal priority ({error})"
+        print(f"started {spec.name} (pid {process.pid}){note}, log {process.log_path}", flush=True)
         return process
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system, s) used so far by each started node still running."""
+        return {name: process_cpu_seconds(p.pid) for name, p in self.processes.items()}
 
     def check(self) -> None:
         """Raise RunError if a node has exited or a signal came."""
@@ -502,6 +597,9 @@ class Supervisor:
             startup_timeout_s,
             "the plant's first joint_states and the trajectory's first reference",
         )
+        # CPU of the nodes while the loop runs (start-up excluded): from here to the stop.
+        cpu, wall = self.cpu_seconds(), time.monotonic()
+        cpu = {name: cpu.get(name, 0.0) for name in (s.name for s in self.specs)}
         end = duration + STOP_MARGIN_S
         while self.watcher.elapsed < end:
             self.check()
@@ -511,6 +609,11 @@ class Supervisor:
                     f"at t = {self.watcher.elapsed:.3f} s"
                 )
             self.watcher.spin_once(_POLL_S)
+        #: CPU time of each node over the loop's wall time (cores), and that wall time (s).
+        self.loop_wall_s = time.monotonic() - wall
+        self.node_cpu_cores = {
+            name: (used - cpu[name]) / self.loop_wall_s for name, used in self.cpu_seconds().items()
+        }
 
     def stop(self) -> dict[str, Ending]:
         """Stop every started node: the loop's three together, then the recorder.
@@ -541,6 +644,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=60.0,
         help="wall time allowed for the nodes to come up, s (default 60)",
+    )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=20,
+        help="realtime mode: SCHED_FIFO priority of the plant (controller one less, trajectory "
+        "two less) if permitted; 0: normal scheduling (default 20)",
     )
     parser.add_argument(
         "--stall-timeout",
@@ -578,9 +688,13 @@ def main(args: argparse.Namespace) -> int:
     )
     watcher = LoopWatcher(args.domain_id)
     supervisor = Supervisor(specs, commands, log_dir, env, watcher)
+    if args.mode == "realtime":
+        supervisor.rt_priority = int(check_scalar("rt-priority", args.rt_priority, 0, 97))
     handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     previous = {s: signal.signal(s, supervisor.on_signal) for s in handled}
     failure: RunError | None = None
+    if supervisor.rt_priority:  # the watcher's threads (Fast DDS's), until the analysis
+        set_realtime_priority(os.getpid(), supervisor.rt_priority + RT_PRIORITY_OFFSETS[WATCHER])
     try:
         supervisor.run(duration, args.startup_timeout, args.stall_timeout)
     except RunError as exc:
@@ -588,6 +702,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         endings = supervisor.stop()
         watcher.close()
+        if supervisor.rt_priority:
+            set_realtime_priority(os.getpid(), 0)
         for s, handler in previous.items():
             signal.signal(s, handler)
     if failure is not None:
@@ -602,6 +718,16 @@ def main(args: argparse.Namespace) -> int:
         print(f"sea run: {name} did not stop cleanly ({ending})", file=sys.stderr)
     if failure is not None:
         return failure.exit_code
+    cores = supervisor.node_cpu_cores
+    run_stats_path(bag).write_text(
+        json.dumps(
+            {
+                "cpu_cores": sum(cores.values()),
+                "node_cpu_cores": cores,
+                "loop_wall_s": supervisor.loop_wall_s,
+            }
+        )
+    )
     print_analysis([analyze_bag(bag, duration, args.controller)])
     return EXIT_FAILED if unclean else 0
 

@@ -49,8 +49,8 @@ from sea_plant.validation import check_scalar
 #: The gains the adaptive controller adds to DSC-BC's, as :data:`GAIN_SPECS` entries.
 ADAPTIVE_GAIN_SPECS: dict[str, ParamSpec] = {
     "adapt_gain": ParamSpec(
-        "adaptation gain of the link-side estimates Theta_i = p / K_i of joint i (relative rate "
-        "per rad of spring deflection and rad/s of e2; 0: DSC-BC)",
+        "adaptation gain of the link-side estimates Theta_i = p / K_i of joint i: initial "
+        "least-squares gain in units of each estimate's squared box half-width (0: DSC-BC)",
         "1/rad^2",
         0.0,
         None,
@@ -75,8 +75,8 @@ ADAPTIVE_GAIN_SPECS: dict[str, ParamSpec] = {
         False,
     ),
     "adapt_gain_motor": ParamSpec(
-        "adaptation gain of the motor-side estimates K_i, J_i of joint i (relative rate per N m "
-        "of torque and rad/s of e4; 0: nominal K, J in the torque law)",
+        "adaptation gain of the motor-side estimates K_i, J_i of joint i, as adapt_gain (0: "
+        "the nominal K, J in the torque law)",
         "1/(N m rad)",
         0.0,
         None,
@@ -84,8 +84,8 @@ ADAPTIVE_GAIN_SPECS: dict[str, ParamSpec] = {
         True,
     ),
     "adapt_bound": ParamSpec(
-        "projection box: every physical parameter within +-adapt_bound (relative, < 1) of the "
-        "nominal model",
+        "projection box: every nominal physical parameter within +-adapt_bound (relative, "
+        "< 1) of the true one",
         "1",
         0.0,
         1.0,
@@ -362,22 +362,18 @@ class AdaptiveDscController(DscController):
     def reset(self, x, reference) -> None:
         """Estimates and gains back to nominal, identifier at zero, ``Fi(0) = Fib(0)``."""
         x = np.asarray(x, dtype=float)
-        batch = x.shape[:-1]
-        n, p = self.model.n, self.regressor.n_params
-        self._theta = np.broadcast_to(self._theta_nom, batch + (n, p)).copy()
-        self._motor = np.broadcast_to(self._motor_nom, batch + (n, 2)).copy()
-        self._P = (
-            np.broadcast_to(self._P0, batch + (n, p, p)).copy(),
-            np.broadcast_to(self._P0_motor, batch + (n, 2, 2)).copy(),
-        )
-        self._direction = self._excitation = self._filters = self._inputs = None
+        self._start_adaptation(x.shape[:-1])
         super().reset(x, reference)
 
     def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (..., N), at time ``t`` (s); resets on the first call."""
+        """Motor torque (N m), shape (..., N), at time ``t`` (s); resets on the first call.
+
+        A controller that was handed only DSC filter states (``_F``, ``_Fb``, ``_t``, as a
+        gain change does) continues them and starts its estimates at the nominal model.
+        """
         x = np.asarray(x, dtype=float)
         if self._theta is None:
-            self.reset(x, reference)
+            self._start_adaptation(x.shape[:-1])
         h = t - self._t if self._t is not None and t > self._t else 0.0
         if h > 0.0 and self._direction is not None:
             d_theta, d_motor = self._direction
@@ -392,6 +388,17 @@ class AdaptiveDscController(DscController):
         self._direction = self._update_direction(x, signals)
         self._inputs = {**signals, "u": u}
         return u
+
+    def _start_adaptation(self, batch: tuple[int, ...]) -> None:
+        """Estimates and gains at their nominal values for states of batch shape ``batch``."""
+        n, p = self.model.n, self.regressor.n_params
+        self._theta = np.broadcast_to(self._theta_nom, batch + (n, p)).copy()
+        self._motor = np.broadcast_to(self._motor_nom, batch + (n, 2)).copy()
+        self._P = (
+            np.broadcast_to(self._P0, batch + (n, p, p)).copy(),
+            np.broadcast_to(self._P0_motor, batch + (n, 2, 2)).copy(),
+        )
+        self._direction = self._excitation = self._filters = self._inputs = None
 
     def _chain_model(self) -> EstimatedModel:
         """The chain runs on the current estimates (the nominal values before a reset)."""

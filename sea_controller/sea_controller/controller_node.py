@@ -20,6 +20,7 @@ SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 import time
 from array import array
@@ -41,11 +42,13 @@ from trajectory_msgs.msg import JointTrajectory
 from sea_controller import CONTROLLERS, make_controller
 from sea_controller.backstepping import GAIN_SPECS, ROBUST_KINDS, DscController
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
-from sea_plant import SEA_PARAM_SPECS, SeaParams
+from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.params import joint_count
 from sea_plant.ros_params import (
+    JointStateView,
     ParamDecl,
     declare_all,
+    decode_joint_state,
     help_text,
     make_executor,
     physics_decls,
@@ -61,7 +64,8 @@ NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node"}
 
 #: QoS of ``joint_states``: RELIABLE like the plant's publisher (a BEST_EFFORT reader would match
 #: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
-#: computes on the newest state, not on a backlog; lost states show as stamp gaps.
+#: computes on the newest state, not on a backlog (a state arriving before the previous one was
+#: taken replaces it); lost states show as stamp gaps.
 STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
@@ -237,6 +241,19 @@ class NameIndex:
         return self._index
 
 
+def warmed_up(controller: object, x: np.ndarray, reference: np.ndarray) -> object:
+    """``controller`` after two steps on ``(x, reference)``, its state then set back as it was.
+
+    The compiled paths of a controller are built on their first use (1-10 ms each, the first
+    two steps); in the 1 kHz loop that made the first commands late by several periods.
+    """
+    before = copy.copy(controller)  # the filter states before (None for a fresh DSC)
+    controller.step(0.0, x, reference)
+    controller.step(1e-3, x, reference)
+    carry_over_state(before, controller)
+    return controller
+
+
 def _floats(values, size: int, what: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (size,):
@@ -384,7 +401,9 @@ class ControllerNode(Node):
             raise ParameterError(f"nominal.{exc.name}", exc.value, exc.allowed) from None
         self._period = values["control_period"]
         self._gains = {name: values[name] for name in gain_names(kind)}
-        self.controller = make_controller(kind, self._nominal, self._gains, self._period)
+        self._warm_x = SeaModel(self._nominal).held_state(np.zeros(n))
+        self._warm_reference = np.zeros((5, n))
+        self.controller = self._make_controller(self._gains)
         self._staged: tuple[dict, object] | None = None
         self.add_on_set_parameters_callback(self._validate_gains)
         self.add_post_set_parameters_callback(self._apply_gains)
@@ -415,7 +434,8 @@ class ControllerNode(Node):
 
         self._publisher = self.create_publisher(Float64MultiArray, "torque_command", COMMAND_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS)
+        # Raw: the state is decoded by decode_joint_state, 3 times cheaper than a message.
+        self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS, raw=True)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, REFERENCE_QOS)
         # Wall-clock timer: diagnostics keep coming in lockstep even if sim time stalls.
         self.create_timer(
@@ -428,6 +448,11 @@ class ControllerNode(Node):
             f"{'waiting for' if self._wait else 'newest older'} reference"
         )
 
+    def _make_controller(self, gains: dict) -> object:
+        """A controller with ``gains``, warmed up (:func:`warmed_up`): its first step is fast."""
+        controller = make_controller(self.kind, self._nominal, gains, self._period)
+        return warmed_up(controller, self._warm_x, self._warm_reference)
+
     # -- parameters ------------------------------------------------------------------------------
     def _validate_gains(self, parameters: list[Parameter]) -> SetParametersResult:
         """Accept a change of gains only if a controller can be built with the new full set."""
@@ -439,7 +464,7 @@ class ControllerNode(Node):
         try:
             for p in changed:
                 gains[p.name] = validate_value(self._decls[p.name], p.value)
-            controller = make_controller(self.kind, self._nominal, gains, self._period)
+            controller = self._make_controller(gains)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._staged = (gains, controller)
@@ -457,7 +482,7 @@ class ControllerNode(Node):
         self.get_logger().info(f"gains changed: {changes}")
 
     # -- the loop --------------------------------------------------------------------------------
-    def state_from_msg(self, msg: JointState) -> np.ndarray:
+    def state_from_msg(self, msg: JointState | JointStateView) -> np.ndarray:
         """``x = [q, q', theta, theta']`` (rad, rad/s) of a joint_states message, or InputError."""
         index = self._state_index(msg.name)
         size = len(msg.name)
@@ -485,9 +510,15 @@ class ControllerNode(Node):
             raise InputError(f"non-finite reference {reference[:3].tolist()}")
         return reference
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
         arrival = time.perf_counter_ns()
-        stamp = stamp_ns(msg.header.stamp)
+        try:
+            msg = decode_joint_state(data)
+        except ValueError as exc:
+            self.rejected += 1
+            self.get_logger().warning(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
+            return
+        stamp = msg.stamp_ns
         if self._last_stamp is not None and stamp <= self._last_stamp:
             # Each stamp is answered once: the lockstep plant re-sends t_0 until the first
             # command, and a second command would advance it a step too far.

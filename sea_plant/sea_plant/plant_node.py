@@ -7,8 +7,11 @@ SIGTERM (exit 0). A bad parameter logs one line naming it and exits with code 2.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from array import array
+from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,8 +75,10 @@ DIAGNOSTICS_QOS = QoSProfile(
 )
 
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
-#: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (~50-100 us).
-SPIN_MARGIN_S = 200e-6
+#: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
+#: :func:`_reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
+#: took a fifth of a core from the other nodes of the loop on this 2-core machine.
+SPIN_MARGIN_S = 100e-6
 #: Lockstep: period (wall s) at which the held initial state is published again until the
 #: first command arrives, so that nodes started after the plant still get a first state.
 HOLD_RESEND_PERIOD_S = 0.5
@@ -86,6 +91,19 @@ HOLD_SETTLE_S = 0.25
 HOLD_MATCH_TIMEOUT_S = 1.0
 #: Period of the diagnostics message, wall s.
 DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def _reduce_timer_slack() -> None:
+    """Let this thread's timed waits end within 1 us of their time (Linux ``PR_SET_TIMERSLACK``).
+
+    The default slack (50 us) lets the kernel end a wait that much late; elsewhere: nothing.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
+    except (OSError, AttributeError):
+        pass
 
 
 def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
@@ -118,6 +136,12 @@ def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
             1000,
         ),
         ParamDecl(
+            "stats_output",
+            "",
+            "realtime: JSON file written at the stop with the loop statistics measured at the "
+            "plant (state-to-command latency, missed cycles); empty: none",
+        ),
+        ParamDecl(
             "mode",
             "realtime",
             "realtime: steps on the wall clock with the latest command; lockstep: one step "
@@ -146,14 +170,22 @@ class PlantNode(Node):
       each joint_states, with the same time.
     - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
       every second: one status named after the node with keys ``rate_hz`` (steps per wall
-      second over the last period), ``steps``, ``commands`` (received, rejected included) and
-      ``rejected``.
+      second over the last period), ``steps``, ``commands`` (received, rejected included),
+      ``rejected`` and ``missed`` (realtime, since the start).
 
     Modes:
 
     - ``realtime``: a loop on absolute wall-clock deadlines ``t_0 + k dt``; at each deadline
-      it publishes ``x_k`` and integrates ``x_{k+1}`` with the latest command held over the
-      period (zero-order hold). A late tick is caught up at once, so the stamps have no gap.
+      ``t_k`` (k >= 1) it integrates ``x_{k-1} -> x_k`` with the latest command held over the
+      period (zero-order hold), then publishes ``x_k``. The command computed from ``x_{k-1}``
+      normally arrives within the period, so it is the one applied, as in lockstep and
+      ``sea sim`` (the computing delay, a fraction of a period, is neglected as there); a
+      command that arrives after ``t_k`` counts as a missed cycle and the previous one is
+      held one more period. A late tick is caught up at once, so the stamps have no gap.
+      The plant measures the state-to-command latency: from publishing a state to receiving
+      the next command (commands carry no stamp; they are paired by order, the first command
+      after a state answering it). The diagnostics report it, and ``stats_output`` names a
+      JSON file that gets the statistics of the whole run at the stop.
     - ``lockstep``: publishes /clock and joint_states for ``t_k``, waits for one command,
       integrates dt with it, publishes ``t_{k+1} = t_k + dt``, ... Every command received
       advances exactly one step (a rejected one with the last valid command). ``t_0`` is
@@ -188,6 +220,8 @@ class PlantNode(Node):
         RK4 steps per sample period, in [1, 10000].
     mode : string, default "realtime"
         ``realtime`` or ``lockstep``.
+    stats_output : string, default ""
+        Realtime: JSON file for the run's loop statistics (:meth:`loop_statistics`).
     min_subscribers : int, default 0
         Matched joint_states subscriptions to wait for before the first state (lockstep) or
         the start of the clock (realtime); ``sea run`` sets 4.
@@ -212,21 +246,37 @@ class PlantNode(Node):
         # The compiled RK4 step that `sea sim` (simulation.simulate) integrates with: lockstep
         # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
         self._integrator = FastSeaModel(self.model).integrator(self.dt, settings["substeps"])
+        self.stats_output = settings["stats_output"]
 
         self._x = self.model.held_state(q0)
         self._u = np.zeros(n)
+        # The first call compiles the step (~10-50 ms): done now, not in the 1 kHz loop, where
+        # it made the first tick after the first command late by tens of periods.
+        self._integrator.step(self._x, self._u)
         self._braked = True  # until the first valid command
         self._stamp0_ns = 0
-        #: Steps taken (= index k of the state published last in lockstep, next in realtime).
+        #: Steps taken (= index k of the state published last).
         self.steps = 0
         #: Commands received, rejected ones included.
         self.commands = 0
         #: Commands rejected (wrong length or non-finite value).
         self.rejected = 0
+        #: Realtime: cycles whose command did not arrive before the next state was due
+        #: (counted from the first command on).
+        self.missed = 0
+        #: Realtime: ticks that started more than a period after their deadline (caught up
+        #: at once), and the longest lateness of a tick, s.
+        self.late_ticks = 0
+        self.lateness_max_s = 0.0
+        self._wall_s = 0.0  # wall time of the realtime loop, s
+        #: Realtime: state-to-command latencies, ns (see :meth:`_on_command`).
+        self.latencies_ns = array("q")
+        self._published_ns: int | None = None  # perf_counter_ns of the unanswered last state
         self._diag_last = (time.monotonic(), 0)
 
         self._names = [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
         self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
+        self._state_msg = JointState(name=self._names)  # pre-built: the names are set once
         self._clock_pub = (
             self.create_publisher(Clock, "/clock", CLOCK_QOS) if self.mode == "lockstep" else None
         )
@@ -254,6 +304,7 @@ class PlantNode(Node):
     def _spin_realtime(self, executor: Executor) -> None:
         """Publish and step on absolute deadlines ``start + k dt``, servicing ``executor``."""
         stop = StopRequest()
+        _reduce_timer_slack()
         while (
             self._state_pub.get_subscription_count() < self.min_subscribers
             and not stop.requested
@@ -262,14 +313,52 @@ class PlantNode(Node):
             executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
         start = time.monotonic()
         self._stamp0_ns = self.get_clock().now().nanoseconds
+        self._publish_state()
         while not stop.requested and self.context.ok():
-            deadline = start + self.steps * self.dt
+            deadline = start + (self.steps + 1) * self.dt
             while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
                 executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
-            while time.monotonic() < deadline:
+            while (now := time.monotonic()) < deadline:
                 pass
-            self._publish_state()
+            late = now - deadline
+            if late > self.dt:
+                self.late_ticks += 1
+            self.lateness_max_s = max(self.lateness_max_s, late)
+            if self._published_ns is not None and not self._braked:
+                self.missed += 1
             self._advance()
+            self._publish_state()
+        self._wall_s = time.monotonic() - start
+        if self.stats_output:
+            Path(self.stats_output).write_text(json.dumps(self.loop_statistics()))
+
+    def loop_statistics(self) -> dict[str, float | int]:
+        """Realtime loop figures since the start, measured at the plant.
+
+        Keys: ``steps``, ``commands``, ``rejected``, ``missed`` (cycles from the first command
+        on whose command came after the next state was due), ``missed_fraction`` (of the steps
+        since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
+        (state published -> command received, ms; NaN without a command), ``latencies`` (their
+        number), ``late_ticks`` (ticks more than a period late), ``lateness_ms_max`` and
+        ``rate_hz`` (steps per wall second of the loop).
+        """
+        lat = np.frombuffer(self.latencies_ns, dtype=np.int64) * 1e-6
+        p50, p99, top = np.percentile(lat, [50, 99, 100]) if lat.size else (np.nan,) * 3
+        cycles = self.missed + lat.size
+        return {
+            "steps": self.steps,
+            "commands": self.commands,
+            "rejected": self.rejected,
+            "missed": self.missed,
+            "missed_fraction": self.missed / cycles if cycles else 0.0,
+            "latency_ms_p50": float(p50),
+            "latency_ms_p99": float(p99),
+            "latency_ms_max": float(top),
+            "latencies": int(lat.size),
+            "late_ticks": self.late_ticks,
+            "lateness_ms_max": self.lateness_max_s * 1e3,
+            "rate_hz": self.steps / self._wall_s if self._wall_s > 0 else 0.0,
+        }
 
     def _hold(self) -> None:
         """Lockstep, before the first command: publish ``t_0``, again every 0.5 s.
@@ -308,6 +397,9 @@ class PlantNode(Node):
 
     # -- callbacks -----------------------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:
+        if self._published_ns is not None:  # the first command after a state answers it
+            self.latencies_ns.append(time.perf_counter_ns() - self._published_ns)
+            self._published_ns = None
         self.commands += 1
         u = np.asarray(msg.data, dtype=float)
         if u.shape == self._u.shape and np.all(np.isfinite(u)):
@@ -332,12 +424,16 @@ class PlantNode(Node):
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=stamp))
         q, qd, theta, thetad = self.model.split(self._x)
-        msg = JointState(name=self._names)
+        msg = self._state_msg
         msg.header.stamp = stamp
-        msg.position = np.concatenate([q, theta]).tolist()
-        msg.velocity = np.concatenate([qd, thetad]).tolist()
-        msg.effort = np.concatenate([self.model.spring_torque(self._x), self._u]).tolist()
+        # array('d') fields skip rclpy's per-element checks of a list.
+        msg.position = array("d", np.concatenate([q, theta]).tobytes())
+        msg.velocity = array("d", np.concatenate([qd, thetad]).tobytes())
+        effort = np.concatenate([self.model.spring_torque(self._x), self._u])
+        msg.effort = array("d", effort.tobytes())
         self._state_pub.publish(msg)
+        if self.mode == "realtime":
+            self._published_ns = time.perf_counter_ns()
 
     def _publish_diagnostics(self) -> None:
         now, steps = time.monotonic(), self.steps
@@ -353,6 +449,7 @@ class PlantNode(Node):
                 KeyValue(key="steps", value=str(steps)),
                 KeyValue(key="commands", value=str(self.commands)),
                 KeyValue(key="rejected", value=str(self.rejected)),
+                KeyValue(key="missed", value=str(self.missed)),
             ],
         )
         msg = DiagnosticArray(status=[status])

@@ -12,8 +12,10 @@ its one line before exiting with code 2. Stamps are integer nanoseconds (:func:`
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import signal
+import struct
 import sys
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -244,6 +246,92 @@ def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+_CDR_U32 = {1: struct.Struct("<I"), 0: struct.Struct(">I")}
+_CDR_STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}
+# Bytes before a CDR body: the encapsulation header (0x00, 0x00 big or 0x01 little endian, 2
+# option bytes). Alignment counts from the body's start.
+_CDR_HEADER = 4
+
+
+class JointStateView(NamedTuple):
+    """The fields of a sensor_msgs/JointState the loop uses, decoded from its CDR bytes.
+
+    ``stamp_ns`` is ``header.stamp`` in integer nanoseconds; the sequences are tuples.
+    """
+
+    stamp_ns: int
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+def joint_state_stamp_ns(data: bytes) -> int:
+    """``header.stamp`` (ns) of a serialized (CDR) sensor_msgs/JointState; reads 12 bytes.
+
+    Any message that starts with a std_msgs/Header has its stamp there. Raises ValueError.
+    """
+    sec, nanosec = _CDR_STAMP[_cdr_little(data)].unpack_from(data, _CDR_HEADER)
+    return sec * 1_000_000_000 + nanosec
+
+
+def decode_joint_state(data: bytes) -> JointStateView:
+    """Decode a serialized (CDR, as a ``raw=True`` subscription gives) sensor_msgs/JointState.
+
+    About 3 times cheaper (6 vs 18 us, 2 joints) than rclpy's deserialization into a message
+    object, which builds every field (and the frame id) through the C type support. The layout
+    (OMG CDR, XCDR1 as Fast DDS writes it): stamp ``int32 sec, uint32 nanosec``; ``frame_id``
+    and each name a ``uint32`` length (the terminating NUL included) and the bytes, 4-aligned;
+    each float64 array a ``uint32`` count, then 8-aligned doubles.
+
+    Raises
+    ------
+    ValueError
+        The bytes are not a whole JointState.
+    """
+    try:
+        return _decode_joint_state(data)
+    except (struct.error, UnicodeDecodeError) as exc:  # out of the buffer, or not UTF-8
+        raise ValueError(f"not a JointState: {exc}") from None
+
+
+def _decode_joint_state(data: bytes) -> JointStateView:
+    little = _cdr_little(data)
+    u32, end = _CDR_U32[little], "<" if little else ">"
+    sec, nanosec = _CDR_STAMP[little].unpack_from(data, _CDR_HEADER)
+    pos = 8  # body offset after the stamp
+    (size,) = u32.unpack_from(data, _CDR_HEADER + pos)
+    pos = _align(pos + 4 + size, 4)  # frame_id skipped
+    (count,) = u32.unpack_from(data, _CDR_HEADER + pos)
+    pos += 4
+    names = []
+    for _ in range(count):
+        (size,) = u32.unpack_from(data, _CDR_HEADER + pos)
+        start = _CDR_HEADER + pos + 4
+        names.append(data[start : start + size - 1].decode())
+        pos = _align(pos + 4 + size, 4)
+    arrays = []
+    for _ in range(3):
+        pos = _align(pos, 4)
+        (count,) = u32.unpack_from(data, _CDR_HEADER + pos)
+        pos = _align(pos + 4, 8) if count else pos + 4
+        arrays.append(struct.unpack_from(f"{end}{count}d", data, _CDR_HEADER + pos))
+        pos += 8 * count
+    if _CDR_HEADER + pos > len(data):
+        raise ValueError("truncated JointState CDR data")
+    return JointStateView(sec * 1_000_000_000 + nanosec, tuple(names), *arrays)
+
+
+def _cdr_little(data: bytes) -> int:
+    if len(data) < _CDR_HEADER + 8 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError(f"not a plain CDR message (header {bytes(data[:4])!r})")
+    return data[1]
+
+
+def _align(pos: int, size: int) -> int:
+    return (pos + size - 1) // size * size
+
+
 def make_executor(context: rclpy.context.Context | None = None) -> Executor:
     """A single-threaded executor: rclpy's EventsExecutor if available, else the classic one.
 
@@ -302,6 +390,9 @@ def run_node(
     node = None
     try:
         node = make_node()
+        # The start-up objects (modules, types, compiled code: ~10^5) would be traversed by
+        # every full collection, a pause of several ms in the 1 kHz loop; frozen, they are not.
+        gc.freeze()
         spin(node)
         return 0
     except ParameterError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import inspect
 import math
 import sys
+from array import array
 
 import numpy as np
 from builtin_interfaces.msg import Duration
@@ -23,13 +24,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from sea_plant.ros_params import (
     ParamDecl,
     declare_all,
+    joint_state_stamp_ns,
     make_executor,
     parse_help,
     period_ns,
     run_node,
     spin_until_stopped,
     stamp_msg,
-    stamp_ns,
 )
 from sea_plant.validation import ParameterError
 from sea_trajectory.profiles import (
@@ -236,7 +237,10 @@ class TrajectoryNode(Node):
         self._last_state_ns: int | None = None
 
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS)
+        # Pre-built: each publish only sets the stamp and the point's values.
+        self._msg = JointTrajectory(joint_names=self._names, points=[JointTrajectoryPoint()])
+        # Raw: only the stamp is read (12 bytes), not the whole state deserialized.
+        self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS, raw=True)
         if values["start_on"] == "trigger":
             self.create_service(Trigger, "start", self._on_trigger)
         self._command_sub = None
@@ -251,8 +255,12 @@ class TrajectoryNode(Node):
             + f", starting on {values['start_on'].replace('_', ' ')}"
         )
 
-    def _on_state(self, msg: JointState) -> None:
-        t = stamp_ns(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        try:
+            t = joint_state_stamp_ns(data)
+        except ValueError as exc:
+            self.get_logger().warn(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
+            return
         last = self._last_state_ns
         if last is not None and t < last:
             self.get_logger().warn(
@@ -297,13 +305,13 @@ class TrajectoryNode(Node):
             since = stamp - self.t0_ns
             sample = self.schedule.sample(since / 1e9)
         sec, nanosec = divmod(since, 1_000_000_000)
-        point = JointTrajectoryPoint(
-            positions=sample[0].tolist(),
-            velocities=sample[1].tolist(),
-            accelerations=sample[2].tolist(),
-            time_from_start=Duration(sec=sec, nanosec=nanosec),
-        )
-        msg = JointTrajectory(joint_names=self._names, points=[point])
+        msg = self._msg
+        point = msg.points[0]
+        # array('d') fields skip rclpy's per-element type checks of a list.
+        point.positions = array("d", sample[0].tobytes())
+        point.velocities = array("d", sample[1].tobytes())
+        point.accelerations = array("d", sample[2].tobytes())
+        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
         msg.header.stamp = stamp_msg(stamp)
         self._publisher.publish(msg)
 
