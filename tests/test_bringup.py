@@ -356,11 +356,12 @@ def test_realtime_run_records_1khz_without_loss(tmp_path, record_property):
 
 
 def test_node_with_bad_parameter_stops_the_run(tmp_path):
-    config = paper_config(tmp_path, **{"t_start: 0.0": "t_start: 0.0\n    start_on: never"})
+    # A node-only parameter (sea run checks the experiment's own before starting anything).
+    config = paper_config(tmp_path, **{"t_start: 0.0": "t_start: 0.0\n    hold_time: -1.0"})
     run = sea_run(tmp_path, "dsc", "lockstep", LOCKSTEP_DURATION_S, config)
     assert run.returncode != 0
     assert "node trajectory_node died (exit code 2)" in run.stderr, run.output()
-    assert "invalid parameter 'start_on'" in run.stderr, run.output()
+    assert "invalid parameter 'hold_time'" in run.stderr, run.output()
     assert run.pids, run.output()
     assert processes_left(run.pids, str(tmp_path)) == []
 
