@@ -62,3 +62,55 @@ def test_sea_sim_three_link_with_twenty_percent_error_stays_bounded(controller, 
     hold = exp.plant.gravity(exp.profile.q0)[0]
     assert max(data["max_abs_error"]) < 0.05
     assert max(data["max_abs_torque"]) < 3 * hold
+
+
+def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
+    """The three-link arm over ROS (four processes, lockstep) equals the offline loop."""
+    from domain_coordinator import domain_id
+    from ros_helpers import ros_environment
+
+    from sea_bringup_scripts.analyze import analyze_bag
+    from sea_bringup_scripts.config import resolve_config
+    from sea_bringup_scripts.metrics import run_metrics
+    from sea_bringup_scripts.simulation import simulate
+
+    duration = 0.5
+    bag = tmp_path / "three.mcap"
+    with domain_id() as domain:
+        proc = subprocess.run(
+            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--config", CONFIG]
+            + ["--mode", "lockstep", "--duration", str(duration), "--bag", str(bag)]
+            + ["--domain-id", str(domain)],
+            env=ros_environment(domain),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    exp = build_experiment(load_config(resolve_config(CONFIG)), "dsc", None, duration)
+    sim = simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
+    analysis = analyze_bag(bag, duration)
+    assert analysis.steps.gaps == []
+    np.testing.assert_allclose(
+        analysis.metrics["max_abs_error"],
+        run_metrics(sim.error, sim.u)["max_abs_error"],
+        rtol=0,
+        atol=1e-6,
+    )
+
+
+def test_sea_study_three_link(tmp_path):
+    out = tmp_path / "study.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "study", "--config", CONFIG]
+        + ["--controllers", "dsc,adaptive", "--samples", "6", "--duration", "0.5"]
+        + ["--error", "0.2", "--seed", "3", "--no-progress", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    text = out.read_text()
+    assert "dsc" in text and "adaptive" in text
