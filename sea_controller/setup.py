@@ -17,6 +17,7 @@ MAINTAINER = MANIFEST.find("maintainer")
 EXECUTABLES = {
     "dsc_node": "sea_controller.controller_node:main_dsc",
     "bc_node": "sea_controller.controller_node:main_bc",
+    "adaptive_dsc_node": "sea_controller.controller_node:main_adaptive",
 }
 
 LAUNCHER = """#!/usr/bin/env python3

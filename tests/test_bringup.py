@@ -294,13 +294,16 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
     dt_ns = round(exp.dt * 1e9)
     with AnyReader([run.bag]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
-        assert types == {
+        expected_types = {
             "/joint_states": "sensor_msgs/msg/JointState",
             "/reference": "trajectory_msgs/msg/JointTrajectory",
             "/torque_command": "std_msgs/msg/Float64MultiArray",
             "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
             "/clock": "rosgraph_msgs/msg/Clock",
         }
+        if controller == "adaptive":  # its parameter estimates are published and recorded
+            expected_types["/estimates"] = "std_msgs/msg/Float64MultiArray"
+        assert types == expected_types
         states, references, clock = {}, {}, []
         for conn, _, data in reader.messages():
             msg = reader.deserialize(data, conn.msgtype)

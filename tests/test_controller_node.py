@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from contextlib import ExitStack
 
 import numpy as np
@@ -28,6 +29,8 @@ from sea_controller import make_controller
 from sea_controller.controller_node import (
     COMMAND_QOS,
     KEY_ARRIVAL,
+    KEY_CLIPPED_MAGNITUDE,
+    KEY_CLIPPED_RATE,
     KEY_COMMANDS,
     KEY_COMPUTE,
     KEY_GAPS,
@@ -36,6 +39,7 @@ from sea_controller.controller_node import (
     KEY_REFERENCES,
     KEY_REJECTED,
     KEY_REPEATED,
+    KEY_STALE,
     KEY_STAMP,
     KEY_STATES,
     KEY_UNANSWERED,
@@ -44,11 +48,13 @@ from sea_controller.controller_node import (
     NameIndex,
     ReferenceBuffer,
     carry_over_state,
+    gain_names,
     parameter_decls,
     warmed_up,
 )
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.ros_params import stamp_msg
+from sea_plant.safety import TorqueLimiter
 from sea_trajectory import make_profile
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
@@ -58,6 +64,9 @@ MODULE = "sea_controller.controller_node"
 KINDS = ("dsc", "bc")
 DT_NS = 1_000_000
 DT = DT_NS * 1e-9
+# The test plant's stamps are k dt, not the node's clock, and its torques go beyond any motor's:
+# the limits and the state age check are out of the way unless a test sets them.
+NO_LIMITS = {"torque_limit": 1e9, "torque_rate_limit": 1e15, "state_timeout": 1e12}
 # Bounds on hangs (s), not timing requirements.
 START_TIMEOUT_S = 60.0
 STEP_TIMEOUT_S = 20.0
@@ -82,6 +91,10 @@ class LoopDriver:
         self.levels: list[bytes] = []
         self._command_sub = self.node.create_subscription(
             Float64MultiArray, "torque_command", self.commands.append, COMMAND_QOS
+        )
+        self.estimates: list[Float64MultiArray] = []
+        self._estimates_sub = self.node.create_subscription(
+            Float64MultiArray, "estimates", self.estimates.append, COMMAND_QOS
         )
         self._diagnostics_sub = self.node.create_subscription(
             DiagnosticArray, "diagnostics", self._on_diagnostics, 10
@@ -192,6 +205,7 @@ def start_controller(node_processes):
 
         def start(kind: str, **params: object) -> LoopDriver:
             argv = [sys.executable, "-m", MODULE, "--controller", kind, "--ros-args"]
+            params = {**NO_LIMITS, **params}
             process = node_processes.start_argv(argv + ros_arguments(params), name=NODE_NAMES[kind])
             context = stack.enter_context(rclpy_context())
             driver = LoopDriver(context, kind, process)
@@ -522,16 +536,18 @@ def test_reference_buffer_matches_the_stamp_else_the_newest_older():
     assert len(buffer) == 4 and buffer.find(4 * DT_NS, exact=True) is None  # the oldest went
 
 
+@pytest.mark.parametrize("kind", ["dsc", "adaptive"])
 @pytest.mark.parametrize("start", [0, 1, 20])
-def test_carried_over_dsc_filters_continue_as_if_nothing_changed(rng, start):
-    loop = ClosedLoop("dsc", rng)
+def test_carried_over_state_continues_as_if_nothing_changed(rng, start, kind):
+    # DSC filters; for the adaptive controller also its estimates, identifier and gains.
+    loop = ClosedLoop(kind, rng)
     continuing, x, differs = loop.controller, loop.x, False
     for k in range(40):
         stamp, reference = k * DT_NS, loop.reference(k * DT_NS)
         if k == start:
-            swapped = make_controller("dsc", SeaParams(), {}, DT)
+            swapped = make_controller(kind, SeaParams(), {}, DT)
             carry_over_state(continuing, swapped)
-            restarted = make_controller("dsc", SeaParams(), {}, DT)
+            restarted = make_controller(kind, SeaParams(), {}, DT)
         u = continuing.step(stamp * 1e-9, x, reference)
         if k >= start:
             np.testing.assert_array_equal(swapped.step(stamp * 1e-9, x, reference), u)
@@ -541,7 +557,7 @@ def test_carried_over_dsc_filters_continue_as_if_nothing_changed(rng, start):
     assert differs == (start > 0)
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", [*KINDS, "adaptive"])
 def test_warmed_up_controller_steps_as_a_fresh_one(rng, kind):
     """The warm-up steps leave no trace: the same torques as a controller never stepped."""
     loop = ClosedLoop(kind, rng)
@@ -553,3 +569,115 @@ def test_warmed_up_controller_steps_as_a_fresh_one(rng, kind):
         u = fresh.step(stamp * 1e-9, x, reference)
         np.testing.assert_array_equal(warm.step(stamp * 1e-9, x, reference), u)
         x = loop.integrator.step(x, u)
+
+
+def test_adaptive_node_publishes_the_in_process_estimates(start_controller, rng):
+    driver = start_controller("adaptive", wait_for_reference=True)
+    loop = ClosedLoop("adaptive", rng)
+    names = loop.controller.estimate_names
+    for k in range(60):
+        stamp = k * DT_NS
+        count = len(driver.commands)
+        driver.send_reference(stamp, loop.reference(stamp))
+        driver.send_state(stamp, loop.x)
+        u = driver.next_command(count)
+        np.testing.assert_allclose(u, loop.expected(stamp, loop.x), rtol=0, atol=1e-9)
+        driver.wait(lambda count=count: len(driver.estimates) > count)
+        msg = driver.estimates[count]
+        assert [(d.label, d.size) for d in msg.layout.dim] == [("parameters", len(names))]
+        np.testing.assert_allclose(msg.data, loop.controller.estimates, rtol=1e-12, atol=0)
+        loop.x = loop.integrator.step(loop.x, u)
+    # The estimates moved from the nominal model: the comparison saw the adaptation.
+    nominal = make_controller("adaptive", SeaParams(), {}, DT).estimates
+    assert not np.allclose(loop.controller.estimates, nominal, rtol=1e-9, atol=0)
+    assert ", ".join(names) in driver.process.output()
+
+
+def test_commands_beyond_the_limits_are_clipped_and_counted(start_controller, rng):
+    limit, rate_limit = float(rng.uniform(0.5, 2.0)), float(rng.uniform(50.0, 200.0))
+    driver = start_controller(
+        "dsc",
+        wait_for_reference=True,
+        diagnostics_period=0.05,
+        torque_limit=limit,
+        torque_rate_limit=rate_limit,
+    )
+    loop = ClosedLoop("dsc", rng)
+    limiter = TorqueLimiter(limit, rate_limit, DT, n=2)
+    steps = 80
+    for k in range(steps):
+        stamp = k * DT_NS
+        count = len(driver.commands)
+        driver.send_reference(stamp, loop.reference(stamp))
+        driver.send_state(stamp, loop.x)
+        u = driver.next_command(count)
+        requested = loop.expected(stamp, loop.x)
+        np.testing.assert_allclose(u, limiter.apply(requested), rtol=0, atol=1e-9)
+        assert np.all(np.abs(u) <= limit)
+        loop.x = loop.integrator.step(loop.x, u)
+    assert limiter.clipped_magnitude.sum() + limiter.clipped_rate.sum() > 0
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == str(steps))
+    assert driver.last_diagnostic(KEY_CLIPPED_MAGNITUDE) == str(limiter.clipped_magnitude.tolist())
+    assert driver.last_diagnostic(KEY_CLIPPED_RATE) == str(limiter.clipped_rate.tolist())
+
+
+def test_stale_and_out_of_order_states_are_ignored(start_controller, rng):
+    # Stamps on the node's clock (ROS time, no sim time): their age on arrival is checked.
+    # state_timeout of 10 s: a state 60 s old is stale, a fresh one is far from it.
+    driver = start_controller("bc", diagnostics_period=0.05, state_timeout=10.0)
+    loop = ClosedLoop("bc", rng)
+
+    def send(stamp: int) -> None:
+        driver.send_reference(stamp, loop.reference(0))
+        driver.send_state(stamp, loop.x)
+
+    def wait_count(key: str, value: int) -> None:
+        driver.wait(lambda: driver.last_diagnostic(key) == str(value))
+
+    send(time.time_ns() - 60_000_000_000)  # stale: ignored, no command
+    wait_count(KEY_STALE, 1)
+    fresh = time.time_ns()
+    send(fresh)  # accepted
+    driver.next_command(0)
+    # A repeat, an older stamp; one at a time (the node keeps only the newest state queued).
+    for repeated, old in enumerate((fresh, fresh - int(rng.integers(1, 10**6))), start=1):
+        send(old)
+        wait_count(KEY_REPEATED, repeated)
+    send(fresh + DT_NS)  # accepted
+    driver.next_command(1)
+    wait_count(KEY_COMMANDS, 2)
+    assert len(driver.commands) == 2
+    assert driver.last_diagnostic(KEY_STATES) == "2"
+    assert driver.last_diagnostic(KEY_STALE) == "1"
+
+
+def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_prior(rng):
+    loop = ClosedLoop("adaptive", rng)
+    old, x = loop.controller, loop.x
+    for k in range(30):
+        u = old.step(k * DT, x, loop.reference(k * DT_NS))
+        x = loop.integrator.step(x, u)
+    nominal = make_controller("adaptive", SeaParams(), {}, DT).estimates
+    assert not np.array_equal(old.estimates, nominal)  # they adapted
+    bound = float(rng.uniform(1e-9, 1e-8))  # a box narrower than their travel
+    for gains, same_prior in [({"c1": 150.0}, True), ({"adapt_gain": 0.3}, False)]:
+        new = make_controller("adaptive", SeaParams(), gains, DT)
+        carry_over_state(old, new)
+        np.testing.assert_array_equal(new.estimates, old.estimates)
+        for carried, fresh, kept in zip(new._P, (new._P0, new._P0_motor), old._P, strict=True):
+            np.testing.assert_array_equal(carried, kept if same_prior else fresh)
+    narrow = make_controller("adaptive", SeaParams(), {"adapt_bound": bound}, DT)
+    carry_over_state(old, narrow)
+    lo, hi = narrow.estimate_bounds
+    np.testing.assert_array_equal(narrow.estimates, np.clip(old.estimates, lo, hi))
+    assert not np.array_equal(narrow.estimates, old.estimates)
+
+
+@pytest.mark.parametrize("kind", sorted(NODE_NAMES))
+def test_sea_sim_knows_every_node_setting_that_is_not_a_gain(kind):
+    """`sea sim` reads the same YAML controller sections: it must tell settings from gains."""
+    from sea_bringup_scripts.config import CONTROLLER_NODE_SETTINGS
+
+    names = [d.name for d in parameter_decls(kind)]
+    settings = {n for n in names if not n.startswith("nominal.") and n not in gain_names(kind)}
+    assert settings <= set(CONTROLLER_NODE_SETTINGS)

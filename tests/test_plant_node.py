@@ -8,6 +8,7 @@ assertion of the real-time test is a loose sanity bound.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import sys
 import time
@@ -35,6 +36,8 @@ DT_NS = 1_000_000
 DT = DT_NS * 1e-9
 # Bounds on hangs (s), not timing requirements.
 RUN_TIMEOUT_S = 60.0
+#: ``command_timeout`` of the tests that hold one command for seconds (no watchdog trip).
+HOLD_TIMEOUT = ["-p", "command_timeout:=3600.0"]
 
 
 def command(u: np.ndarray) -> Float64MultiArray:
@@ -58,6 +61,7 @@ class PlantClient:
         self.arrivals: list[float] = []
         self.clock: list[int] = []
         self.diagnostics: list[dict[str, str]] = []
+        self.levels: list[int] = []  # DiagnosticStatus level of each diagnostics message
         self._on_state = on_state
         self.pub = self.node.create_publisher(Float64MultiArray, "torque_command", LOOP_QOS)
         self.node.create_subscription(JointState, "joint_states", self._state, 1000)
@@ -78,6 +82,7 @@ class PlantClient:
 
     def _diag(self, msg: DiagnosticArray) -> None:
         self.diagnostics.append({kv.key: kv.value for kv in msg.status[0].values})
+        self.levels.append(int.from_bytes(msg.status[0].level, "little"))
 
     def send(self, u: np.ndarray) -> None:
         self.pub.publish(command(u))
@@ -197,7 +202,7 @@ def test_realtime_pace_stamps_and_effort(node_processes, model, record_property)
     u = model.gravity(np.zeros(model.n)) + np.array([0.4, -0.3])
     with rclpy_context() as context:
         client = PlantClient(context)
-        plant = node_processes.start(MODULE, ["-p", "mode:=realtime"])
+        plant = node_processes.start(MODULE, ["-p", "mode:=realtime", *HOLD_TIMEOUT])
         client.wait(lambda: len(client.states) > 0, plant)
         braked = len(client.states)
         client.send(u)
@@ -242,7 +247,7 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
                 return None
             return np.array(client.states[max(client.states)].effort[model.n :])
 
-        plant = node_processes.start(MODULE)  # realtime is the default mode
+        plant = node_processes.start(MODULE, HOLD_TIMEOUT)  # realtime is the default mode
         client.wait(lambda: len(client.states) > 0, plant)
         client.send(u)
         client.wait(lambda: np.array_equal(motors_of_last_state(), u), plant)
@@ -275,6 +280,11 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
         ("sample_period:=1.5e-10", "sample_period"),
         ("substeps:=0", "substeps"),
         ("mode:=fast", "mode"),
+        ("torque_limit:=0.0", "torque_limit"),
+        ("torque_rate_limit:=-5.0", "torque_rate_limit"),
+        ("command_timeout:=0.0", "command_timeout"),
+        ("safe_torque:=[0.0]", "safe_torque"),
+        ("safe_torque:=[25.0, 0.0]", "safe_torque[0]"),
     ],
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, param, name):
@@ -295,6 +305,148 @@ def test_help_exits_0_without_ros_and_lists_parameters(node_processes):
     assert usage.startswith("usage: plant_node")
     for decl in plant_decls():
         assert decl.name in usage
+
+
+# -- safety: the plant's torque limits and command watchdog (docs/safety.md) ---------------------
+RATE_LIMIT = 5000.0  # N m/s, the default torque_rate_limit
+TORQUE_LIMIT = 20.0  # N m, the default torque_limit
+STAMP_S = r"t = (\d+)\.(\d{9}) s"
+
+
+def last_motors(client: PlantClient, n: int) -> np.ndarray | None:
+    """Applied motor torques (N m) of the newest state received, None before one."""
+    return np.array(client.states[max(client.states)].effort[n:]) if client.states else None
+
+
+def motor_efforts(client: PlantClient, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps (ns, sorted) and applied motor torques (N m) of every state received."""
+    stamps = np.array(sorted(client.states), dtype=np.int64)
+    return stamps, np.array([client.states[s].effort[n:] for s in stamps])
+
+
+def assert_rate_limited(stamps: np.ndarray, efforts: np.ndarray, since: int) -> None:
+    """Between states received from ``since`` on, each motor moves at most R per elapsed s.
+
+    Consecutive states one period apart differ by at most R dt; a state lost under load (the
+    publisher keeps the last 100) only widens the allowed change to R times the gap.
+    """
+    keep = stamps >= since
+    stamps, efforts = stamps[keep], efforts[keep]
+    assert stamps.size > 1
+    allowed = RATE_LIMIT * np.diff(stamps)[:, None] * 1e-9 * (1 + 1e-12)
+    assert np.all(np.abs(np.diff(efforts, axis=0)) <= allowed)
+
+
+def logged_times(output: str, kind: str) -> list[tuple[int, int]]:
+    """``(time_ns, last_ns)`` of each ``command watchdog <kind>`` line (tripped: both stamps)."""
+    found = []
+    for line in output.splitlines():
+        if f"command watchdog {kind} at" not in line:
+            continue
+        stamps = [int(a) * 10**9 + int(b) for a, b in re.findall(STAMP_S, line)]
+        found.append((stamps[0], stamps[1] if len(stamps) > 1 else -1))
+    return found
+
+
+def test_realtime_watchdog_applies_the_safe_torque_and_recovers(node_processes, model):
+    """Commands stop: the plant ramps to the safe torque after command_timeout; they return."""
+    n = model.n
+    u = model.gravity(np.zeros(n)) + np.array([0.5, -0.3])
+    safe = np.array([-1.0, -4.0])  # more than R dt from u: both motors ramp
+    timeout = 0.1  # s; larger than the default so that a stalled test client does not trip it
+    feeding = {"on": True, "last": 0}
+    with rclpy_context() as context:
+
+        def answer(stamp: int, _msg) -> None:
+            if feeding["on"]:
+                feeding["last"] = stamp
+                client.send(u)
+
+        client = PlantClient(context, answer)
+        plant = node_processes.start(
+            MODULE,
+            ["-p", f"command_timeout:={timeout}", "-p", f"safe_torque:={safe.tolist()}"],
+        )
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
+        feeding["on"] = False
+        stopped_at = feeding["last"]
+        # Silent until the diagnostics (1 Hz) report the trip, at WARN.
+        client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "true", plant)
+        tripped_level = client.levels[-1]
+        feeding["on"] = True
+        client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "false", plant)
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
+        assert plant.stop() == 0, plant.output()
+        client.close()
+
+    output = plant.output()
+    trips, recoveries = logged_times(output, "tripped"), logged_times(output, "recovered")
+    assert tripped_level == 1  # DiagnosticStatus.WARN
+    # One trip per silence; a test client stalled for command_timeout under load adds a trip
+    # (logged, maybe after the last diagnostics), the watchdog doing its job.
+    assert trips and len(trips) - 1 <= len(recoveries) <= len(trips)
+    assert 1 <= int(client.last_diagnostics("watchdog_trips")) <= len(trips)
+    # Every trip is at the first step more than command_timeout after the last command.
+    timeout_steps = round(timeout / DT)
+    for time_ns, last_ns in trips:
+        assert time_ns - last_ns == (timeout_steps + 1) * DT_NS
+    stamps, efforts = motor_efforts(client, n)
+    # The trip after the stop: until it, the last command stays applied; from the next state on
+    # the torque ramps to the safe one, reaching it within |u - safe| / (R dt) steps.
+    trip, last = next((t, lc) for t, lc in trips if lc >= stopped_at)
+    held = (stamps > last) & (stamps <= trip)
+    np.testing.assert_array_equal(efforts[held], np.broadcast_to(u, efforts[held].shape))
+    ramp = int(np.ceil(np.abs(u - safe).max() / (RATE_LIMIT * DT)))
+    after = stamps > trip
+    assert not np.array_equal(efforts[after][0], u)
+    # Recovery: logged after the trip, and the command is applied again (waited for above).
+    recovered = min(t for t, _ in recoveries if t > trip)
+    # From the end of the ramp until the recovery every state shows the safe torque (states
+    # lost under load are not needed: each received one is checked).
+    at_safe = (stamps >= trip + ramp * DT_NS) & (stamps <= recovered)
+    assert np.count_nonzero(at_safe) > 0
+    np.testing.assert_array_equal(efforts[at_safe], np.broadcast_to(safe, efforts[at_safe].shape))
+    # Every change of the applied torque, both ways, is rate-limited.
+    assert_rate_limited(stamps, efforts, since=stamps[np.argmax(np.all(efforts == u, axis=1))])
+    clipped = np.array(json.loads(client.last_diagnostics("clipped_rate")))
+    assert np.all(clipped >= 1)  # the steps to safe and back exceed R dt
+    assert "applying the safe torque" in output
+
+
+def test_realtime_over_limit_command_is_clipped_and_counted(node_processes, model):
+    """A command beyond torque_limit is applied at the limit; a reversal ramps at the rate."""
+    n = model.n
+    over = np.array([1.5, -1.25]) * TORQUE_LIMIT
+    limit = np.sign(over) * TORQUE_LIMIT
+    with rclpy_context() as context:
+        client = PlantClient(context)
+        plant = node_processes.start(MODULE, HOLD_TIMEOUT)
+        client.wait(lambda: len(client.states) > 0, plant)
+        client.send(over)
+        client.wait(lambda: np.array_equal(last_motors(client, n), limit), plant)
+        client.wait(lambda: client.last_diagnostics("limited_samples") not in (None, "0"), plant)
+        held = dict(client.diagnostics[-1])
+        first_at_limit = max(client.states)
+        client.send(-over)
+        client.wait(lambda: np.array_equal(last_motors(client, n), -limit), plant)
+        client.wait(lambda: int(client.last_diagnostics("steps")) > int(held["steps"]), plant)
+        assert plant.stop() == 0, plant.output()
+        client.close()
+
+    # While the first command is held, every applied sample is clipped in magnitude, none in rate.
+    samples = int(held["limited_samples"])
+    assert json.loads(held["clipped_magnitude"]) == [samples] * n
+    assert json.loads(held["clipped_rate"]) == [0] * n
+    stamps, efforts = motor_efforts(client, n)
+    assert np.all(np.abs(efforts) <= TORQUE_LIMIT)
+    assert_rate_limited(stamps, efforts, since=first_at_limit)
+    # The reversal from +L to -L takes 2 L / (R dt) steps, all but the last rate-clipped.
+    reversal = int(np.ceil(2 * TORQUE_LIMIT / (RATE_LIMIT * DT)))
+    clipped_rate = json.loads(client.last_diagnostics("clipped_rate"))
+    assert all(reversal - 1 <= c <= reversal for c in clipped_rate)
+    final = json.loads(client.last_diagnostics("clipped_magnitude"))
+    assert all(c > samples for c in final)  # -over is clipped as well
+    assert client.last_diagnostics("watchdog_trips") == "0"
 
 
 # -- the realtime loop statistics and the raw JointState decoding --------------------------------

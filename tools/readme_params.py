@@ -30,6 +30,7 @@ def declarations() -> dict[str, list]:
         "trajectory_node": trajectory_decls(),
         "dsc_node": parameter_decls("dsc"),
         "bc_node": parameter_decls("bc"),
+        "adaptive_dsc_node": parameter_decls("adaptive"),
         "recorder_node": list(RECORDER_DECLS),
     }
 

@@ -15,6 +15,12 @@ plant_node:
     initial_position: [0.0, 0.0]
     sample_period: 0.001
     substeps: 1
+    # The plant's own torque limits (docs/safety.md), set above the peaks of every paper run
+    # (BC with +20 % error: 121 N m, 74 000 N m/s) so that `sea sim`, which has none, and a
+    # lockstep run stay the same experiment. The node's defaults (20 N m, 5000 N m/s) are for
+    # a real motor; they would clip the BC runs.
+    torque_limit: 150.0
+    torque_rate_limit: 100000.0
 
 trajectory_node:
   ros__parameters:
@@ -30,6 +36,10 @@ trajectory_node:
 dsc_node:
   ros__parameters:
     control_period: 0.001
+    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
+    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
+    torque_limit: 150.0
+    torque_rate_limit: 100000.0
     nominal:
       link_mass: [2.35, 1.53]
       link_length: [0.25, 0.25]
@@ -53,6 +63,10 @@ dsc_node:
 bc_node:
   ros__parameters:
     control_period: 0.001
+    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
+    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
+    torque_limit: 150.0
+    torque_rate_limit: 100000.0
     nominal:
       link_mass: [2.35, 1.53]
       link_length: [0.25, 0.25]
@@ -75,6 +89,10 @@ bc_node:
 adaptive_dsc_node:
   ros__parameters:
     control_period: 0.001
+    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
+    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
+    torque_limit: 150.0
+    torque_rate_limit: 100000.0
     nominal:
       link_mass: [2.35, 1.53]
       link_length: [0.25, 0.25]

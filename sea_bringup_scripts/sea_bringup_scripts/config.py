@@ -80,11 +80,30 @@ def physics_params(params: dict, prefix: str = "") -> SeaParams:
     return SeaParams(**{k: params[prefix + k] for k in SEA_PARAM_SPECS if prefix + k in params})
 
 
+#: Parameters of a controller node that are neither its nominal model nor gains of the
+#: control law (node settings: ROS timing, limits, watchdog); ``sea sim`` leaves them out.
+#: ``tests/test_controller_node.py`` checks this list against the node's declarations.
+CONTROLLER_NODE_SETTINGS = (
+    "control_period",
+    "wait_for_reference",
+    "diagnostics_period",
+    "torque_limit",
+    "torque_rate_limit",
+    "state_timeout",
+    "use_sim_time",
+)
+
+
 def split_controller_params(params: dict) -> tuple[SeaParams, dict, float]:
-    """Nominal model, gains and control period (s) from a controller node's parameters."""
+    """Nominal model, gains and control period (s) from a controller node's parameters.
+
+    Every other key is a gain: an unknown one (a typo) is rejected when the gains are built.
+    """
     nominal = physics_params(params, "nominal.")
     gains = {
-        k: v for k, v in params.items() if not k.startswith("nominal.") and k != "control_period"
+        k: v
+        for k, v in params.items()
+        if not k.startswith("nominal.") and k not in CONTROLLER_NODE_SETTINGS
     }
     return nominal, gains, float(params.get("control_period", 1e-3))
 

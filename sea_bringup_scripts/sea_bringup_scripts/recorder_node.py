@@ -51,11 +51,19 @@ TOPIC_TYPES: dict[str, type] = {
     "joint_states": JointState,
     "reference": JointTrajectory,
     "torque_command": Float64MultiArray,
+    "estimates": Float64MultiArray,
     "diagnostics": DiagnosticArray,
     "clock": Clock,
 }
 
-DEFAULT_TOPICS = ["joint_states", "reference", "torque_command", "diagnostics", "/clock"]
+DEFAULT_TOPICS = [
+    "joint_states",
+    "reference",
+    "torque_command",
+    "estimates",
+    "diagnostics",
+    "/clock",
+]
 
 #: Name of the MCAP metadata record holding the per-topic counts.
 METADATA_NAME = "sea_recorder"
@@ -124,6 +132,7 @@ class RecorderNode(Node):
     - ``joint_states`` (sensor_msgs/msg/JointState, 1 kHz)
     - ``reference`` (trajectory_msgs/msg/JointTrajectory, 1 kHz)
     - ``torque_command`` (std_msgs/msg/Float64MultiArray, 1 kHz)
+    - ``estimates`` (std_msgs/msg/Float64MultiArray, 1 kHz, ``adaptive_dsc_node`` only)
     - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz)
     - ``/clock`` (rosgraph_msgs/msg/Clock, lockstep mode only)
 

@@ -1,11 +1,13 @@
-"""Controller nodes ``dsc_node`` and ``bc_node``: the DSC-BC / BC control laws over ROS 2 topics.
+"""Controller nodes ``dsc_node``, ``bc_node``, ``adaptive_dsc_node``: the control laws over ROS 2.
 
 A thin adapter: parameters -> :func:`sea_controller.make_controller`; each ``joint_states``
-message -> ``x = [q, q', theta, theta']`` -> ``controller.step(t, x, reference)`` ->
-``torque_command``. The control laws live in :mod:`sea_controller.backstepping`, the timing
-statistics in :mod:`sea_controller.loop_stats`; neither imports rclpy.
+message -> ``x = [q, q', theta, theta']`` -> ``controller.step(t, x, reference)`` -> torque
+limits (:class:`sea_plant.safety.TorqueLimiter`) -> ``torque_command``. The control laws live
+in :mod:`sea_controller.backstepping` and :mod:`sea_controller.adaptive`, the limits and the
+state watchdog in :mod:`sea_plant.safety`, the timing statistics in
+:mod:`sea_controller.loop_stats`; none imports rclpy.
 
-Run with ``ros2 run sea_controller dsc_node`` (or ``bc_node``), or
+Run with ``ros2 run sea_controller dsc_node`` (or ``bc_node``, ``adaptive_dsc_node``), or
 ``python -m sea_controller.controller_node --controller dsc --ros-args ...``; ``--help`` lists
 the parameters. A bad parameter at start logs one line naming it and exits with code 2;
 SIGINT or SIGTERM stop it with code 0.
@@ -40,7 +42,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_controller import CONTROLLERS, make_controller
-from sea_controller.backstepping import GAIN_SPECS, ROBUST_KINDS, DscController
+from sea_controller.adaptive import AdaptiveDscController
+from sea_controller.backstepping import ROBUST_KINDS, DscController
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.params import joint_count
@@ -57,10 +60,17 @@ from sea_plant.ros_params import (
     stamp_ns,
     validate_value,
 )
+from sea_plant.safety import (
+    TRIPPED,
+    StateWatchdog,
+    TorqueLimiter,
+    validate_command,
+    validate_state,
+)
 from sea_plant.validation import ParameterError, check_vector
 
 #: Default node name of each controller kind (``ros2 run sea_controller <name>``).
-NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node"}
+NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 #: QoS of ``joint_states``: RELIABLE like the plant's publisher (a BEST_EFFORT reader would match
 #: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
@@ -87,6 +97,8 @@ COMMAND_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
+ESTIMATES_QOS = COMMAND_QOS
 #: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
 DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -114,6 +126,10 @@ KEY_UNANSWERED = "states without command"
 KEY_GAPS = "states missing from stamp gaps"
 KEY_REJECTED = "rejected inputs"
 KEY_REPEATED = "states not newer than the previous (ignored)"
+KEY_STALE = "states older than state_timeout on arrival (ignored)"
+KEY_STATE_TIMEOUTS = "state timeouts"
+KEY_CLIPPED_MAGNITUDE = "torques clipped to torque_limit (per motor)"
+KEY_CLIPPED_RATE = "torques clipped to torque_rate_limit (per motor)"
 KEY_ARRIVAL = "latency arrival to publish {} (ms)"
 KEY_STAMP = "latency stamp to publish {} (ms)"
 KEY_COMPUTE = "compute time {} (us)"
@@ -124,18 +140,21 @@ class InputError(ValueError):
 
 
 def parameter_decls(kind: str) -> list[ParamDecl]:
-    """Every parameter of the ``kind`` ("dsc" or "bc") controller node, with its default.
+    """Every parameter of the ``kind`` ("dsc", "bc", "adaptive") controller node, with defaults.
 
     Generated from :data:`sea_plant.SEA_PARAM_SPECS` (the nominal model ``nominal.<field>``,
-    read-only, defaults of :class:`~sea_plant.SeaParams`) and
-    :data:`sea_controller.backstepping.GAIN_SPECS` (the fields of the kind's gains class, with
-    their defaults; changeable while running). A gain is one value for every joint.
+    read-only, defaults of :class:`~sea_plant.SeaParams`) and the ``specs`` of the kind's gains
+    class (:data:`sea_controller.backstepping.GAIN_SPECS`, plus
+    :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS` for "adaptive"; the fields with their
+    defaults; changeable while running). A gain is one value for every joint. Then the loop's
+    and the limits' parameters (issue 5, ``docs/safety.md``).
     """
     if kind not in CONTROLLERS:
         raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
     decls = physics_decls("nominal.", what="nominal model: ")
-    for f in fields(CONTROLLERS[kind][1]):
-        spec = GAIN_SPECS.get(f.name)
+    gains_cls = CONTROLLERS[kind][1]
+    for f in fields(gains_cls):
+        spec = gains_cls.specs.get(f.name)
         if spec is None:  # the one non-numeric gain
             decls.append(
                 ParamDecl(
@@ -182,6 +201,32 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
             None,
             True,
         ),
+        ParamDecl(
+            "torque_limit",
+            20.0,
+            "largest torque magnitude sent to each motor, N m: commands are clipped to it",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "torque_rate_limit",
+            5000.0,
+            "largest change of each motor's torque command, N m/s (over the time between "
+            "the states' stamps): commands are clipped to it",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "state_timeout",
+            0.02,
+            "state watchdog, s of the node clock (sim time in lockstep): a state older on "
+            "arrival is ignored; none for this long reports ERROR",
+            0.0,
+            None,
+            True,
+        ),
     ]
     return decls
 
@@ -192,11 +237,15 @@ def gain_names(kind: str) -> list[str]:
 
 
 def carry_over_state(old: object, new: object) -> None:
-    """Let ``new`` continue the DSC filter states of ``old`` (a gain change keeps the filters).
+    """Let ``new`` continue the state of ``old`` (a gain change keeps filters and estimates).
 
-    Copies the filter outputs ``F1..F3``, their held inputs and the time of the last step, so
-    that the next step advances the filters from where ``old`` left them. Nothing to carry for
-    BC, which is stateless.
+    Copies the DSC filter outputs ``F1..F3``, their held inputs and the time of the last step,
+    so that the next step advances the filters from where ``old`` left them. Between two
+    adaptive controllers it also copies the adaptation state: the estimates (clipped to the
+    projection box of ``new``, whose ``adapt_bound`` may differ), the identification filters,
+    the pending update direction and the least-squares gains, unless the new gains change
+    their initial value (``adapt_gain``, ``adapt_gain_motor`` or ``adapt_bound``), which
+    restarts them there. Nothing to carry for BC, which is stateless.
     """
     if isinstance(old, DscController) and isinstance(new, DscController):
         # DscController has no public setter for its filter states; these three attributes are
@@ -204,6 +253,32 @@ def carry_over_state(old: object, new: object) -> None:
         new._F = None if old._F is None else old._F.copy()
         new._Fb = None if old._Fb is None else old._Fb.copy()
         new._t = old._t
+    if isinstance(old, AdaptiveDscController) and isinstance(new, AdaptiveDscController):
+        _carry_over_adaptation(old, new)
+
+
+def _carry_over_adaptation(old: AdaptiveDscController, new: AdaptiveDscController) -> None:
+    """The adaptation state of ``old`` into ``new`` (see :func:`carry_over_state`)."""
+    # These attributes are the whole adaptation state (see AdaptiveDscController.step); None
+    # (before the first step) makes new start its estimates at the nominal model.
+    if old._theta is None:
+        new._theta = new._motor = new._P = None
+        new._direction = new._excitation = new._filters = new._inputs = None
+        return
+    new._theta = np.clip(old._theta, *new._theta_box)
+    new._motor = np.clip(old._motor, *new._motor_box)
+    same_prior = np.array_equal(old._P0, new._P0) and np.array_equal(old._P0_motor, new._P0_motor)
+    if same_prior:
+        new._P = copy.deepcopy(old._P)
+    else:
+        batch = old._theta.shape[:-2]
+        new._P = tuple(
+            np.broadcast_to(P0, batch + P0.shape[-3:]).copy() for P0 in (new._P0, new._P0_motor)
+        )
+    new._direction = copy.deepcopy(old._direction)
+    new._excitation = copy.deepcopy(old._excitation)
+    new._filters = copy.deepcopy(old._filters)
+    new._inputs = copy.deepcopy(old._inputs)
 
 
 class NameIndex:
@@ -316,7 +391,7 @@ class _PendingState(NamedTuple):
 
 
 class ControllerNode(Node):
-    """A BC or DSC-BC controller for the N-link SEA arm, one command per new state.
+    """A BC, DSC-BC or adaptive DSC-BC controller for the N-link SEA arm, one command per state.
 
     Topics (relative names, so a namespace or remapping moves them)
     -----------------------------------------------------------------
@@ -334,12 +409,21 @@ class ControllerNode(Node):
     Publishes
 
     - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (RELIABLE,
-      KEEP_LAST 100, VOLATILE): N motor torques (N m) in motor order, layout dim ``motors``.
+      KEEP_LAST 100, VOLATILE): N motor torques (N m) in motor order, layout dim ``motors``,
+      within ``torque_limit`` and ``torque_rate_limit``.
+    - ``estimates`` (std_msgs/msg/Float64MultiArray), ``adaptive_dsc_node`` only, QoS
+      :data:`ESTIMATES_QOS` (that of ``torque_command``), one after each command: the
+      controller's parameter estimates after that step,
+      :attr:`~sea_controller.adaptive.AdaptiveDscController.estimates`, layout dim
+      ``parameters``; their names (and units) are in the node's startup log line and the
+      README.
     - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray), QoS :data:`DIAGNOSTICS_QOS`,
-      every ``diagnostics_period`` s of wall time: one status named after the node, OK or WARN
-      (something rejected or missed in the window, or no state), with the values keyed by the
-      ``KEY_*`` constants: loop rate from the state stamps, counts, latency percentiles (state
-      arrival -> publish; state stamp -> publish on the ROS clock only), compute time per step.
+      every ``diagnostics_period`` s of wall time: one status named after the node, OK, WARN
+      (something rejected or missed in the window, or no state yet) or ERROR (the state
+      watchdog tripped: no state for ``state_timeout``), with the values keyed by the
+      ``KEY_*`` constants: loop rate from the state stamps, counts (clipped torques per motor
+      included), latency percentiles (state arrival -> publish; state stamp -> publish on the
+      ROS clock only), compute time per step.
 
     Parameters (generated by :func:`parameter_decls`; ``--help`` prints them with ranges)
     ---------------------------------------------------------------------------------------
@@ -351,8 +435,10 @@ class ControllerNode(Node):
         Gains of eq. (9)-(40), one value for every joint; defaults of the gains class.
     robust : string, ``sign`` or ``tanh``; boundary_width : float, rad/s, in (0, inf)
         Robust switching term.
-    tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node`` only
+    tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node``, ``adaptive_dsc_node``
         DSC filter time constants.
+    adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound : ``adaptive_dsc_node``
+        Adaptation gains and projection bound, :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS`.
     control_period : float, s, read-only, default 0.001
         Nominal period of the states: each tau_i must exceed it, and a step between stamps
         of more than 1.5 periods counts as missed states. (The DSC filters advance over the
@@ -360,6 +446,16 @@ class ControllerNode(Node):
     wait_for_reference : bool, read-only, default false (true in lockstep)
         See the notes.
     diagnostics_period : float, s of wall time, read-only, default 1.0
+    torque_limit : float, N m, read-only, default 20.0; torque_rate_limit : float, N m/s,
+    read-only, default 5000.0
+        Limits of every motor's command (:class:`~sea_plant.safety.TorqueLimiter`); the rate
+        limit applies over the time between the stamps of two commanded states; the first
+        command is limited in magnitude only.
+    state_timeout : float, s, read-only, default 0.02
+        State watchdog (:class:`~sea_plant.safety.StateWatchdog`) on the node clock: sim time
+        with ``use_sim_time`` (lockstep), the ROS (system) clock otherwise, the clock the plant
+        stamps with. A state whose stamp is older than this on arrival is ignored; with no
+        accepted state for this long the diagnostics report ERROR (checked at each report).
 
     The gains can be changed while running: the new full set is validated by building a new
     controller before it is accepted (a refusal gives the ParameterError text as its reason);
@@ -372,9 +468,9 @@ class ControllerNode(Node):
     reference sample stamped t (normally already held: the trajectory node publishes one period
     ahead); without one it waits for it (``wait_for_reference``, lockstep) or takes the newest
     older sample (realtime). Each stamp is answered at most once: a state not newer than the
-    previous one is ignored (and counted). The reference rows are position, velocity,
-    acceleration, jerk = 0, snap = 0: BC then assumes zero jerk and snap, which is exact for the
-    2-1-2 (LSPB) profile, piecewise quadratic.
+    previous one is ignored (and counted), as is one older than ``state_timeout`` on arrival.
+    The reference rows are position, velocity, acceleration, jerk = 0, snap = 0: BC then assumes
+    zero jerk and snap, which is exact for the 2-1-2 (LSPB) profile, piecewise quadratic.
 
     A state or reference that is malformed (names, sizes, non-finite values) is rejected: logged
     (throttled to once a second per topic), counted, and no command is published for that
@@ -415,7 +511,11 @@ class ControllerNode(Node):
         self._reference_index = NameIndex(joints)
         self._references = ReferenceBuffer()
         self._pending: _PendingState | None = None
-        self._last_stamp: int | None = None  # of the newest state received (ns)
+        self._watchdog = StateWatchdog(values["state_timeout"])
+        self._limiter = TorqueLimiter(
+            values["torque_limit"], values["torque_rate_limit"], self._period, n=n
+        )
+        self._limited_stamp: int | None = None  # stamp of the last limited command (ns)
         self._command = Float64MultiArray()
         self._command.layout.dim = [MultiArrayDimension(label="motors", size=n, stride=n)]
 
@@ -429,11 +529,21 @@ class ControllerNode(Node):
         self.commands = 0
         self.unanswered = 0
         self.rejected = 0
-        self.repeated = 0
         self._reported = (0, 0, 0)  # (states, missed, rejected) at the last report
 
         self._publisher = self.create_publisher(Float64MultiArray, "torque_command", COMMAND_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._estimates_publisher = None
+        if isinstance(self.controller, AdaptiveDscController):
+            names = self.controller.estimate_names
+            self._estimates = Float64MultiArray()
+            self._estimates.layout.dim = [
+                MultiArrayDimension(label="parameters", size=len(names), stride=len(names))
+            ]
+            self._estimates_publisher = self.create_publisher(
+                Float64MultiArray, "estimates", ESTIMATES_QOS
+            )
+            self.get_logger().info(f"estimates published in the order {', '.join(names)}")
         # Raw: the state is decoded by decode_joint_state, 3 times cheaper than a message.
         self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS, raw=True)
         self.create_subscription(JointTrajectory, "reference", self._on_reference, REFERENCE_QOS)
@@ -445,7 +555,9 @@ class ControllerNode(Node):
         )
         self.get_logger().info(
             f"{kind} controller for {n} joints, period {self._period:g} s, "
-            f"{'waiting for' if self._wait else 'newest older'} reference"
+            f"{'waiting for' if self._wait else 'newest older'} reference, "
+            f"torque limits {values['torque_limit']:g} N m, {values['torque_rate_limit']:g} N m/s, "
+            f"state timeout {values['state_timeout']:g} s"
         )
 
     def _make_controller(self, gains: dict) -> object:
@@ -485,14 +597,13 @@ class ControllerNode(Node):
     def state_from_msg(self, msg: JointState | JointStateView) -> np.ndarray:
         """``x = [q, q', theta, theta']`` (rad, rad/s) of a joint_states message, or InputError."""
         index = self._state_index(msg.name)
-        size = len(msg.name)
-        position = _floats(msg.position, size, "position")[index]
-        velocity = _floats(msg.velocity, size, "velocity")[index]
+        reason = validate_state(msg.position, msg.velocity, len(msg.name))
+        if reason is not None:
+            raise InputError(reason)
+        position = np.asarray(msg.position, dtype=float)[index]
+        velocity = np.asarray(msg.velocity, dtype=float)[index]
         n = self.n
-        x = np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
-        if not np.all(np.isfinite(x)):
-            raise InputError(f"non-finite state {x.tolist()}")
-        return x
+        return np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
 
     def reference_from_msg(self, msg: JointTrajectory) -> np.ndarray:
         """Reference rows (pos, vel, acc, jerk = 0, snap = 0), shape (5, N), or InputError."""
@@ -519,12 +630,11 @@ class ControllerNode(Node):
             self.get_logger().warning(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
             return
         stamp = msg.stamp_ns
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            # Each stamp is answered once: the lockstep plant re-sends t_0 until the first
-            # command, and a second command would advance it a step too far.
-            self.repeated += 1
+        # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
+        # re-sends t_0 until the first command, and a second command would advance it a step
+        # too far. The age is on the node clock, the stamps' clock (sim time in lockstep).
+        if not self._watchdog.accept(stamp, self.get_clock().now().nanoseconds):
             return
-        self._last_stamp = stamp
         self.states += 1
         self._stamps.add(stamp)
         if self._pending is not None:  # superseded before its reference came
@@ -569,17 +679,23 @@ class ControllerNode(Node):
         u = self.controller.step(stamp * 1e-9, x, reference)
         end = time.perf_counter_ns()
         self._references.drop_before(stamp)
-        if not np.all(np.isfinite(u)):
+        reason = validate_command(u, self.n)
+        if reason is not None:
             self.unanswered += 1
             self.get_logger().error(
-                f"non-finite torque {u.tolist()} for state {x.tolist()}: no command",
+                f"bad torque ({reason}) for state {x.tolist()}: no command",
                 throttle_duration_sec=1.0,
             )
             return
+        previous, self._limited_stamp = self._limited_stamp, stamp
+        u = self._limiter.apply(u, None if previous is None else (stamp - previous) * 1e-9)
         self._command.data = array("d", u.tobytes())
         self._publisher.publish(self._command)
         self.commands += 1
         published = time.perf_counter_ns()
+        if self._estimates_publisher is not None:
+            self._estimates.data = array("d", self.controller.estimates.tobytes())
+            self._estimates_publisher.publish(self._estimates)
         self._stamp_latency.append(time.time_ns() - stamp)
         self._compute.append(end - start)
         self._arrival_latency.append(published - arrival)
@@ -601,7 +717,11 @@ class ControllerNode(Node):
             KEY_UNANSWERED: self.unanswered,
             KEY_GAPS: self._stamps.missing,
             KEY_REJECTED: self.rejected,
-            KEY_REPEATED: self.repeated,
+            KEY_REPEATED: self._watchdog.out_of_order,
+            KEY_STALE: self._watchdog.stale,
+            KEY_STATE_TIMEOUTS: self._watchdog.trips,
+            KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
+            KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
         }
         arrival = summarize(self._arrival_latency.values(), 1e-6)
         compute = summarize(self._compute.values(), 1e-3)
@@ -613,22 +733,43 @@ class ControllerNode(Node):
         for buffer in (self._arrival_latency, self._stamp_latency, self._compute):
             buffer.clear()
 
+        self._check_states()
         states, missed, rejected = self._reported
         problems = []
-        if self.states == states:
+        if self._watchdog.tripped:
+            problems.append(f"no state for more than state_timeout {self._watchdog.timeout:g} s")
+        elif self.states == states:
             problems.append("no joint_states")
         if self.missed > missed:
             problems.append(f"{self.missed - missed} missed cycles")
         if self.rejected > rejected:
             problems.append(f"{self.rejected - rejected} rejected inputs")
         self._reported = (self.states, self.missed, self.rejected)
+        if self._watchdog.tripped:
+            level = DiagnosticStatus.ERROR
+        else:
+            level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         return DiagnosticStatus(
-            level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
+            level=level,
             name=self.get_name(),
             message=", ".join(problems) if problems else "ok",
             hardware_id="",
             values=[KeyValue(key=k, value=_format(v)) for k, v in values.items()],
         )
+
+    def _check_states(self) -> None:
+        """Run the state watchdog on the node clock and log each transition once."""
+        if self._watchdog.last_stamp_ns is None:  # no state yet: "no joint_states" says it
+            return
+        self._watchdog.expired(self.get_clock().now().nanoseconds)
+        for event in self._watchdog.pop_events():
+            silence = (event.time_ns - event.last_ns) * 1e-9
+            if event.kind == TRIPPED:
+                self.get_logger().error(
+                    f"no state for {silence:.3f} s (state_timeout {self._watchdog.timeout:g} s)"
+                )
+            else:
+                self.get_logger().info(f"states back after {silence:.3f} s")
 
     def publish_diagnostics(self) -> None:
         """Publish the diagnostics of the window since the previous report."""
@@ -677,7 +818,7 @@ def main(args: list[str] | None = None, kind: str | None = None) -> int:
         Command line with the program name first (default ``sys.argv``), ROS arguments after
         ``--ros-args``.
     kind : str, optional
-        "dsc" or "bc"; ``None`` takes it from the ``--controller`` option.
+        "dsc", "bc" or "adaptive"; ``None`` takes it from the ``--controller`` option.
     """
     kind = parse_args(args, kind)
     return run_node(NODE_NAMES[kind], lambda: ControllerNode(kind), _spin, args)
@@ -691,6 +832,11 @@ def main_dsc(args: list[str] | None = None) -> int:
 def main_bc(args: list[str] | None = None) -> int:
     """Entry point of ``bc_node``."""
     return main(args, "bc")
+
+
+def main_adaptive(args: list[str] | None = None) -> int:
+    """Entry point of ``adaptive_dsc_node``."""
+    return main(args, "adaptive")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,14 @@ from sea_plant.ros_params import (
     spin_until_stopped,
     stamp_msg,
 )
+from sea_plant.safety import (
+    DEFAULT_COMMAND_TIMEOUT_S,
+    TRIPPED,
+    CommandWatchdog,
+    TorqueLimiter,
+    WatchdogEvent,
+    validate_command,
+)
 from sea_plant.validation import check_vector
 
 NODE_NAME = "plant_node"
@@ -91,6 +99,10 @@ HOLD_SETTLE_S = 0.25
 HOLD_MATCH_TIMEOUT_S = 1.0
 #: Period of the diagnostics message, wall s.
 DIAGNOSTICS_PERIOD_S = 1.0
+#: Default ``torque_limit`` (N m per motor) and ``torque_rate_limit`` (N m/s per motor): they
+#: clip none of the paper's DSC-BC runs (peaks 16.4 N m and 2200 N m/s, docs/safety.md).
+DEFAULT_TORQUE_LIMIT = 20.0
+DEFAULT_TORQUE_RATE_LIMIT = 5000.0
 
 
 def _reduce_timer_slack() -> None:
@@ -104,6 +116,11 @@ def _reduce_timer_slack() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
     except (OSError, AttributeError):
         pass
+
+
+def _seconds(ns: int) -> str:
+    """A time in ns as exact decimal seconds, e.g. ``12.345000000``."""
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
 
 
 def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
@@ -148,6 +165,39 @@ def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
             "per command, publishes /clock",
             choices=MODES,
         ),
+        ParamDecl(
+            "torque_limit",
+            DEFAULT_TORQUE_LIMIT,
+            "largest torque magnitude applied to each motor, N m (a driver does not trust its "
+            "commander: a command beyond it is clipped and counted)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "torque_rate_limit",
+            DEFAULT_TORQUE_RATE_LIMIT,
+            "largest change of each motor's applied torque, N m/s (per sample: this times "
+            "sample_period)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "command_timeout",
+            DEFAULT_COMMAND_TIMEOUT_S,
+            "realtime: without a valid torque_command for longer than this (s, plant time) "
+            "the plant applies safe_torque until commands return",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "safe_torque",
+            [0.0] * n_joints,
+            "torque applied to each motor while the command watchdog is tripped, N m, one per "
+            "motor (default zeros), each within torque_limit",
+        ),
     ]
 
 
@@ -161,17 +211,38 @@ class PlantNode(Node):
       ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
       ``name`` = joint1..N, motor1..N; ``position`` = [q, theta] (rad); ``velocity`` =
       [q', theta'] (rad/s); ``effort`` = [K (theta - q) (N m, spring torque on each link),
-      u (N m, torque applied on each motor: the latest valid command, 0 before the first)].
+      u (N m, torque applied on each motor over the step that ended at this state: the latest
+      valid command, or the safe torque, after the limits; 0 before the first command)].
     - subscribes ``torque_command`` (std_msgs/Float64MultiArray, :data:`COMMAND_QOS`:
       RELIABLE, KEEP_LAST 10): N motor torques, N m. A command of another length or with a
-      non-finite value is rejected (logged at most once per second, counted); the last valid
-      command stays applied.
+      non-finite value is rejected (:func:`~sea_plant.safety.validate_command`; logged at most
+      once per second, counted); the last valid command stays applied.
     - publishes ``/clock`` (rosgraph_msgs/Clock, :data:`CLOCK_QOS`) in lockstep, just before
       each joint_states, with the same time.
     - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
       every second: one status named after the node with keys ``rate_hz`` (steps per wall
       second over the last period), ``steps``, ``commands`` (received, rejected included),
-      ``rejected`` and ``missed`` (realtime, since the start).
+      ``rejected``, ``missed`` (realtime, since the start), ``limited_samples`` (steps the
+      limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
+      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``; level WARN while tripped.
+
+    Safety (``docs/safety.md``): at each step the applied torque is
+    ``limiter.apply(watchdog.command(t_k, u_latest))``:
+
+    - command watchdog (:class:`~sea_plant.safety.CommandWatchdog`): when the last valid
+      command was fed more than ``command_timeout`` of plant time before the step's time
+      ``t_k`` (each valid command is fed with the time of the latest state), ``safe_torque``
+      replaces it, from the first step after the timeout (so within ``command_timeout + dt``),
+      until the next valid command. Each transition is logged once (WARN on the trip, with the
+      silence; INFO on the recovery). In lockstep the plant does not advance without a
+      command, so the watchdog matters in realtime mode only (there it trips only after more
+      than ``command_timeout / dt`` rejected commands in a row).
+    - torque limits (:class:`~sea_plant.safety.TorqueLimiter`): each motor's torque clipped to
+      ``[-torque_limit, torque_limit]``, then its change per step to ``torque_rate_limit dt``;
+      so a watchdog trip ramps to the safe torque instead of stepping. The first command after
+      the brake is magnitude-limited only (nothing was applied before it), as in ``sea sim``.
+      Within the limits the command is applied bit for bit, so lockstep runs equal ``sea sim``
+      when nothing is clipped.
 
     Modes:
 
@@ -225,6 +296,15 @@ class PlantNode(Node):
     min_subscribers : int, default 0
         Matched joint_states subscriptions to wait for before the first state (lockstep) or
         the start of the clock (realtime); ``sea run`` sets 4.
+    torque_limit : float, N m, default 20.0
+        Largest torque magnitude per motor, in (0, inf).
+    torque_rate_limit : float, N m/s, default 5000.0
+        Largest torque rate per motor, in (0, inf).
+    command_timeout : float, s, default 0.02
+        Silence (plant time) after which the watchdog applies ``safe_torque``, in (0, inf).
+    safe_torque : float list, N m, default zeros (N)
+        Torque per motor while the watchdog is tripped, each in
+        ``[-torque_limit, torque_limit]``.
 
     N is the length that most per-joint parameters share; all must have it.
     """
@@ -247,9 +327,14 @@ class PlantNode(Node):
         # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
         self._integrator = FastSeaModel(self.model).integrator(self.dt, settings["substeps"])
         self.stats_output = settings["stats_output"]
+        limit = settings["torque_limit"]
+        self._limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
+        safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
+        self._watchdog = CommandWatchdog(settings["command_timeout"], safe)
 
         self._x = self.model.held_state(q0)
-        self._u = np.zeros(n)
+        self._u = np.zeros(n)  # the latest valid command, N m
+        self._applied = np.zeros(n)  # the torque applied over the last step, N m
         # The first call compiles the step (~10-50 ms): done now, not in the 1 kHz loop, where
         # it made the first tick after the first command late by tens of periods.
         self._integrator.step(self._x, self._u)
@@ -259,7 +344,7 @@ class PlantNode(Node):
         self.steps = 0
         #: Commands received, rejected ones included.
         self.commands = 0
-        #: Commands rejected (wrong length or non-finite value).
+        #: Commands rejected (wrong length or non-finite value, :func:`validate_command`).
         self.rejected = 0
         #: Realtime: cycles whose command did not arrive before the next state was due
         #: (counted from the first command on).
@@ -313,6 +398,8 @@ class PlantNode(Node):
             executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
         start = time.monotonic()
         self._stamp0_ns = self.get_clock().now().nanoseconds
+        if self._watchdog.last_command_ns is not None:  # a command came before the clock started
+            self._watchdog.feed(self._now_ns())
         self._publish_state()
         while not stop.requested and self.context.ok():
             deadline = start + (self.steps + 1) * self.dt
@@ -389,11 +476,40 @@ class PlantNode(Node):
         self._held_published = now
         self._publish_state()
 
+    def _now_ns(self) -> int:
+        """Plant time of the latest state ``t_k``, ns: the watchdog's clock."""
+        return self._stamp0_ns + self.steps * self._dt_ns
+
     def _advance(self) -> None:
-        """Integrate one sample period with the applied torque held (the brake: no motion)."""
+        """Integrate one sample period with the applied torque held (the brake: no motion).
+
+        The applied torque is the latest valid command, or the safe torque when the watchdog
+        tripped, then limited (magnitude, rate); until the first command the brake holds the
+        arm and no torque is applied.
+        """
         if not self._braked:
-            self._x = self._integrator.step(self._x, self._u)
+            u, _ = self._watchdog.command(self._now_ns(), self._u)
+            self._applied = self._limiter.apply(u)
+            for event in self._watchdog.pop_events():
+                self._log_watchdog(event)
+            self._x = self._integrator.step(self._x, self._applied)
         self.steps += 1
+
+    def _log_watchdog(self, event: WatchdogEvent) -> None:
+        """One log line per watchdog transition; times are plant times (joint_states stamps)."""
+        silence_ms = (event.time_ns - event.last_ns) * 1e-6
+        if event.kind == TRIPPED:
+            self.get_logger().warn(
+                f"command watchdog tripped at t = {_seconds(event.time_ns)} s: no valid "
+                f"torque_command for {silence_ms:g} ms (last at t = {_seconds(event.last_ns)} s, "
+                f"command_timeout {self._watchdog.timeout * 1e3:g} ms); applying the safe "
+                f"torque {self._watchdog.safe_torque.tolist()} N m"
+            )
+        else:
+            self.get_logger().info(
+                f"command watchdog recovered at t = {_seconds(event.time_ns)} s after "
+                f"{silence_ms:g} ms without a valid torque_command; applying the commands again"
+            )
 
     # -- callbacks -----------------------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:
@@ -401,15 +517,16 @@ class PlantNode(Node):
             self.latencies_ns.append(time.perf_counter_ns() - self._published_ns)
             self._published_ns = None
         self.commands += 1
-        u = np.asarray(msg.data, dtype=float)
-        if u.shape == self._u.shape and np.all(np.isfinite(u)):
-            self._u = u
+        reason = validate_command(msg.data, self.model.n)
+        if reason is None:
+            self._u = np.asarray(msg.data, dtype=float)
             self._braked = False
+            self._watchdog.feed(self._now_ns())
         else:
             self.rejected += 1
             self.get_logger().warn(
-                f"rejected torque_command {list(msg.data)}: expected {self.model.n} finite "
-                f"torques (N m); keeping {self._u.tolist()} ({self.rejected} rejected)",
+                f"rejected torque_command {list(msg.data)}: {reason} (N m); keeping "
+                f"{self._u.tolist()} ({self.rejected} rejected)",
                 throttle_duration_sec=1.0,
             )
         if self.mode == "lockstep":
@@ -429,7 +546,7 @@ class PlantNode(Node):
         # array('d') fields skip rclpy's per-element checks of a list.
         msg.position = array("d", np.concatenate([q, theta]).tobytes())
         msg.velocity = array("d", np.concatenate([qd, thetad]).tobytes())
-        effort = np.concatenate([self.model.spring_torque(self._x), self._u])
+        effort = np.concatenate([self.model.spring_torque(self._x), self._applied])
         msg.effort = array("d", effort.tobytes())
         self._state_pub.publish(msg)
         if self.mode == "realtime":
@@ -440,16 +557,22 @@ class PlantNode(Node):
         last_time, last_steps = self._diag_last
         self._diag_last = (now, steps)
         rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
+        limiter, tripped = self._limiter, self._watchdog.tripped
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK,
+            level=DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
             name=self.get_name(),
-            message=self.mode,
+            message=f"{self.mode}, command watchdog tripped" if tripped else self.mode,
             values=[
                 KeyValue(key="rate_hz", value=f"{rate:.1f}"),
                 KeyValue(key="steps", value=str(steps)),
                 KeyValue(key="commands", value=str(self.commands)),
                 KeyValue(key="rejected", value=str(self.rejected)),
                 KeyValue(key="missed", value=str(self.missed)),
+                KeyValue(key="limited_samples", value=str(limiter.samples)),
+                KeyValue(key="clipped_magnitude", value=str(limiter.clipped_magnitude.tolist())),
+                KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
+                KeyValue(key="watchdog_trips", value=str(self._watchdog.trips)),
+                KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
             ],
         )
         msg = DiagnosticArray(status=[status])
