@@ -36,7 +36,7 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as McapRos2Writer
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from ros_helpers import NodeProcesses, rclpy_context, spin_until, wait_until
 from rosbags.highlevel import AnyReader
@@ -71,6 +71,7 @@ from sea_bringup_scripts.recorder_node import (
     qos_to_rosbag2,
 )
 from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
+from sea_plant.ros_params import LOOP_PUBLISHER_QOS, reliable_qos
 from sea_plant.validation import ParameterError
 
 # The fixtures ros_domain, ros_env and node_processes.
@@ -88,22 +89,11 @@ ACK_TIMEOUT_S = 20.0
 EXIT_TIMEOUT_S = 30.0
 RECEIVE_TIMEOUT_S = 60.0
 
-# The test publishers offer the loop's RELIABLE/VOLATILE with a deeper history than the loop's
-# 100: what is tested is that the recorder writes what it is sent, and 1000 samples bridge a
-# second of the recorder being starved of CPU on a busy test machine (a KEEP_LAST writer drops
+# The test publishers offer the loop's own QoS (RELIABLE, VOLATILE, KEEP_LAST 1000: a second of
+# the recorder being starved of CPU on a busy machine is bridged; a KEEP_LAST writer drops
 # samples a starved reader has not acknowledged yet).
-LOOP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+LOOP_QOS = LOOP_PUBLISHER_QOS
+DIAGNOSTICS_QOS = reliable_qos(10)
 
 
 # --- messages -------------------------------------------------------------------------------

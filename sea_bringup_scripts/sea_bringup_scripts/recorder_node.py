@@ -24,7 +24,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -32,19 +32,14 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
-from sea_plant.ros_params import ParamDecl, declare_all, parse_help
+from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qos
 from sea_plant.validation import ParameterError
 
 #: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
 #: RELIABLE publishers (KEEP_LAST 100) is lost; depth 1000 (1 s of a 1 kHz topic) absorbs a
 #: stall of the writer; VOLATILE because nothing published before the recorder started is
 #: wanted. A BEST_EFFORT publisher does not match it (rclpy logs "incompatible QoS").
-RECORDER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+RECORDER_QOS = reliable_qos(1000)
 
 #: Message type of each known topic, by the last component of its name.
 TOPIC_TYPES: dict[str, type] = {

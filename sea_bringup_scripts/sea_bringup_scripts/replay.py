@@ -23,17 +23,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
 from sea_bringup_scripts.mcap_io import BagReader, TopicInfo
+from sea_plant.ros_params import reliable_qos
 from sea_plant.validation import ParameterError, check_scalar
 
 #: Publisher QoS of a topic recorded without offered QoS, and the history depth used when the
 #: recorded history is not KEEP_LAST with a depth (DDS discovery does not carry the history, so
 #: rosbag2 and the recorder store ``unknown``/0): the loop's own RELIABLE, KEEP_LAST 100.
-DEFAULT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+DEFAULT_QOS = reliable_qos(100)
 
 _RELIABILITY = {
     QosReliability.RELIABLE: ReliabilityPolicy.RELIABLE,

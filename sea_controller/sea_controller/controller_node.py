@@ -35,7 +35,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -48,6 +47,7 @@ from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.params import joint_count
 from sea_plant.ros_params import (
+    LOOP_PUBLISHER_QOS,
     JointStateView,
     ParamDecl,
     declare_all,
@@ -55,6 +55,7 @@ from sea_plant.ros_params import (
     help_text,
     make_executor,
     physics_decls,
+    reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_ns,
@@ -76,36 +77,16 @@ NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node
 #: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
 #: computes on the newest state, not on a backlog (a state arriving before the previous one was
 #: taken replaces it); lost states show as stamp gaps.
-STATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+STATE_QOS = reliable_qos(1)
 #: QoS of ``reference``: RELIABLE; depth 10 because the trajectory node publishes two samples
 #: back to back on the first state (for t and t + period) and both are needed.
-REFERENCE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-#: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 100, VOLATILE.
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+REFERENCE_QOS = reliable_qos(10)
+#: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
+COMMAND_QOS = LOOP_PUBLISHER_QOS
 #: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
 ESTIMATES_QOS = COMMAND_QOS
 #: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: A reference sample matches a state when their stamps differ by at most this (ns): exact for
 #: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.

@@ -17,7 +17,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import Executor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -26,6 +25,7 @@ from sea_plant.fast_model import FastSeaModel
 from sea_plant.model import SeaModel
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams, joint_count
 from sea_plant.ros_params import (
+    LOOP_PUBLISHER_QOS,
     ParamDecl,
     StopRequest,
     declare_all,
@@ -33,6 +33,7 @@ from sea_plant.ros_params import (
     parse_help,
     period_ns,
     physics_decls,
+    reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
@@ -50,37 +51,15 @@ from sea_plant.validation import check_vector
 NODE_NAME = "plant_node"
 MODES = ("realtime", "lockstep")
 
-#: QoS of the loop's 1 kHz topics (joint_states, reference, torque_command) on the publisher
-#: side: RELIABLE and KEEP_LAST 100 (0.1 s) so that the recorder gets every message even if it
-#: stalls briefly; VOLATILE because a late joiner wants the current state, not the history.
-LOOP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+#: QoS of joint_states: the suite's loop publisher QoS (RELIABLE, KEEP_LAST 1000, VOLATILE).
+LOOP_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
 #: the newest command matters in real time (lockstep has one command in flight at a time).
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+COMMAND_QOS = reliable_qos(10)
 #: /clock (lockstep only): every tick must reach the sim-time nodes, hence RELIABLE, depth 100.
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+CLOCK_QOS = reliable_qos(100)
 #: diagnostics at ~1 Hz: RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,

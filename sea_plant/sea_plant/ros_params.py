@@ -29,6 +29,7 @@ from rclpy.exceptions import (
 )
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
 from sea_plant.validation import ParameterError, check_scalar, check_vector, interval_text
@@ -404,3 +405,25 @@ def run_node(
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def reliable_qos(depth: int) -> QoSProfile:
+    """RELIABLE, KEEP_LAST ``depth``, VOLATILE: the QoS of every topic of the suite.
+
+    Only the depth differs between uses: deep on publishers (the recorder must get every
+    message, KEEP_LAST never blocks the publisher), shallow on control-path subscriptions
+    (act on the newest sample, never on a backlog). Each node states its depths and why.
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+#: QoS of the loop's 1 kHz publishers (joint_states, reference, torque_command): RELIABLE,
+#: KEEP_LAST 1000 (1 s at 1 kHz), VOLATILE. KEEP_LAST never blocks the publisher, and a
+#: subscriber that stalls for up to a second (the recorder at start-up or under load) still
+#: gets every message; a late joiner wants the current sample, not the history.
+LOOP_PUBLISHER_QOS = reliable_qos(1000)

@@ -15,19 +15,20 @@ from array import array
 import numpy as np
 from builtin_interfaces.msg import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sea_plant.ros_params import (
+    LOOP_PUBLISHER_QOS,
     ParamDecl,
     declare_all,
     joint_state_stamp_ns,
     make_executor,
     parse_help,
     period_ns,
+    reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
@@ -49,22 +50,11 @@ LSPB_KINDS = ("lspb", "2-1-2")
 #: Default duration of the polynomial profiles, s: the length of the default LSPB (2 + 1 + 2).
 DEFAULT_DURATION_S = 5.0
 
-#: Publisher QoS of ``reference``, the suite's loop QoS: RELIABLE, KEEP_LAST 100 (0.1 s at
-#: 1 kHz, so that the recorder misses nothing), VOLATILE.
-REFERENCE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+#: Publisher QoS of ``reference``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
+REFERENCE_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of ``joint_states``: RELIABLE like the plant; depth 10, enough for a short
 #: stall (every state gets its lookahead sample) yet bounded.
-STATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+STATE_QOS = reliable_qos(10)
 
 # Error names of make_profile -> the node's parameter names.
 _RENAMED = {"kind": "profile", "q0": "start_position", "qf": "goal_position"}
