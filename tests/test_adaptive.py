@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from arms import THREE_LINK
 
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
@@ -25,14 +26,6 @@ ONE_LINK = SeaParams(
     link_inertia=[0.004],
     spring_stiffness=[30.0],
     motor_inertia=[0.01],
-)
-THREE_LINK = SeaParams(
-    link_mass=[2.0, 1.5, 0.8],
-    link_length=[0.3, 0.25, 0.2],
-    link_com=[0.15, 0.1, 0.12],
-    link_inertia=[0.01, 0.005, 0.002],
-    spring_stiffness=[50.0, 40.0, 20.0],
-    motor_inertia=[0.02, 0.015, 0.01],
 )
 ARMS = [ONE_LINK, SeaParams(), THREE_LINK]
 ARM_IDS = ["one_link", "two_link", "three_link"]

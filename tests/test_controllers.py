@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from arms import THREE_LINK
 from scipy.integrate import solve_ivp
 
 from sea_bringup_scripts.metrics import run_metrics
@@ -13,15 +14,6 @@ from sea_controller.backstepping import BacksteppingController, BacksteppingGain
 from sea_controller.taylor import Jet
 from sea_plant import ParameterError, SeaModel, SeaParams
 from sea_trajectory import make_profile
-
-THREE_LINK = SeaParams(
-    link_mass=[2.0, 1.5, 0.8],
-    link_length=[0.3, 0.25, 0.2],
-    link_com=[0.15, 0.1, 0.12],
-    link_inertia=[0.01, 0.005, 0.002],
-    spring_stiffness=[50.0, 40.0, 20.0],
-    motor_inertia=[0.02, 0.015, 0.01],
-)
 
 
 def central_derivatives(f, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from arms import ONE_LINK, THREE_LINK
 
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
@@ -15,21 +16,6 @@ from sea_plant.codegen import Tape, compile_tape
 from sea_plant.fast_model import FastSeaModel, ModelConstants, dynamics
 from sea_trajectory import make_profile
 
-ONE_LINK = SeaParams(
-    link_mass=[1.2],
-    link_length=[0.4],
-    link_com=[0.2],
-    spring_stiffness=[25.0],
-    motor_inertia=[0.01],
-)
-THREE_LINK = SeaParams(
-    link_mass=[2.0, 1.5, 0.8],
-    link_length=[0.3, 0.25, 0.2],
-    link_com=[0.15, 0.1, 0.12],
-    link_inertia=[0.01, 0.005, 0.002],
-    spring_stiffness=[50.0, 40.0, 20.0],
-    motor_inertia=[0.02, 0.015, 0.01],
-)
 ARMS = {
     "one_link": ONE_LINK,
     "paper": SeaParams(),
