@@ -295,3 +295,11 @@ def wait_until(predicate: Callable[[], bool], timeout: float, *, poll: float = 0
             return False
         time.sleep(poll)
     return True
+
+
+def assert_exits_naming_parameter(process: NodeProcess, name: str, timeout: float) -> None:
+    """Assert a node stopped at start with exit code 2 and one line naming parameter ``name``."""
+    assert process.popen.wait(timeout=timeout) == 2, process.output()
+    output = process.output()
+    assert f"invalid parameter '{name}'" in output
+    assert output.count("invalid parameter") == 1

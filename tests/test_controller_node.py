@@ -20,7 +20,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
-from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
+from ros_helpers import (
+    NodeProcess,
+    assert_exits_naming_parameter,
+    node_processes,
+    rclpy_context,
+    ros_domain,
+    ros_env,
+    spin_until,
+)
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -461,10 +469,7 @@ def test_bad_parameter_exits_2_naming_it(node_processes, kind, param, name):
         [sys.executable, "-m", MODULE, "--controller", kind, "--ros-args", "-p", param],
         name=NODE_NAMES[kind],
     )
-    assert process.popen.wait(timeout=EXIT_TIMEOUT_S) == 2, process.output()
-    output = process.output()
-    assert f"invalid parameter '{name}'" in output
-    assert output.count("invalid parameter") == 1
+    assert_exits_naming_parameter(process, name, EXIT_TIMEOUT_S)
 
 
 def test_tau_below_the_period_exits_2(node_processes):

@@ -19,7 +19,15 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
-from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
+from ros_helpers import (
+    NodeProcess,
+    assert_exits_naming_parameter,
+    node_processes,
+    rclpy_context,
+    ros_domain,
+    ros_env,
+    spin_until,
+)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -289,10 +297,7 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, param, name):
     plant = node_processes.start(MODULE, ["-p", param])
-    assert plant.popen.wait(timeout=RUN_TIMEOUT_S) == 2, plant.output()
-    output = plant.output()
-    assert f"invalid parameter '{name}'" in output
-    assert output.count("invalid parameter") == 1
+    assert_exits_naming_parameter(plant, name, RUN_TIMEOUT_S)
 
 
 def test_help_exits_0_without_ros_and_lists_parameters(node_processes):

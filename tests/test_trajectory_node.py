@@ -15,7 +15,15 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env, spin_until
+from ros_helpers import (
+    NodeProcess,
+    assert_exits_naming_parameter,
+    node_processes,
+    rclpy_context,
+    ros_domain,
+    ros_env,
+    spin_until,
+)
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -249,10 +257,7 @@ def test_resent_state_gets_the_same_samples_again(node_processes):
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, params, name):
     process = start_node(node_processes, params)
-    assert process.popen.wait(timeout=TIMEOUT_S) == 2, process.output()
-    output = process.output()
-    assert f"invalid parameter '{name}'" in output
-    assert output.count("invalid parameter") == 1
+    assert_exits_naming_parameter(process, name, TIMEOUT_S)
 
 
 def test_help_exits_0_without_ros_and_lists_parameters(node_processes):
