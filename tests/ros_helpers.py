@@ -28,6 +28,7 @@ node_processes
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -40,7 +41,10 @@ from pathlib import Path
 import pytest
 import rclpy
 from domain_coordinator import domain_id
+from rcl_interfaces.srv import GetParameters
 from rclpy.context import Context
+from rclpy.executors import Executor
+from rclpy.node import Node
 
 REPO = Path(__file__).resolve().parents[1]
 #: Source directories of the four packages (what PYTHONPATH holds when they are not installed).
@@ -285,6 +289,74 @@ def spin_until(
             return False
         executor.spin_once(timeout_sec=poll)
     return True
+
+
+def wait_connected(
+    node: Node,
+    executor: Executor,
+    remote: str,
+    endpoints: Sequence[object],
+    timeout: float,
+    *,
+    alive: Callable[[], bool] = lambda: True,
+    retry_s: float = 0.5,
+) -> bool:
+    """Spin until ``node``'s ``endpoints`` and the node named ``remote`` are matched both ways.
+
+    A DDS match has two sides, each made when that side processes the other's endpoint
+    announcement: a test publisher that sees its subscriber (``get_subscription_count``) says
+    nothing of the remote reader having seen the publisher, and a sample sent in between is
+    lost to a volatile reader. One participant's announcements are processed in the order its
+    endpoints were made, so a parameter-service round trip from a client made after
+    ``endpoints`` proves that ``remote`` has matched them all; the local counts prove the rest.
+    The round trip has the same race (a server drops a response to a client it has not matched
+    yet: "failed to send response (timeout)"), so the request is repeated until one is answered.
+
+    Parameters
+    ----------
+    node, executor
+        The test's node, with its publishers and subscriptions already made, and its executor.
+    remote : str
+        Fully qualified name of the node under test, e.g. ``/trajectory_node``.
+    endpoints : sequence of Publisher or Subscription
+        The test's endpoints towards ``remote``.
+    timeout : float
+        Bound on the wait (s).
+    alive : callable
+        Stop waiting (return False) once it returns False, e.g. when the process exited.
+    retry_s : float
+        Period of the repeated requests (s).
+    """
+    client = node.create_client(GetParameters, f"{remote}/get_parameters")
+
+    def ready() -> bool:
+        counts = (
+            getattr(e, "get_subscription_count", None) or e.get_publisher_count for e in endpoints
+        )
+        return client.service_is_ready() and all(count() > 0 for count in counts)
+
+    try:
+        deadline = time.monotonic() + timeout
+        spin_until(executor, lambda: ready() or not alive(), timeout)
+        if not (ready() and alive()):
+            return False
+        futures = []
+        last_request = -math.inf
+
+        def answered() -> bool:
+            """True once a request got its response; else (re)send one every ``retry_s``."""
+            nonlocal last_request
+            if any(f.done() for f in futures):
+                return True
+            if time.monotonic() - last_request > retry_s:
+                last_request = time.monotonic()
+                futures.append(client.call_async(GetParameters.Request(names=["use_sim_time"])))
+            return False
+
+        spin_until(executor, lambda: answered() or not alive(), deadline - time.monotonic())
+        return answered() and alive()
+    finally:
+        node.destroy_client(client)
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float, *, poll: float = 0.01) -> bool:

@@ -28,6 +28,7 @@ from ros_helpers import (
     ros_domain,
     ros_env,
     spin_until,
+    wait_connected,
 )
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -124,18 +125,18 @@ class LoopDriver:
         assert done, f"timed out after {timeout} s\n{self.process.output()}"
 
     def wait_ready(self) -> None:
-        """Until every topic is matched both ways and the parameter services are up."""
-        self.wait(
-            lambda: (
-                self.state_pub.get_subscription_count() > 0
-                and self.reference_pub.get_subscription_count() > 0
-                and self._command_sub.get_publisher_count() > 0
-                and self._diagnostics_sub.get_publisher_count() > 0
-                and self.set_client.service_is_ready()
-                and self.get_client.service_is_ready()
-            ),
+        """Until every topic is matched on both sides and the parameter services are up."""
+        topics = [self.state_pub, self.reference_pub, self._command_sub, self._diagnostics_sub]
+        connected = wait_connected(
+            self.node,
+            self.executor,
+            f"/{NODE_NAMES[self.kind]}",
+            topics,
             START_TIMEOUT_S,
+            alive=lambda: self.process.running,
         )
+        assert connected, self.process.output()
+        self.wait(lambda: self.set_client.service_is_ready() and self.get_client.service_is_ready())
 
     def last_diagnostic(self, key: str) -> str | None:
         return self.diagnostics[-1].get(key) if self.diagnostics else None

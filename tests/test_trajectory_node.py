@@ -23,6 +23,7 @@ from ros_helpers import (
     ros_domain,
     ros_env,
     spin_until,
+    wait_connected,
 )
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -57,9 +58,16 @@ class FakePlant:
             JointTrajectory, "reference", self.references.append, 1000
         )
         self.start_client = self.node.create_client(Trigger, "start")
-        # Both directions matched before the first state, so that nothing is lost.
-        self.wait(lambda: self.pub.get_subscription_count() > 0)
-        self.wait(lambda: self.sub.get_publisher_count() > 0)
+        # Both topics matched on both sides before the first state, so that nothing is lost.
+        connected = wait_connected(
+            self.node,
+            self.executor,
+            "/trajectory_node",
+            [self.pub, self.sub],
+            TIMEOUT_S,
+            alive=lambda: process.running,
+        )
+        assert connected, process.output()
 
     def wait(self, predicate) -> None:
         done = spin_until(self.executor, lambda: predicate() or not self.process.running, TIMEOUT_S)
