@@ -15,6 +15,7 @@ MAINTAINER = MANIFEST.find("maintainer")
 
 # Executable name -> "module:function"; `ros2 run sea_bringup_scripts <name>` runs it.
 EXECUTABLES = {
+    "composed_loop": "sea_bringup_scripts.composed:main",
     "recorder_node": "sea_bringup_scripts.recorder_node:main",
     "sea": "sea_bringup_scripts.cli:main",
 }

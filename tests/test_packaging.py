@@ -25,8 +25,8 @@ PREFIX = Path(sys.prefix)
 EXECUTABLES = {
     "sea_plant": ("plant_node",),
     "sea_trajectory": ("trajectory_node",),
-    "sea_controller": ("dsc_node", "bc_node"),
-    "sea_bringup_scripts": ("recorder_node", "sea"),
+    "sea_controller": ("dsc_node", "bc_node", "adaptive_dsc_node"),
+    "sea_bringup_scripts": ("composed_loop", "recorder_node", "sea"),
 }
 PACKAGES = tuple(EXECUTABLES)
 PACKAGE_EXECUTABLES = [(pkg, exe) for pkg, exes in EXECUTABLES.items() for exe in exes]
