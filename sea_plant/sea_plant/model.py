@@ -172,3 +172,13 @@ class SeaModel:
         q0 = np.broadcast_to(np.asarray(q0, dtype=float), self.batch_shape + (self.n,))
         zeros = np.zeros_like(q0)
         return np.concatenate([q0, zeros, q0 + self.gravity(q0) / self.K, zeros], axis=-1)
+
+    def at_rest(self, x) -> np.ndarray:
+        """``x`` with both velocities set to zero, positions kept: what a holding brake keeps.
+
+        The brake of the plant (and of the loopback device of the driver skeleton) locks links
+        and motors where they are while no torque is applied.
+        """
+        q, _, theta, _ = self.split(np.asarray(x, dtype=float))
+        zeros = np.zeros_like(q)
+        return np.concatenate([q, zeros, theta, zeros], axis=-1)

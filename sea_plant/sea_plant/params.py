@@ -77,6 +77,24 @@ def joint_count(physics: dict[str, list[float]]) -> int:
     return Counter(lengths).most_common(1)[0][0]
 
 
+def params_from_values(physics: dict[str, object]) -> SeaParams:
+    """:class:`SeaParams` from declared values (a node's physics parameters, by field name).
+
+    Each per-joint list is first checked to have the length N of :func:`joint_count`, so that
+    the one list of another length is the parameter reported.
+
+    Raises
+    ------
+    ParameterError
+        A list of another length, or a value :class:`SeaParams` rejects.
+    """
+    n = joint_count(physics)
+    for name, spec in SEA_PARAM_SPECS.items():
+        if spec.per_joint:
+            check_vector(name, physics[name], n)
+    return SeaParams(**physics)
+
+
 @dataclass(frozen=True)
 class SeaParams:
     """Validated physical parameters of an N-link planar SEA arm (defaults: the paper's Table 1).

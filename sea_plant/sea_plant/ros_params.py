@@ -363,15 +363,20 @@ class StopRequest:
         self.requested = True
 
 
-def spin_until_stopped(executor: Executor, context: rclpy.context.Context | None = None) -> None:
-    """Run callbacks until SIGINT, SIGTERM (see :class:`StopRequest`) or context shutdown.
+def spin_until_stopped(
+    executor: Executor,
+    context: rclpy.context.Context | None = None,
+    done: Callable[[], bool] = lambda: False,
+) -> None:
+    """Run callbacks until SIGINT, SIGTERM (see :class:`StopRequest`), context shutdown or done.
 
     A loop of bounded ``spin_once``: the EventsExecutor's ``spin()`` does not return on SIGINT
-    (rclpy 7.1), and the stop flag is checked between two waits.
+    (rclpy 7.1), and the stop flag is checked between two waits. ``done()`` is checked there
+    too (e.g. a lifecycle node's ``finalized``).
     """
     stop = StopRequest()
     context = context or rclpy.get_default_context()
-    while not stop.requested and context.ok():
+    while not stop.requested and context.ok() and not done():
         executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
 
 

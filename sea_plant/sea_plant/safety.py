@@ -8,6 +8,8 @@ ROS and costs a few microseconds per sample.
   the clipped samples.
 - :class:`CommandWatchdog`: the plant's fallback to a safe torque when no valid command came
   for ``timeout``, with logged transitions.
+- :class:`TorqueGate`: the whole path of a torque command to the motors (checks, brake,
+  watchdog, limits, lifecycle state), shared by the plant node and the driver skeleton.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
@@ -335,6 +337,100 @@ class CommandWatchdog:
     def pop_events(self) -> list[WatchdogEvent]:
         """The transitions since the previous call, oldest first (each is returned once)."""
         return self._silence.pop_events()
+
+
+#: Reason :meth:`TorqueGate.receive` gives for a command that came while not active.
+NOT_ACTIVE = "torque is applied only in the active state"
+
+
+class TorqueGate:
+    """The path of each torque command to the motors: checks, brake, watchdog, limits, state.
+
+    What the plant node and the driver skeleton both do with ``torque_command``: a command is
+    applied only while the gate is active (the node's lifecycle state ``active``); a valid one
+    (:func:`validate_command`) becomes the latest command and feeds the watchdog; at each step
+    :meth:`torque` gives ``limiter.apply(watchdog.command(t_k, u_latest))``. From construction
+    and from each :meth:`deactivate` until the first valid command received while active, the
+    brake is engaged: no torque (zeros), the arm held.
+
+    Parameters
+    ----------
+    limiter : TorqueLimiter
+        Magnitude and rate limits, N m and N m/s, one per motor.
+    watchdog : CommandWatchdog
+        The command watchdog, on the clock of the ``now_ns`` arguments.
+
+    Attributes
+    ----------
+    active : bool
+        Whether commands are applied (False until :meth:`activate`).
+    braked : bool
+        Whether the brake is engaged (no valid command since the last activation).
+    command : ndarray, shape (n,)
+        Latest valid command, N m (zeros before the first).
+    applied : ndarray, shape (n,)
+        Torque returned by the last :meth:`torque` call, N m (zeros while braked).
+    commands, rejected, ignored : int
+        Commands received (all of them), rejected as unusable while active, and ignored
+        because the gate was not active.
+    """
+
+    def __init__(self, limiter: TorqueLimiter, watchdog: CommandWatchdog) -> None:
+        self.limiter = limiter
+        self.watchdog = watchdog
+        self.n = limiter.n
+        self.active = False
+        self.braked = True
+        self.command = np.zeros(self.n)
+        self.applied = np.zeros(self.n)
+        self.commands = 0
+        self.rejected = 0
+        self.ignored = 0
+
+    def activate(self) -> None:
+        """Let valid commands through; the brake stays engaged until the first one."""
+        self.active = True
+
+    def deactivate(self) -> None:
+        """Engage the brake at once: zero torque, commands ignored until :meth:`activate`.
+
+        The limiter forgets its previous torque (zero was applied since), so the first command
+        after the next activation is magnitude-limited only, as the very first one.
+        """
+        self.active = False
+        self.braked = True
+        self.applied = np.zeros(self.n)
+        self.limiter.reset(None)
+
+    def receive(self, u: Sequence[float] | np.ndarray, now_ns: int) -> str | None:
+        """Take a command received at ``now_ns`` (ns); None if it will be applied, else why not.
+
+        Returns
+        -------
+        str or None
+            :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the reason of
+            :func:`validate_command` (counted in ``rejected``; the latest valid command stays)
+            for an unusable one; None for a valid one, which releases the brake.
+        """
+        self.commands += 1
+        if not self.active:
+            self.ignored += 1
+            return NOT_ACTIVE
+        reason = validate_command(u, self.n)
+        if reason is not None:
+            self.rejected += 1
+            return reason
+        self.command = np.asarray(u, dtype=float)
+        self.braked = False
+        self.watchdog.feed(now_ns)
+        return None
+
+    def torque(self, now_ns: int) -> np.ndarray:
+        """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked."""
+        if not self.braked:
+            u, _ = self.watchdog.command(now_ns, self.command)
+            self.applied = self.limiter.apply(u)
+        return self.applied
 
 
 class StateWatchdog:

@@ -1,0 +1,536 @@
+"""The ROS side that ``plant_node`` and ``driver_node`` share: a managed (lifecycle) SEA node.
+
+Both nodes stand for the same arm on the same topics, so everything but the device lives here
+once: the parameters of the loop and of the torque path (:func:`actuator_decls`), the lifecycle
+transitions and ``autostart``, the ``torque_command`` subscription and its path to the motors
+(:class:`~sea_plant.safety.TorqueGate`: checks, brake, watchdog, limits), the ``joint_states``
+message, the diagnostics, and the real-time loop on absolute wall-clock deadlines with its
+statistics. A subclass (:class:`~sea_plant.plant_node.PlantNode`,
+:class:`~sea_plant.driver.DriverNode`) declares its own parameters, calls
+:meth:`ActuatorNode._declare_actuator` and provides the device: what a step does
+(:meth:`ActuatorNode._tick`), and what configure, cleanup and the transitions do to it.
+
+Lifecycle (``lifecycle_msgs`` services ``<node>/change_state``, ``<node>/get_state``, ...):
+
+- ``unconfigured``: parameters declared and validated (a bad one exits 2 at construction);
+  no topic but the lifecycle ones.
+- configure -> ``inactive``: publishers, the subscription and the timers exist, the device is
+  ready (the plant's arm held at its initial state). Torque commands are counted and ignored
+  (``ignored`` in diagnostics), zero torque is applied (the brake holds the arm). Once the
+  clock has started (at the first activation) ``joint_states`` keeps coming with motor effort
+  0, so a driver's sensors stay readable.
+- activate -> ``active``: commands are applied; the brake is released by the first valid one.
+  The first activation starts the clock (realtime: the deadlines ``t_0 + k dt``; lockstep: the
+  hold of ``t_0``).
+- deactivate -> ``inactive``: the brake engages at once (zero torque from the next step on).
+- cleanup -> ``unconfigured``: topics and timers destroyed, the device released; a new
+  configure starts afresh (state, clock).
+- shutdown (from any state) -> ``finalized``: the node stops and the process exits 0.
+
+With ``autostart`` true (the default) the node configures and activates itself at start, as
+``ros2 run`` users and ``sea run`` expect; false leaves it in ``unconfigured`` for a manager.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from array import array
+from pathlib import Path
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import Executor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from sea_plant.ros_params import (
+    LOOP_PUBLISHER_QOS,
+    ParamDecl,
+    StopRequest,
+    declare_all,
+    period_ns,
+    reliable_qos,
+    stamp_msg,
+)
+from sea_plant.safety import (
+    DEFAULT_COMMAND_TIMEOUT_S,
+    NOT_ACTIVE,
+    TRIPPED,
+    CommandWatchdog,
+    TorqueGate,
+    TorqueLimiter,
+)
+from sea_plant.validation import ParameterError, check_vector
+
+#: QoS of joint_states: the suite's loop publisher QoS (RELIABLE, KEEP_LAST 1000, VOLATILE).
+LOOP_QOS = LOOP_PUBLISHER_QOS
+#: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
+#: the newest command matters in real time (lockstep has one command in flight at a time).
+COMMAND_QOS = reliable_qos(10)
+#: diagnostics at ~1 Hz: RELIABLE, KEEP_LAST 10.
+DIAGNOSTICS_QOS = reliable_qos(10)
+
+#: Real-time loop: the executor is serviced until this long before a deadline (s), then the
+#: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
+#: :func:`_reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
+#: took a fifth of a core from the other nodes of the loop on this 2-core machine.
+SPIN_MARGIN_S = 100e-6
+#: Poll period (wall s) of the executor while the clock waits to start (activation, matched
+#: subscriptions), and of the lockstep plant's hold of ``t_0``.
+HOLD_POLL_PERIOD_S = 0.01
+#: Period of the diagnostics message, wall s.
+DIAGNOSTICS_PERIOD_S = 1.0
+#: After ``shutdown`` the executor is still serviced this long (wall s) before the process
+#: exits, so that the response to the shutdown request reaches the manager that sent it.
+FINALIZED_LINGER_S = 0.2
+#: Default ``torque_limit`` (N m per motor) and ``torque_rate_limit`` (N m/s per motor): they
+#: clip none of the paper's DSC-BC runs (peaks 16.4 N m and 2200 N m/s, docs/safety.md).
+DEFAULT_TORQUE_LIMIT = 20.0
+DEFAULT_TORQUE_RATE_LIMIT = 5000.0
+#: Lifecycle states in which the node publishes (the clock, once started, keeps running).
+CONFIGURED_STATES = ("inactive", "active", "activating", "deactivating")
+
+
+def _reduce_timer_slack() -> None:
+    """Let this thread's timed waits end within 1 us of their time (Linux ``PR_SET_TIMERSLACK``).
+
+    The default slack (50 us) lets the kernel end a wait that much late; elsewhere: nothing.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
+    except (OSError, AttributeError):
+        pass
+
+
+def _seconds(ns: int) -> str:
+    """A time in ns as exact decimal seconds, e.g. ``12.345000000``."""
+    return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
+
+
+def joint_names(n: int) -> list[str]:
+    """``joint_states`` names of an N-joint arm: ``joint1..N`` (links), then ``motor1..N``."""
+    return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+
+
+def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
+    """The parameters of the loop and of the torque path, shared by plant_node and driver_node."""
+    return [
+        ParamDecl(
+            "sample_period",
+            1e-3,
+            "dt, time between two states, over which each applied torque is held, s (a whole "
+            "number of ns)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "min_subscribers",
+            0,
+            "hold the first state (lockstep) or the start of the clock (realtime) until "
+            "joint_states has this many matched subscriptions (a recorder, a controller, ...); "
+            "0: start at once (realtime) or after a short settling wait (lockstep)",
+            0,
+            1000,
+        ),
+        ParamDecl(
+            "stats_output",
+            "",
+            "realtime: JSON file written at the stop with the loop statistics measured at the "
+            "node (state-to-command latency, missed cycles); empty: none",
+        ),
+        ParamDecl(
+            "torque_limit",
+            DEFAULT_TORQUE_LIMIT,
+            "largest torque magnitude applied to each motor, N m (a driver does not trust its "
+            "commander: a command beyond it is clipped and counted)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "torque_rate_limit",
+            DEFAULT_TORQUE_RATE_LIMIT,
+            "largest change of each motor's applied torque, N m/s (per sample: this times "
+            "sample_period)",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "command_timeout",
+            DEFAULT_COMMAND_TIMEOUT_S,
+            "realtime: without a valid torque_command for longer than this (s, time of the "
+            "joint_states stamps) the node applies safe_torque until commands return",
+            0.0,
+            None,
+            True,
+        ),
+        ParamDecl(
+            "safe_torque",
+            [0.0] * n_joints,
+            "torque applied to each motor while the command watchdog is tripped, N m, one per "
+            "motor (default zeros), each within torque_limit",
+        ),
+        ParamDecl(
+            "autostart",
+            True,
+            "true: configure and activate at start; false: wait in the lifecycle state "
+            "unconfigured for a manager (sea run, sea check-driver) to drive the transitions",
+        ),
+    ]
+
+
+class ActuatorNode(LifecycleNode):
+    """Base of the nodes that stand for the SEA arm: see the module docstring.
+
+    Topics (relative names), made at configure, destroyed at cleanup:
+
+    - publishes ``joint_states`` (sensor_msgs/JointState, :data:`LOOP_QOS`) once per step from
+      the first activation on, in ``active`` and ``inactive``: ``name`` = joint1..N,
+      motor1..N; ``position`` = [q, theta] (rad); ``velocity`` = [q', theta'] (rad/s);
+      ``effort`` = [K (theta - q) (N m, spring torque on each link), u (N m, the torque
+      applied on each motor over the step that ended at this state; 0 while braked)].
+      A plain publisher, not a lifecycle one: the state must stay readable while inactive.
+    - subscribes ``torque_command`` (std_msgs/Float64MultiArray, :data:`COMMAND_QOS`): N motor
+      torques, N m, through :class:`~sea_plant.safety.TorqueGate`; one of another length or
+      with a non-finite value is rejected (logged at most once per second, counted), one that
+      comes while not active is ignored (logged at most once per second, counted).
+    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`, a
+      plain publisher: it reports the inactive state too) every second: one status named
+      after the node with keys ``lifecycle_state``, ``rate_hz`` (steps per wall second over
+      the last period), ``steps``, ``commands`` (received, rejected and ignored included),
+      ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
+      ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
+      ``watchdog_tripped``; level WARN while tripped.
+
+    The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
+    real-time loop are described in the subclasses' docstrings (the parameters too).
+    """
+
+    def __init__(self, node_name: str, **kwargs: object) -> None:
+        super().__init__(node_name, **kwargs)
+        self._configure_error: Exception | None = None
+
+    def _declare_actuator(self, n: int, mode: str) -> dict[str, object]:
+        """Declare and validate :func:`actuator_decls`, build the torque path; the values.
+
+        Raises
+        ------
+        ParameterError
+            A value out of its range (``safe_torque`` beyond ``torque_limit`` included).
+        """
+        settings = declare_all(self, actuator_decls(n))
+        self.n = n
+        self.mode = mode
+        self.autostart = bool(settings["autostart"])
+        self.dt = settings["sample_period"]
+        self._dt_ns = period_ns("sample_period", self.dt)
+        self.min_subscribers = settings["min_subscribers"]
+        self.stats_output = settings["stats_output"]
+        limit = settings["torque_limit"]
+        limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
+        safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
+        self._gate = TorqueGate(limiter, CommandWatchdog(settings["command_timeout"], safe))
+        self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
+        self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
+        self._reset_run()
+        return settings
+
+    def _reset_run(self) -> None:
+        """Forget the clock and the loop figures: a configure starts a new run."""
+        self._clock_start: float | None = None  # monotonic time of t_0 (realtime), s
+        self._stamp0_ns = 0
+        #: Steps taken (= index k of the state published last).
+        self.steps = 0
+        #: Realtime: cycles whose command did not arrive before the next state was due
+        #: (counted while a command is applied).
+        self.missed = 0
+        #: Realtime: ticks that started more than a period after their deadline (caught up
+        #: at once), and the longest lateness of a tick, s.
+        self.late_ticks = 0
+        self.lateness_max_s = 0.0
+        self._wall_s = 0.0  # wall time of the realtime loop, s
+        #: Realtime: state-to-command latencies, ns (see :meth:`_on_command`).
+        self.latencies_ns = array("q")
+        self._published_ns: int | None = None  # perf_counter_ns of the unanswered last state
+        self._diag_last = (time.monotonic(), 0)
+
+    # -- the device (subclasses) ----------------------------------------------------------------
+    def _configure_device(self) -> None:
+        """Make the device ready (configure); raise to fail the transition."""
+
+    def _cleanup_device(self) -> None:
+        """Release the device (cleanup, and shutdown from a configured state)."""
+
+    def _on_activated(self) -> None:
+        """After the gate opened (activate)."""
+
+    def _on_deactivated(self) -> None:
+        """After the brake engaged (deactivate, and shutdown from active)."""
+
+    def _start_tick(self) -> None:
+        """Realtime: publish the state ``t_0`` when the clock starts."""
+        raise NotImplementedError
+
+    def _tick(self) -> None:
+        """Realtime: the step at deadline ``t_k``, k >= 1 (advance, publish, apply)."""
+        raise NotImplementedError
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    @property
+    def lifecycle_state(self) -> str:
+        """Label of the current lifecycle state, e.g. ``"inactive"``."""
+        # rclpy 7.1 has no public accessor of the state machine's current state.
+        return self._state_machine.current_state[1]
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Build the topics and timers and make the device ready; FAILURE if it cannot be."""
+        try:
+            self._configure_device()
+        except Exception as exc:  # any cause: reported as the transition's failure
+            self._configure_error = exc
+            text = str(exc) if isinstance(exc, ParameterError) else f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"configure failed: {text}")
+            return TransitionCallbackReturn.FAILURE
+        self._reset_run()
+        self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._command_sub = self.create_subscription(
+            Float64MultiArray, "torque_command", self._on_command, COMMAND_QOS
+        )
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Let commands through (the brake holds until the first valid one)."""
+        self._gate.activate()
+        self._on_activated()
+        self.get_logger().info("active: torque commands are applied")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Engage the brake: zero torque from now on, commands ignored."""
+        self._gate.deactivate()
+        self._on_deactivated()
+        self.get_logger().info("inactive: zero torque, the brake holds the arm")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Destroy the topics and timers, release the device."""
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop from any state: brake, release; the loop then ends (process exit 0)."""
+        if self._gate.active:
+            self._gate.deactivate()
+            self._on_deactivated()
+        if state.label in CONFIGURED_STATES:
+            self._release()
+        return super().on_shutdown(state)
+
+    def _release(self) -> None:
+        """Destroy what configure made (through the node, which also forgets them)."""
+        self.destroy_timer(self._diag_timer)
+        self.destroy_subscription(self._command_sub)
+        self.destroy_publisher(self._diag_pub)
+        self.destroy_publisher(self._state_pub)
+        self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
+        self._cleanup_device()
+        self._clock_start = None
+
+    def _autostart(self) -> None:
+        """With ``autostart``: configure and activate now (raise what made configure fail)."""
+        if not self.autostart:
+            return
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise self._configure_error or RuntimeError("configure failed")
+        self.trigger_activate()
+
+    @property
+    def finalized(self) -> bool:
+        """Whether ``shutdown`` has been done: the loop is to end."""
+        return self.lifecycle_state == "finalized"
+
+    def _linger(self, executor: Executor) -> None:
+        """Service ``executor`` for :data:`FINALIZED_LINGER_S` after a shutdown transition."""
+        if not self.finalized:
+            return
+        end = time.monotonic() + FINALIZED_LINGER_S
+        while (remaining := end - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=remaining)
+
+    # -- realtime loop --------------------------------------------------------------------------
+    def _spin_realtime(self, executor: Executor) -> None:
+        """Step on absolute deadlines ``t_0 + k dt`` while configured, servicing ``executor``.
+
+        The clock starts at the first activation, once joint_states has ``min_subscribers``
+        matched subscriptions; it runs on through ``inactive`` (zero torque) until cleanup.
+        """
+        stop = StopRequest()
+        _reduce_timer_slack()
+        while not stop.requested and self.context.ok() and not self.finalized:
+            if self._clock_start is None:
+                executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
+                self._start_clock()
+                continue
+            deadline = self._clock_start + (self.steps + 1) * self.dt
+            while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
+                executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
+            while (now := time.monotonic()) < deadline:
+                pass
+            if self._clock_start is None:  # cleaned up (or shut down) while waiting
+                continue
+            late = now - deadline
+            if late > self.dt:
+                self.late_ticks += 1
+            self.lateness_max_s = max(self.lateness_max_s, late)
+            if self._published_ns is not None and not self._gate.braked:
+                self.missed += 1
+            self._tick()
+            self._wall_s = time.monotonic() - self._clock_start
+        if self.stats_output:
+            Path(self.stats_output).write_text(json.dumps(self.loop_statistics()))
+        self._linger(executor)
+
+    def _start_clock(self) -> None:
+        """Start the clock ``t_0`` if active and joint_states is matched ``min_subscribers``."""
+        if not self._gate.active or self._state_pub is None:
+            return
+        if self._state_pub.get_subscription_count() < self.min_subscribers:
+            return
+        self._clock_start = time.monotonic()
+        self._stamp0_ns = self.get_clock().now().nanoseconds
+        if not self._gate.braked:  # a command came before the clock started: fed at t_0
+            self._gate.watchdog.feed(self._now_ns())
+        self._start_tick()
+
+    def loop_statistics(self) -> dict[str, float | int]:
+        """Realtime loop figures since the configure, measured at the node.
+
+        Keys: ``steps``, ``commands``, ``rejected``, ``missed`` (cycles from the first command
+        on whose command came after the next state was due), ``missed_fraction`` (of the steps
+        since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
+        (state published -> command received, ms; NaN without a command), ``latencies`` (their
+        number), ``late_ticks`` (ticks more than a period late), ``lateness_ms_max`` and
+        ``rate_hz`` (steps per wall second of the loop).
+        """
+        lat = np.frombuffer(self.latencies_ns, dtype=np.int64) * 1e-6
+        p50, p99, top = np.percentile(lat, [50, 99, 100]) if lat.size else (np.nan,) * 3
+        cycles = self.missed + lat.size
+        return {
+            "steps": self.steps,
+            "commands": self._gate.commands,
+            "rejected": self._gate.rejected,
+            "missed": self.missed,
+            "missed_fraction": self.missed / cycles if cycles else 0.0,
+            "latency_ms_p50": float(p50),
+            "latency_ms_p99": float(p99),
+            "latency_ms_max": float(top),
+            "latencies": int(lat.size),
+            "late_ticks": self.late_ticks,
+            "lateness_ms_max": self.lateness_max_s * 1e3,
+            "rate_hz": self.steps / self._wall_s if self._wall_s > 0 else 0.0,
+        }
+
+    # -- torque path ----------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        """Time of the latest state ``t_k``, ns: the watchdog's clock."""
+        return self._stamp0_ns + self.steps * self._dt_ns
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        """Pair the command with the state it answers (latency), pass it to the gate, log."""
+        if self._published_ns is not None:  # the first command after a state answers it
+            self.latencies_ns.append(time.perf_counter_ns() - self._published_ns)
+            self._published_ns = None
+        gate = self._gate
+        reason = gate.receive(msg.data, self._now_ns())
+        if reason == NOT_ACTIVE:
+            self.get_logger().info(
+                f"ignored torque_command: {reason}, the node is {self.lifecycle_state} "
+                f"({gate.ignored} ignored)",
+                throttle_duration_sec=1.0,
+            )
+        elif reason is not None:
+            self.get_logger().warn(
+                f"rejected torque_command {list(msg.data)}: {reason} (N m); keeping "
+                f"{gate.command.tolist()} ({gate.rejected} rejected)",
+                throttle_duration_sec=1.0,
+            )
+
+    def _applied_torque(self) -> np.ndarray:
+        """The torque to apply over the step from ``t_k`` (logs the watchdog's transitions)."""
+        u = self._gate.torque(self._now_ns())
+        for event in self._gate.watchdog.pop_events():
+            silence_ms = (event.time_ns - event.last_ns) * 1e-6
+            if event.kind == TRIPPED:
+                watchdog = self._gate.watchdog
+                self.get_logger().warn(
+                    f"command watchdog tripped at t = {_seconds(event.time_ns)} s: no valid "
+                    f"torque_command for {silence_ms:g} ms (last at t = "
+                    f"{_seconds(event.last_ns)} s, command_timeout {watchdog.timeout * 1e3:g} "
+                    f"ms); applying the safe torque {watchdog.safe_torque.tolist()} N m"
+                )
+            else:
+                self.get_logger().info(
+                    f"command watchdog recovered at t = {_seconds(event.time_ns)} s after "
+                    f"{silence_ms:g} ms without a valid torque_command; applying the commands "
+                    "again"
+                )
+        return u
+
+    # -- messages -------------------------------------------------------------------------------
+    def _publish_joint_state(
+        self,
+        q: np.ndarray,
+        qd: np.ndarray,
+        theta: np.ndarray,
+        thetad: np.ndarray,
+        spring_torque: np.ndarray,
+        applied: np.ndarray,
+    ) -> None:
+        """Publish joint_states for ``t_k``: [q, theta] rad, rad/s, [K (theta - q), u] N m."""
+        msg = self._state_msg
+        msg.header.stamp = stamp_msg(self._now_ns())
+        # array('d') fields skip rclpy's per-element checks of a list.
+        msg.position = array("d", np.concatenate([q, theta]).tobytes())
+        msg.velocity = array("d", np.concatenate([qd, thetad]).tobytes())
+        msg.effort = array("d", np.concatenate([spring_torque, applied]).tobytes())
+        self._state_pub.publish(msg)
+        if self.mode == "realtime":
+            self._published_ns = time.perf_counter_ns()
+
+    def _publish_diagnostics(self) -> None:
+        now, steps = time.monotonic(), self.steps
+        last_time, last_steps = self._diag_last
+        self._diag_last = (now, steps)
+        rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
+        gate = self._gate
+        limiter, tripped = gate.limiter, gate.watchdog.tripped
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
+            name=self.get_name(),
+            message=f"{self.mode}, command watchdog tripped" if tripped else self.mode,
+            values=[
+                KeyValue(key="lifecycle_state", value=self.lifecycle_state),
+                KeyValue(key="rate_hz", value=f"{rate:.1f}"),
+                KeyValue(key="steps", value=str(steps)),
+                KeyValue(key="commands", value=str(gate.commands)),
+                KeyValue(key="rejected", value=str(gate.rejected)),
+                KeyValue(key="ignored", value=str(gate.ignored)),
+                KeyValue(key="missed", value=str(self.missed)),
+                KeyValue(key="limited_samples", value=str(limiter.samples)),
+                KeyValue(key="clipped_magnitude", value=str(limiter.clipped_magnitude.tolist())),
+                KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
+                KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
+                KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
+            ],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp_msg(self._now_ns())
+        self._diag_pub.publish(msg)
