@@ -16,6 +16,7 @@ MAINTAINER = MANIFEST.find("maintainer")
 # Executable name -> "module:function"; `ros2 run sea_plant <name>` runs it.
 EXECUTABLES = {
     "plant_node": "sea_plant.plant_node:main",
+    "driver_node": "sea_plant.driver:main",
 }
 
 LAUNCHER = """#!/usr/bin/env python3

@@ -23,7 +23,7 @@ PREFIX = Path(sys.prefix)
 
 # The executables `ros2 run <pkg> <exe>` must find; the contract of each package's setup.py.
 EXECUTABLES = {
-    "sea_plant": ("plant_node",),
+    "sea_plant": ("plant_node", "driver_node"),
     "sea_trajectory": ("trajectory_node",),
     "sea_controller": ("dsc_node", "bc_node"),
     "sea_bringup_scripts": ("recorder_node", "sea"),
