@@ -40,6 +40,10 @@ from sea_plant.ros_params import decode_joint_state, joint_state_stamp_ns, stamp
 __all__ = ["node_processes", "ros_domain", "ros_env"]
 
 MODULE = "sea_plant.plant_node"
+#: The executables with the plant's real-time contract: the simulation, and the driver skeleton
+#: with its loopback device (the same ROS code: sea_plant.actuator_node). The real-time tests
+#: run against both.
+REALTIME_MODULES = [MODULE, "sea_plant.driver"]
 DT_NS = 1_000_000
 DT = DT_NS * 1e-9
 # Bounds on hangs (s), not timing requirements.
@@ -119,6 +123,12 @@ def state_arrays(msg: JointState, n: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture
 def model() -> SeaModel:
     return SeaModel(SeaParams())
+
+
+@pytest.fixture(params=REALTIME_MODULES, ids=["plant", "driver"])
+def realtime_module(request) -> str:
+    """Module of a node with the plant's real-time contract."""
+    return request.param
 
 
 def lockstep_commands(model: SeaModel, q0: np.ndarray, steps: int, rng) -> np.ndarray:
@@ -206,11 +216,11 @@ def test_lockstep_rejected_command_steps_with_last_valid(node_processes, model, 
     assert client.last_diagnostics("commands") == str(steps)
 
 
-def test_realtime_pace_stamps_and_effort(node_processes, model, record_property):
+def test_realtime_pace_stamps_and_effort(node_processes, realtime_module, model, record_property):
     u = model.gravity(np.zeros(model.n)) + np.array([0.4, -0.3])
     with rclpy_context() as context:
         client = PlantClient(context)
-        plant = node_processes.start(MODULE, ["-p", "mode:=realtime", *HOLD_TIMEOUT])
+        plant = node_processes.start(realtime_module, ["-p", "mode:=realtime", *HOLD_TIMEOUT])
         client.wait(lambda: len(client.states) > 0, plant)
         braked = len(client.states)
         client.send(u)
@@ -245,7 +255,7 @@ def test_realtime_pace_stamps_and_effort(node_processes, model, record_property)
     assert applied_seen
 
 
-def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
+def test_realtime_rejected_command_keeps_last_valid(node_processes, realtime_module, model):
     u = model.gravity(np.zeros(model.n)) + 0.2
     with rclpy_context() as context:
         client = PlantClient(context)
@@ -275,28 +285,39 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
     assert "rejected torque_command" in plant.output()
 
 
+#: Invalid parameters and the name each exit message must give.
+BAD_PARAMETERS = [
+    ("spring_stiffness:=[0.0, 30.0]", "spring_stiffness[0]"),
+    ("link_mass:=[1.0]", "link_mass"),
+    ("link_mass:=[1, 2]", "link_mass"),
+    ("gravity:=-9.81", "gravity"),
+    ("link_com:=[0.3, 0.1]", "link_com[0]"),
+    ("initial_position:=[0.0, 0.0, 0.0]", "initial_position"),
+    ("sample_period:=0.0", "sample_period"),
+    ("sample_period:=1.5e-10", "sample_period"),
+    ("substeps:=0", "substeps"),
+    ("mode:=fast", "mode"),
+    ("torque_limit:=0.0", "torque_limit"),
+    ("torque_rate_limit:=-5.0", "torque_rate_limit"),
+    ("command_timeout:=0.0", "command_timeout"),
+    ("safe_torque:=[0.0]", "safe_torque"),
+    ("safe_torque:=[25.0, 0.0]", "safe_torque[0]"),
+]
+#: Parameters of the plant alone (the driver runs in real time only).
+PLANT_ONLY = {"mode"}
+
+
 @pytest.mark.parametrize(
-    ("param", "name"),
+    ("module", "param", "name"),
     [
-        ("spring_stiffness:=[0.0, 30.0]", "spring_stiffness[0]"),
-        ("link_mass:=[1.0]", "link_mass"),
-        ("link_mass:=[1, 2]", "link_mass"),
-        ("gravity:=-9.81", "gravity"),
-        ("link_com:=[0.3, 0.1]", "link_com[0]"),
-        ("initial_position:=[0.0, 0.0, 0.0]", "initial_position"),
-        ("sample_period:=0.0", "sample_period"),
-        ("sample_period:=1.5e-10", "sample_period"),
-        ("substeps:=0", "substeps"),
-        ("mode:=fast", "mode"),
-        ("torque_limit:=0.0", "torque_limit"),
-        ("torque_rate_limit:=-5.0", "torque_rate_limit"),
-        ("command_timeout:=0.0", "command_timeout"),
-        ("safe_torque:=[0.0]", "safe_torque"),
-        ("safe_torque:=[25.0, 0.0]", "safe_torque[0]"),
+        (module, param, name)
+        for module in REALTIME_MODULES
+        for param, name in BAD_PARAMETERS
+        if module == MODULE or name not in PLANT_ONLY
     ],
 )
-def test_bad_parameter_exits_2_naming_it(node_processes, param, name):
-    plant = node_processes.start(MODULE, ["-p", param])
+def test_bad_parameter_exits_2_naming_it(node_processes, module, param, name):
+    plant = node_processes.start(module, ["-p", param])
     assert_exits_naming_parameter(plant, name, RUN_TIMEOUT_S)
 
 
@@ -353,7 +374,9 @@ def logged_times(output: str, kind: str) -> list[tuple[int, int]]:
     return found
 
 
-def test_realtime_watchdog_applies_the_safe_torque_and_recovers(node_processes, model):
+def test_realtime_watchdog_applies_the_safe_torque_and_recovers(
+    node_processes, realtime_module, model
+):
     """Commands stop: the plant ramps to the safe torque after command_timeout; they return."""
     n = model.n
     u = model.gravity(np.zeros(n)) + np.array([0.5, -0.3])
@@ -418,14 +441,14 @@ def test_realtime_watchdog_applies_the_safe_torque_and_recovers(node_processes, 
     assert "applying the safe torque" in output
 
 
-def test_realtime_over_limit_command_is_clipped_and_counted(node_processes, model):
+def test_realtime_over_limit_command_is_clipped_and_counted(node_processes, realtime_module, model):
     """A command beyond torque_limit is applied at the limit; a reversal ramps at the rate."""
     n = model.n
     over = np.array([1.5, -1.25]) * TORQUE_LIMIT
     limit = np.sign(over) * TORQUE_LIMIT
     with rclpy_context() as context:
         client = PlantClient(context)
-        plant = node_processes.start(MODULE, HOLD_TIMEOUT)
+        plant = node_processes.start(realtime_module, HOLD_TIMEOUT)
         client.wait(lambda: len(client.states) > 0, plant)
         client.send(over)
         client.wait(lambda: np.array_equal(last_motors(client, n), limit), plant)
@@ -455,14 +478,14 @@ def test_realtime_over_limit_command_is_clipped_and_counted(node_processes, mode
 
 
 # -- the realtime loop statistics and the raw JointState decoding --------------------------------
-def test_realtime_stats_output_counts_the_loop(node_processes, model, tmp_path):
+def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, model, tmp_path):
     """The JSON of ``stats_output``: every command answers a state, the figures are sane."""
     stats_file = tmp_path / "plant_stats.json"
     u = model.gravity(np.zeros(model.n))
     sent = 20
     with rclpy_context() as context:
         client = PlantClient(context)
-        plant = node_processes.start(MODULE, ["-p", f"stats_output:={stats_file}"])
+        plant = node_processes.start(realtime_module, ["-p", f"stats_output:={stats_file}"])
         client.wait(lambda: len(client.states) > 0, plant)
         for _ in range(sent):
             count = len(client.states)
