@@ -31,6 +31,7 @@ from test_plant_node import DT_NS, HOLD_TIMEOUT, RUN_TIMEOUT_S, PlantClient, sta
 
 from sea_plant import SeaModel, SeaParams
 from sea_plant.ros_params import stamp_ns
+from sea_plant.safety import NOT_ACTIVE, CommandWatchdog, TorqueGate, TorqueLimiter
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -110,6 +111,57 @@ def model() -> SeaModel:
 
 def motors(msg: JointState, n: int) -> np.ndarray:
     return np.array(msg.effort[n:])
+
+
+# -- the core: TorqueGate (no ROS) ----------------------------------------------------------------
+def test_torque_gate_applies_torque_only_while_active_after_a_valid_command(rng):
+    """Random transitions, commands and steps: zero torque unless active and released."""
+    n, dt_ns, limit, rate = 2, 1_000_000, 5.0, 1000.0
+    gate = TorqueGate(TorqueLimiter(limit, rate, dt_ns * 1e-9, n=n), CommandWatchdog(0.01))
+    # The same limiter and watchdog, driven as the gate should drive them.
+    limiter, watchdog = TorqueLimiter(limit, rate, dt_ns * 1e-9, n=n), CommandWatchdog(0.01)
+    active = released = False
+    latest, counts = np.zeros(n), {"commands": 0, "ignored": 0, "rejected": 0}
+    now = 0
+    events = ["activate", "deactivate", "valid", "invalid", "step"]
+    for event in rng.choice(events, size=3000, p=[0.02, 0.02, 0.3, 0.06, 0.6]):
+        if event == "activate":
+            gate.activate()
+            active = True
+        elif event == "deactivate":
+            gate.deactivate()
+            active = released = False
+            limiter.reset(None)
+        elif event in ("valid", "invalid"):
+            u = rng.uniform(-2 * limit, 2 * limit, n)
+            if event == "invalid":
+                u = u[:1] if rng.uniform() < 0.5 else np.where([True, False], np.nan, u)
+            reason = gate.receive(u, now)
+            counts["commands"] += 1
+            if not active:
+                assert reason == NOT_ACTIVE
+                counts["ignored"] += 1
+            elif event == "invalid":
+                assert reason is not None and reason != NOT_ACTIVE
+                counts["rejected"] += 1
+            else:
+                assert reason is None
+                latest, released = u, True
+                watchdog.feed(now)
+        else:
+            now += dt_ns
+            applied = gate.torque(now)
+            assert gate.braked == (not released)
+            if released:
+                expected = limiter.apply(watchdog.command(now, latest)[0])
+                np.testing.assert_array_equal(applied, expected)
+            else:
+                np.testing.assert_array_equal(applied, 0.0)
+            np.testing.assert_array_equal(gate.applied, applied)
+        if not active:
+            np.testing.assert_array_equal(gate.applied, 0.0)
+    assert counts == {"commands": gate.commands, "ignored": gate.ignored, "rejected": gate.rejected}
+    assert gate.ignored > 0 and gate.rejected > 0 and gate.limiter.samples > 0
 
 
 @pytest.mark.parametrize("module", list(NODES))

@@ -22,11 +22,13 @@ def declarations() -> dict[str, list]:
     """Every node's parameter declarations, by node name."""
     from sea_bringup_scripts.recorder_node import RECORDER_DECLS
     from sea_controller.controller_node import parameter_decls
+    from sea_plant.driver import LoopbackTransport, driver_decls
     from sea_plant.plant_node import plant_decls
     from sea_trajectory.trajectory_node import trajectory_decls
 
     return {
         "plant_node": plant_decls(),
+        "driver_node": driver_decls(LoopbackTransport),
         "trajectory_node": trajectory_decls(),
         "dsc_node": parameter_decls("dsc"),
         "bc_node": parameter_decls("bc"),
