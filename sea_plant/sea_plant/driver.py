@@ -8,42 +8,41 @@ brake, command watchdog and safe torque, limits), diagnostics. The device I/O si
 
     import sys
 
+    import my_bus  # the device's own library (an example)
     import numpy as np
-
     from sea_plant.driver import Measurement, Transport, run_driver
     from sea_plant.ros_params import ParamDecl
 
+    DEVICE_DECLS = [
+        ParamDecl("spring_stiffness", [40.0, 30.0], "K_i, N m/rad", 0.0, None, True),
+        ParamDecl("can_interface", "can0", "SocketCAN interface of the drives"),
+    ]
+
 
     class MyTransport(Transport):
-        # My SEA arm on a CAN bus (connect() and the bus object: the user's library).
-
         @classmethod
         def from_parameters(cls, declare):
-            values = declare([
-                ParamDecl("spring_stiffness", [40.0, 30.0], "K_i, N m/rad, one per joint",
-                          0.0, None, True),
-                ParamDecl("can_interface", "can0", "SocketCAN interface of the drives"),
-            ])
+            # The device's own ROS parameters, declared and validated by the node (exit 2).
+            values = declare(DEVICE_DECLS)
             return cls(values["spring_stiffness"], values["can_interface"])
 
         def __init__(self, stiffness, interface):
-            self.spring_stiffness = np.asarray(stiffness)  # K, N m/rad: sets N
+            self.spring_stiffness = np.asarray(stiffness)  # K, N m/rad; N = its length
             self.interface = interface
 
-        def open(self, dt):  # configure: connect, set the drives' cycle to dt (s)
-            self.bus = connect(self.interface, cycle_s=dt)
+        def open(self, dt):  # configure: connect; the drives' cycle is dt (s)
+            self.bus = my_bus.connect(self.interface, cycle_s=dt)
 
         def close(self):  # cleanup, shutdown
             self.bus.disconnect()
 
-        def read(self):  # once per period: the state now, SI units
-            q, qd, theta, thetad = self.bus.read_encoders()  # rad, rad/s
-            return Measurement(q, qd, theta, thetad)
+        def read(self):  # each period: the state now, rad and rad/s
+            return Measurement(*self.bus.read_encoders())  # q, qd, theta, thetad
 
-        def write(self, torque):  # once per period: N m per motor, held until the next
-            self.bus.set_motor_torques(torque)
+        def write(self, torque):  # each period while active: N m per motor, held one period
+            self.bus.set_torques(torque)
 
-        def brake(self):  # once per period while no torque may be applied
+        def brake(self):  # each period while no torque may be applied
             self.bus.engage_brakes()
 
 
