@@ -20,6 +20,7 @@ from ros_helpers import (
     ros_domain,
     ros_env,
 )
+from test_lifecycle_plant import LifecycleClient
 from test_plant_node import DT, DT_NS, HOLD_TIMEOUT, RUN_TIMEOUT_S, PlantClient, state_arrays
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
@@ -29,8 +30,8 @@ from sea_plant.plant_node import MODE_DECL, plant_decls
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
 
-#: A user's driver: the loopback device with a parameter of its own, ``bad_every``, that
-#: makes every bad_every-th measurement unusable (a NaN link angle).
+#: A user's driver: the loopback device with parameters of its own: ``bad_every`` makes every
+#: bad_every-th measurement unusable (a NaN link angle), ``open_error`` makes open fail.
 FLAKY_DRIVER = """
 import sys
 
@@ -44,10 +45,18 @@ class FlakyTransport(LoopbackTransport):
     @classmethod
     def from_parameters(cls, declare):
         transport = super().from_parameters(declare)
-        decl = ParamDecl("bad_every", 10, "every n-th measurement is NaN", 1, 1000)
-        transport.bad_every = declare([decl])["bad_every"]
+        values = declare([
+            ParamDecl("bad_every", 10, "every n-th measurement is NaN", 1, 1000),
+            ParamDecl("open_error", "", "open raises OSError with this text if not empty"),
+        ])
+        transport.bad_every, transport.open_error = values["bad_every"], values["open_error"]
         transport.reads = 0
         return transport
+
+    def open(self, dt):
+        if self.open_error:
+            raise OSError(self.open_error)
+        super().open(dt)
 
     def read(self):
         x = super().read()
@@ -139,7 +148,7 @@ def test_user_transport_unusable_measurements_are_not_published(node_processes, 
         client = PlantClient(context)
         driver = node_processes.start_argv(
             [sys.executable, "-c", FLAKY_DRIVER, "--ros-args", "-p", f"bad_every:={every}"]
-            + HOLD_TIMEOUT,
+            + ["-p", "min_subscribers:=1", *HOLD_TIMEOUT],
             name="flaky",
         )
         client.wait(lambda: len(client.states) > 0, driver)
@@ -148,12 +157,33 @@ def test_user_transport_unusable_measurements_are_not_published(node_processes, 
         assert driver.stop() == 0, driver.output()
         client.close()
 
-    stamps = np.array(sorted(client.states))
-    # Read m (m = 1, 2, ...) is the state of step k = m - 1: every `every`-th one is missing.
-    k = (stamps - stamps[0]) // DT_NS
-    assert k[0] == 0 and np.all(k % every != every - 1)
-    assert np.count_nonzero(np.diff(k) > 1) >= wanted // every - 1
+    # The clock starts once the test's subscription matched (min_subscribers): t_0 is the
+    # first state. Read m (m = 1, 2, ...) is the state of step k = m - 1: every `every`-th
+    # one is missing, and only those.
+    k = (np.array(sorted(client.states)) - min(client.states)) // DT_NS
+    missing = set(range(int(k[-1]))) - set(k.tolist())
+    assert missing == {m for m in range(int(k[-1])) if m % every == every - 1}
+    assert len(missing) >= wanted // every
     for msg in client.states.values():
         x, effort = state_arrays(msg, model.n)
         assert np.all(np.isfinite(x)) and np.all(np.isfinite(effort))
     assert "measurement not published: q has non-finite values" in driver.output()
+
+
+def test_device_that_cannot_open_fails_configure(node_processes):
+    argv = [sys.executable, "-c", FLAKY_DRIVER, "--ros-args", "-p", "open_error:=no such bus"]
+    # Managed: the transition fails, the node stays unconfigured and can still be shut down.
+    with rclpy_context() as context:
+        client = LifecycleClient(context, "driver_node")
+        driver = node_processes.start_argv([*argv, "-p", "autostart:=false"], name="managed")
+        assert client.state(driver) == "unconfigured"
+        assert not client.transition("configure", driver)
+        assert client.state(driver) == "unconfigured"
+        assert client.transition("shutdown", driver)
+        assert driver.popen.wait(timeout=RUN_TIMEOUT_S) == 0, driver.output()
+        client.close()
+    assert "configure failed: OSError: no such bus" in driver.output()
+    # Autostart: the process stops with the error.
+    started = node_processes.start_argv(argv, name="autostart")
+    assert started.popen.wait(timeout=RUN_TIMEOUT_S) == 1
+    assert "configure failed: OSError: no such bus" in started.output()

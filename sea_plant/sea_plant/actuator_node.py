@@ -216,8 +216,8 @@ class ActuatorNode(LifecycleNode):
         super().__init__(node_name, **kwargs)
         self._configure_error: Exception | None = None
 
-    def _declare_actuator(self, n: int, mode: str) -> dict[str, object]:
-        """Declare and validate :func:`actuator_decls`, build the torque path; the values.
+    def _declare_actuator(self, n: int, mode: str) -> None:
+        """Declare and validate :func:`actuator_decls` for ``n`` joints; build the torque path.
 
         Raises
         ------
@@ -239,7 +239,6 @@ class ActuatorNode(LifecycleNode):
         self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
-        return settings
 
     def _reset_run(self) -> None:
         """Forget the clock and the loop figures: a configure starts a new run."""
@@ -294,8 +293,10 @@ class ActuatorNode(LifecycleNode):
             self._configure_device()
         except Exception as exc:  # any cause: reported as the transition's failure
             self._configure_error = exc
-            text = str(exc) if isinstance(exc, ParameterError) else f"{type(exc).__name__}: {exc}"
-            self.get_logger().error(f"configure failed: {text}")
+            # A bad value: the one line of a bad parameter at start; anything else named.
+            bad_value = isinstance(exc, ParameterError)
+            text = str(exc) if bad_value else f"configure failed: {type(exc).__name__}: {exc}"
+            self.get_logger().error(text)
             return TransitionCallbackReturn.FAILURE
         self._reset_run()
         self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
@@ -333,6 +334,14 @@ class ActuatorNode(LifecycleNode):
         if state.label in CONFIGURED_STATES:
             self._release()
         return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: brake, release what was made; the node goes to unconfigured."""
+        self.get_logger().error(f"a transition from {state.label} failed: releasing the device")
+        self._gate.deactivate()
+        if self._state_pub is not None:
+            self._release()
+        return super().on_error(state)
 
     def _release(self) -> None:
         """Destroy what configure made (through the node, which also forgets them)."""
