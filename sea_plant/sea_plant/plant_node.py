@@ -3,6 +3,11 @@
 Run it with ``ros2 run sea_plant plant_node --ros-args --params-file paper.yaml -p
 mode:=lockstep`` or ``python -m sea_plant.plant_node --ros-args ...``; stop it with SIGINT or
 SIGTERM (exit 0). A bad parameter logs one line naming it and exits with code 2.
+
+A managed (lifecycle) node: it configures and activates itself at start unless started with
+``-p autostart:=false``, then waits in ``unconfigured`` for a manager's transitions
+(``<node>/change_state``); torque is applied only while ``active``. The ROS side it shares
+with the driver skeleton (``sea_plant.driver``) is :mod:`sea_plant.actuator_node`.
 """
 
 from __future__ import annotations
