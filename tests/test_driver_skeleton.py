@@ -151,7 +151,7 @@ def test_user_transport_unusable_measurements_are_not_published(node_processes, 
             + ["-p", "min_subscribers:=1", *HOLD_TIMEOUT],
             name="flaky",
         )
-        client.wait(lambda: len(client.states) > 0, driver)
+        client.wait_ready(driver)
         client.send(u)
         client.wait(lambda: len(client.states) > wanted, driver)
         assert driver.stop() == 0, driver.output()

@@ -283,7 +283,7 @@ def test_autostart_activates_and_shutdown_from_active_exits_0(node_processes, mo
         client = LifecycleClient(context, NODES[module])
         node = node_processes.start(module)
         assert client.state(node) == "active"
-        client.wait(lambda: len(client.states) > 0, node)
+        client.wait_ready(node)
         client.wait(lambda: client.last_diagnostics("lifecycle_state") == "active", node)
         assert client.transition("shutdown", node)
         assert node.popen.wait(timeout=RUN_TIMEOUT_S) == 0, node.output()

@@ -27,6 +27,7 @@ from ros_helpers import (
     ros_domain,
     ros_env,
     spin_until,
+    wait_connected,
 )
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -76,7 +77,9 @@ class PlantClient:
         self.levels: list[int] = []  # DiagnosticStatus level of each diagnostics message
         self._on_state = on_state
         self.pub = self.node.create_publisher(Float64MultiArray, "torque_command", LOOP_QOS)
-        self.node.create_subscription(JointState, "joint_states", self._state, 1000)
+        self._state_sub = self.node.create_subscription(
+            JointState, "joint_states", self._state, 1000
+        )
         self.node.create_subscription(Clock, "/clock", self._clock, 1000)
         self.node.create_subscription(DiagnosticArray, "diagnostics", self._diag, 10)
 
@@ -101,6 +104,31 @@ class PlantClient:
 
     def last_diagnostics(self, key: str) -> str | None:
         return self.diagnostics[-1][key] if self.diagnostics else None
+
+    def wait_ready(self, process: NodeProcess) -> None:
+        """Until the first state came and both topics are matched on both sides."""
+        names: list[str] = []
+
+        def publisher_named() -> bool:
+            # The graph names a DDS endpoint's node once the node's ROS discovery info came.
+            names[:] = [
+                f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                for i in self.node.get_publishers_info_by_topic("/joint_states")
+                if i.node_name != "_NODE_NAME_UNKNOWN_"
+            ]
+            return bool(names)
+
+        self.wait(lambda: len(self.states) > 0 and publisher_named(), process)
+        (name,) = names
+        connected = wait_connected(
+            self.node,
+            self.executor,
+            name,
+            [self.pub, self._state_sub],
+            RUN_TIMEOUT_S,
+            alive=lambda: process.running,
+        )
+        assert connected, process.output()
 
     def wait(self, predicate, process: NodeProcess, timeout: float = RUN_TIMEOUT_S) -> None:
         """Spin until ``predicate()``; fail at once if the plant process exits."""
@@ -221,7 +249,7 @@ def test_realtime_pace_stamps_and_effort(node_processes, realtime_module, model,
     with rclpy_context() as context:
         client = PlantClient(context)
         plant = node_processes.start(realtime_module, ["-p", "mode:=realtime", *HOLD_TIMEOUT])
-        client.wait(lambda: len(client.states) > 0, plant)
+        client.wait_ready(plant)
         braked = len(client.states)
         client.send(u)
         t_end = time.monotonic() + 2.0
@@ -266,7 +294,7 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, realtime_mod
             return np.array(client.states[max(client.states)].effort[model.n :])
 
         plant = node_processes.start(MODULE, HOLD_TIMEOUT)  # realtime is the default mode
-        client.wait(lambda: len(client.states) > 0, plant)
+        client.wait_ready(plant)
         client.send(u)
         client.wait(lambda: np.array_equal(motors_of_last_state(), u), plant)
         first_applied = max(client.states)
@@ -449,7 +477,7 @@ def test_realtime_over_limit_command_is_clipped_and_counted(node_processes, real
     with rclpy_context() as context:
         client = PlantClient(context)
         plant = node_processes.start(realtime_module, HOLD_TIMEOUT)
-        client.wait(lambda: len(client.states) > 0, plant)
+        client.wait_ready(plant)
         client.send(over)
         client.wait(lambda: np.array_equal(last_motors(client, n), limit), plant)
         client.wait(lambda: client.last_diagnostics("limited_samples") not in (None, "0"), plant)
@@ -486,7 +514,7 @@ def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, 
     with rclpy_context() as context:
         client = PlantClient(context)
         plant = node_processes.start(realtime_module, ["-p", f"stats_output:={stats_file}"])
-        client.wait(lambda: len(client.states) > 0, plant)
+        client.wait_ready(plant)
         for _ in range(sent):
             count = len(client.states)
             client.send(u)

@@ -45,6 +45,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sea_plant.histogram import LogHistogram
 from sea_plant.ros_params import (
     LOOP_PUBLISHER_QOS,
     ParamDecl,
@@ -63,6 +64,9 @@ from sea_plant.safety import (
     TorqueLimiter,
 )
 from sea_plant.validation import ParameterError, check_vector
+
+#: Range of the state-to-command latency histogram, s (beyond: clamped into the end bins).
+LATENCY_RANGE_S = (1e-6, 10.0)
 
 #: QoS of joint_states: the suite's loop publisher QoS (RELIABLE, KEEP_LAST 1000, VOLATILE).
 LOOP_QOS = LOOP_PUBLISHER_QOS
@@ -254,8 +258,9 @@ class ActuatorNode(LifecycleNode):
         self.late_ticks = 0
         self.lateness_max_s = 0.0
         self._wall_s = 0.0  # wall time of the realtime loop, s
-        #: Realtime: state-to-command latencies, ns (see :meth:`_on_command`).
-        self.latencies_ns = array("q")
+        #: Realtime: distribution of the state-to-command latencies, s (see :meth:`_on_command`),
+        #: 1 us to 10 s in 1 % bins: bounded memory however long the run.
+        self.latencies = LogHistogram(LATENCY_RANGE_S[0], LATENCY_RANGE_S[1])
         self._published_ns: int | None = None  # perf_counter_ns of the unanswered last state
         self._diag_last = (time.monotonic(), 0)
 
@@ -425,13 +430,13 @@ class ActuatorNode(LifecycleNode):
         Keys: ``steps``, ``commands``, ``rejected``, ``missed`` (cycles from the first command
         on whose command came after the next state was due), ``missed_fraction`` (of the steps
         since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
-        (state published -> command received, ms; NaN without a command), ``latencies`` (their
-        number), ``late_ticks`` (ticks more than a period late), ``lateness_ms_max`` and
-        ``rate_hz`` (steps per wall second of the loop).
+        (state published -> command received, ms, to 0.5 %: :class:`LogHistogram`; NaN without
+        a command), ``latencies`` (their number), ``late_ticks`` (ticks more than a period
+        late), ``lateness_ms_max`` and ``rate_hz`` (steps per wall second of the loop).
         """
-        lat = np.frombuffer(self.latencies_ns, dtype=np.int64) * 1e-6
-        p50, p99, top = np.percentile(lat, [50, 99, 100]) if lat.size else (np.nan,) * 3
-        cycles = self.missed + lat.size
+        lat = self.latencies
+        p50, p99, top = (lat.percentile(q) * 1e3 for q in (50, 99, 100))
+        cycles = self.missed + lat.count
         return {
             "steps": self.steps,
             "commands": self._gate.commands,
@@ -441,7 +446,7 @@ class ActuatorNode(LifecycleNode):
             "latency_ms_p50": float(p50),
             "latency_ms_p99": float(p99),
             "latency_ms_max": float(top),
-            "latencies": int(lat.size),
+            "latencies": lat.count,
             "late_ticks": self.late_ticks,
             "lateness_ms_max": self.lateness_max_s * 1e3,
             "rate_hz": self.steps / self._wall_s if self._wall_s > 0 else 0.0,
@@ -455,7 +460,7 @@ class ActuatorNode(LifecycleNode):
     def _on_command(self, msg: Float64MultiArray) -> None:
         """Pair the command with the state it answers (latency), pass it to the gate, log."""
         if self._published_ns is not None:  # the first command after a state answers it
-            self.latencies_ns.append(time.perf_counter_ns() - self._published_ns)
+            self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
             self._published_ns = None
         gate = self._gate
         reason = gate.receive(msg.data, self._now_ns())

@@ -294,25 +294,30 @@ class PlantNode(ActuatorNode):
         """Lockstep, until the next command: publish ``t_k``, again every 0.5 s.
 
         A state published before a subscription matched is lost to it, so the first publish
-        waits :data:`HOLD_SETTLE_S` after the first subscription matched (the other processes
-        are discovered within about that time) and until every joint_states subscription
-        of the ROS graph has matched, at most :data:`HOLD_MATCH_TIMEOUT_S` (one that never
-        matches, e.g. with incompatible QoS, does not block the start).
+        waits until ``min_subscribers`` (at least one) joint_states subscriptions matched,
+        then, with ``min_subscribers`` 0, :data:`HOLD_SETTLE_S` more (the other processes are
+        discovered within about that time); and, at most :data:`HOLD_MATCH_TIMEOUT_S`, until
+        every joint_states subscription of the ROS graph has matched and a torque_command
+        publisher has matched the plant's subscription (one that never matches, e.g. with
+        incompatible QoS, does not block the start). Each side of a match is made by its own
+        process: a controller whose first command reached the plant before the plant matched
+        it would lose it, and the run would stall (the plant re-sends ``t_k``, a controller
+        answers each stamp once).
         """
         now = time.monotonic()
         if self._held_published is None:
             matched = self._state_pub.get_subscription_count()
-            if self.min_subscribers > 0:
-                if matched < self.min_subscribers:
-                    return
-            elif matched == 0:
+            if matched < max(self.min_subscribers, 1):
                 return
             if self._first_match is None:
                 self._first_match = now
             waited = now - self._first_match
             known = self.count_subscribers(self._state_pub.topic_name)
-            settling = waited < HOLD_SETTLE_S or (matched < known and waited < HOLD_MATCH_TIMEOUT_S)
-            if self.min_subscribers == 0 and settling:
+            commander = self._command_sub.get_publisher_count() > 0
+            incomplete = matched < known or not commander
+            if (self.min_subscribers == 0 and waited < HOLD_SETTLE_S) or (
+                incomplete and waited < HOLD_MATCH_TIMEOUT_S
+            ):
                 return
         elif now - self._held_published < HOLD_RESEND_PERIOD_S:
             return
