@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
+from sea_plant.faults import CommandFaults
 from sea_plant.plant_node import LOOP_QOS, plant_decls
 from sea_plant.ros_params import decode_joint_state, joint_state_stamp_ns, stamp_ns
 
@@ -293,6 +294,9 @@ def test_realtime_rejected_command_keeps_last_valid(node_processes, model):
         ("command_timeout:=0.0", "command_timeout"),
         ("safe_torque:=[0.0]", "safe_torque"),
         ("safe_torque:=[25.0, 0.0]", "safe_torque[0]"),
+        ("command_delay:=-0.001", "command_delay"),
+        ("command_drop_probability:=1.5", "command_drop_probability"),
+        ("fault_seed:=-1", "fault_seed"),
     ],
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, param, name):
@@ -514,3 +518,85 @@ def test_decode_joint_state_rejects_what_is_not_one(rng):
         decode_joint_state(b"\x00\x07" + data[2:])  # not plain CDR
     with pytest.raises(ValueError):
         joint_state_stamp_ns(data[:6])
+
+
+# -- fault injection: command delay and seeded drops (sea_plant.faults, docs/safety.md) ----------
+def applied_over_steps(client: PlantClient, n: int, steps: int) -> np.ndarray:
+    """Motor torque applied over step k -> k+1 (the effort of state k+1), (steps, N) N m."""
+    return np.array([client.states[(k + 1) * DT_NS].effort[n:] for k in range(steps)])
+
+
+@pytest.mark.parametrize("delay_steps", [1, 2, 5])
+def test_lockstep_command_delay_applies_each_command_that_much_later(
+    node_processes, model, rng, delay_steps
+):
+    steps = 60
+    u = lockstep_commands(model, np.zeros(model.n), steps, rng)
+    client = run_lockstep(node_processes, u, ["-p", f"command_delay:={delay_steps * DT}"])
+    applied = applied_over_steps(client, model.n, steps)
+    # The command answering state k is applied over step k + d; before the first one the
+    # brake holds the arm (no torque, the held state).
+    np.testing.assert_array_equal(applied[:delay_steps], 0.0)
+    np.testing.assert_array_equal(applied[delay_steps:], u[: steps - delay_steps])
+    held = model.held_state(np.zeros(model.n))
+    for k in range(delay_steps + 1):
+        np.testing.assert_array_equal(state_arrays(client.states[k * DT_NS], model.n)[0], held)
+
+
+def test_lockstep_drops_follow_the_seed(node_processes, model, rng):
+    """The plant drops exactly the commands that CommandFaults with its seed drops."""
+    steps, p, seed = 80, 0.3, int(rng.integers(0, 2**31))
+    u = lockstep_commands(model, np.zeros(model.n), steps, rng)
+    params = ["-p", f"command_drop_probability:={p}", "-p", f"fault_seed:={seed}"]
+    client = run_lockstep(node_processes, u, params)
+    reference = CommandFaults(drop_probability=p, seed=seed)
+    kept = [reference.put(0, np.zeros(1)) for _ in range(steps)]
+    assert 0 < sum(kept) < steps
+    applied = applied_over_steps(client, model.n, steps)
+    latest = np.zeros(model.n)  # the brake until the first kept command
+    for k in range(steps):
+        latest = u[k] if kept[k] else latest
+        np.testing.assert_array_equal(applied[k], latest)
+    assert client.last_diagnostics("dropped") == str(steps - sum(kept))
+
+
+def set_parameter(client: PlantClient, process: NodeProcess, name: str, value) -> object:
+    """Set one plant parameter through its service; the SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    service = client.node.create_client(SetParameters, "/plant_node/set_parameters")
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    client.wait(service.service_is_ready, process)
+    future = service.call_async(request)
+    client.wait(future.done, process)
+    client.node.destroy_client(service)
+    return future.result().results[0]
+
+
+def test_realtime_all_commands_dropped_trips_the_watchdog(node_processes, model):
+    """Drop probability 1 set mid-run: the safe torque after command_timeout; 0: recovery."""
+    n = model.n
+    u = model.gravity(np.zeros(n)) + np.array([0.5, -0.3])
+    safe = np.array([-1.0, -4.0])
+    with rclpy_context() as context:
+        client = PlantClient(context, lambda _stamp, _msg: client.send(u))
+        plant = node_processes.start(
+            MODULE, ["-p", "command_timeout:=0.1", "-p", f"safe_torque:={safe.tolist()}"]
+        )
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
+        refused = set_parameter(client, plant, "command_drop_probability", 1.5)
+        assert not refused.successful and "command_drop_probability" in refused.reason
+        assert set_parameter(client, plant, "command_drop_probability", 1.0).successful
+        client.wait(lambda: np.array_equal(last_motors(client, n), safe), plant)
+        client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "true", plant)
+        dropped = int(client.last_diagnostics("dropped"))
+        assert set_parameter(client, plant, "command_drop_probability", 0.0).successful
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
+        client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "false", plant)
+        assert plant.stop() == 0, plant.output()
+        client.close()
+    assert dropped > 0
+    output = plant.output()
+    assert "command watchdog tripped" in output and "command watchdog recovered" in output
+    assert "fault injection: command_delay 0 s, command_drop_probability 1" in output

@@ -22,6 +22,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.fast_model import FastSeaModel
+from sea_plant.faults import (
+    DEFAULT_COMMAND_DELAY_S,
+    DEFAULT_DROP_PROBABILITY,
+    DEFAULT_FAULT_SEED,
+    CommandFaults,
+)
 from sea_plant.model import SeaModel
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams, joint_count
 from sea_plant.ros_params import (
@@ -30,6 +36,7 @@ from sea_plant.ros_params import (
     StopRequest,
     declare_all,
     make_executor,
+    on_parameter_change,
     parse_help,
     period_ns,
     physics_decls,
@@ -177,6 +184,37 @@ def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
             "torque applied to each motor while the command watchdog is tripped, N m, one per "
             "motor (default zeros), each within torque_limit",
         ),
+        *fault_decls(),
+    ]
+
+
+def fault_decls() -> list[ParamDecl]:
+    """Fault injection (:class:`~sea_plant.faults.CommandFaults`): settable at run time."""
+    return [
+        ParamDecl(
+            "command_delay",
+            DEFAULT_COMMAND_DELAY_S,
+            "fault injection: each valid torque_command becomes the applied one this long "
+            "after it came, s of plant time (default 0: at once)",
+            0.0,
+            read_only=False,
+        ),
+        ParamDecl(
+            "command_drop_probability",
+            DEFAULT_DROP_PROBABILITY,
+            "fault injection: probability that a valid torque_command is dropped as if never "
+            "received (default 0)",
+            0.0,
+            1.0,
+            read_only=False,
+        ),
+        ParamDecl(
+            "fault_seed",
+            DEFAULT_FAULT_SEED,
+            "seed of the drops: the same seed drops the same commands",
+            0,
+            None,
+        ),
     ]
 
 
@@ -203,7 +241,8 @@ class PlantNode(Node):
       second over the last period), ``steps``, ``commands`` (received, rejected included),
       ``rejected``, ``missed`` (realtime, since the start), ``limited_samples`` (steps the
       limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
-      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``; level WARN while tripped.
+      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
+      dropped by the fault injection); level WARN while tripped.
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -285,6 +324,16 @@ class PlantNode(Node):
         Torque per motor while the watchdog is tripped, each in
         ``[-torque_limit, torque_limit]``.
 
+    command_delay : float, s, default 0.0, settable at run time
+        Fault injection: each valid command is applied this much plant time after it came
+        (:class:`~sea_plant.faults.CommandFaults`), in [0, inf).
+    command_drop_probability : float, default 0.0, settable at run time
+        Fault injection: each valid command is dropped (as if never received) with this
+        probability, in [0, 1]. In lockstep a dropped or not yet due command still advances
+        one step, with the latest command, as a rejected one does.
+    fault_seed : int, default 0
+        Seed of the drops: the same seed drops the same commands, in [0, inf).
+
     N is the length that most per-joint parameters share; all must have it.
     """
 
@@ -310,6 +359,10 @@ class PlantNode(Node):
         self._limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
         safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
         self._watchdog = CommandWatchdog(settings["command_timeout"], safe)
+        self._faults = CommandFaults(
+            settings["command_delay"], settings["command_drop_probability"], settings["fault_seed"]
+        )
+        on_parameter_change(self, fault_decls(), self._set_faults)
 
         self._x = self.model.held_state(q0)
         self._u = np.zeros(n)  # the latest valid command, N m
@@ -466,6 +519,7 @@ class PlantNode(Node):
         tripped, then limited (magnitude, rate); until the first command the brake holds the
         arm and no torque is applied.
         """
+        self._take_command()
         if not self._braked:
             u, _ = self._watchdog.command(self._now_ns(), self._u)
             self._applied = self._limiter.apply(u)
@@ -498,9 +552,8 @@ class PlantNode(Node):
         self.commands += 1
         reason = validate_command(msg.data, self.model.n)
         if reason is None:
-            self._u = np.asarray(msg.data, dtype=float)
-            self._braked = False
-            self._watchdog.feed(self._now_ns())
+            self._faults.put(self._now_ns(), np.asarray(msg.data, dtype=float))
+            self._take_command()
         else:
             self.rejected += 1
             self.get_logger().warn(
@@ -514,6 +567,21 @@ class PlantNode(Node):
                 self._hold_timer = None
             self._advance()
             self._publish_state()
+
+    def _take_command(self) -> None:
+        """Make the newest command due (after the injected faults) the latest valid one."""
+        u = self._faults.take(self._now_ns())
+        if u is not None:
+            self._u = u
+            self._braked = False
+            self._watchdog.feed(self._now_ns())
+
+    def _set_faults(self, values: dict[str, object]) -> None:
+        self._faults.configure(values.get("command_delay"), values.get("command_drop_probability"))
+        self.get_logger().info(
+            f"fault injection: command_delay {self._faults.delay_ns * 1e-9:g} s, "
+            f"command_drop_probability {self._faults.drop_probability:g}"
+        )
 
     def _publish_state(self) -> None:
         stamp = stamp_msg(self._stamp0_ns + self.steps * self._dt_ns)
@@ -552,6 +620,7 @@ class PlantNode(Node):
                 KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
                 KeyValue(key="watchdog_trips", value=str(self._watchdog.trips)),
                 KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
+                KeyValue(key="dropped", value=str(self._faults.dropped)),
             ],
         )
         msg = DiagnosticArray(status=[status])

@@ -22,7 +22,12 @@ from typing import NamedTuple
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -187,6 +192,37 @@ def declare(node: Node, decl: ParamDecl) -> object:
 def declare_all(node: Node, decls: Sequence[ParamDecl]) -> dict[str, object]:
     """Declare every parameter of ``decls``; ``{name: validated value}``."""
     return {d.name: declare(node, d) for d in decls}
+
+
+def on_parameter_change(
+    node: Node, decls: Sequence[ParamDecl], apply: Callable[[dict[str, object]], None]
+) -> None:
+    """Let the (not read-only) parameters of ``decls`` change at run time, validated.
+
+    A new value is checked as at start (:func:`validate_value`); an invalid one is refused,
+    with the :class:`~sea_plant.validation.ParameterError` text as the reason. Once rclpy has
+    set them, ``apply`` gets ``{name: validated value}`` of the changed ones of ``decls``.
+    """
+    by_name = {d.name: d for d in decls}
+
+    def changed(parameters: list) -> dict[str, object]:
+        ours = [p for p in parameters if p.name in by_name]
+        return {p.name: validate_value(by_name[p.name], p.value) for p in ours}
+
+    def validate(parameters: list) -> SetParametersResult:
+        try:
+            changed(parameters)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def post(parameters: list) -> None:
+        values = changed(parameters)
+        if values:
+            apply(values)
+
+    node.add_on_set_parameters_callback(validate)
+    node.add_post_set_parameters_callback(post)
 
 
 def help_text(decls: Sequence[ParamDecl]) -> str:
