@@ -28,7 +28,7 @@ PACKAGE_SOURCES := $(shell find $(PACKAGES) \( -name build -o -name '*.egg-info'
 REQUIREMENTS_STAMP := $(VENV)/.requirements.stamp
 PACKAGES_STAMP := $(VENV)/.packages.stamp
 
-.PHONY: all setup run test lint clean distclean constraints
+.PHONY: all setup run test lint clean distclean constraints ci-deps
 .DEFAULT_GOAL := all
 
 all: setup
@@ -58,6 +58,19 @@ run: $(PACKAGES_STAMP)
 
 test: $(PACKAGES_STAMP)
 	pytest tests/ -q --timeout=$(PYTEST_TIMEOUT)
+
+# Debian packages of the root-only tests (tests/test_netns.py: network namespaces, nftables),
+# pinned to Debian 12's versions. Installed only as root where apt-get exists (CI); elsewhere
+# nothing is done and those tests skip with their reason.
+DEBIAN_PACKAGES := iproute2=6.1.0-3 nftables=1.0.6-2+deb12u2
+
+ci-deps:
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			--no-install-recommends $(DEBIAN_PACKAGES); \
+	else \
+		echo "ci-deps: not root or no apt-get: $(DEBIAN_PACKAGES) not installed"; \
+	fi
 
 lint: $(REQUIREMENTS_STAMP)
 	ruff check .
