@@ -12,6 +12,7 @@ its one line before exiting with code 2. Stamps are integer nanoseconds (:func:`
 from __future__ import annotations
 
 import argparse
+import difflib
 import gc
 import math
 import signal
@@ -37,7 +38,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
-from sea_plant.validation import ParameterError, check_scalar, check_vector, interval_text
+from sea_plant.validation import (
+    ParameterError,
+    UnknownParameterError,
+    check_scalar,
+    check_vector,
+    interval_text,
+)
 
 #: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
 EXIT_BAD_PARAMETER = 2
@@ -223,6 +230,36 @@ def on_parameter_change(
 
     node.add_on_set_parameters_callback(validate)
     node.add_post_set_parameters_callback(post)
+
+
+def check_known_parameters(node: Node) -> None:
+    """Raise for a parameter given to ``node`` (file or ``-p``) that it did not declare.
+
+    rclpy keeps every override it was given for the node (its own section and ``/**`` of a
+    file, ``-p``) and ignores those never declared, so a misspelt key would silently leave a
+    default in force; call this once every parameter is declared. The standard ones
+    (``use_sim_time``, ...) are declared by rclpy itself. A key of a ``/**`` section must be a
+    parameter of every node that reads the file.
+
+    Raises
+    ------
+    UnknownParameterError
+        For the first unknown name (sorted), with the node's name and the nearest declared
+        names.
+    """
+    # rclpy has no public accessor for the overrides: _parameter_overrides is the dict that
+    # declare_parameter reads them from (rclpy 7.1, Jazzy).
+    declared = set(node._parameters)
+    unknown = sorted(set(node._parameter_overrides) - declared)
+    if unknown:
+        name = unknown[0]
+        near = difflib.get_close_matches(name, sorted(declared), n=3)
+        hint = f"did you mean {' or '.join(repr(n) for n in near)}? " if near else ""
+        raise UnknownParameterError(
+            name,
+            node._parameter_overrides[name].value,
+            f"{node.get_name()} has no such parameter; {hint}--help lists them",
+        )
 
 
 def help_text(decls: Sequence[ParamDecl]) -> str:
@@ -421,12 +458,14 @@ def run_node(
 
     Returns 0 after a clean stop and :data:`EXIT_BAD_PARAMETER` (2) when ``make_node`` raises
     :class:`ParameterError`, whose text (``invalid parameter '<name>': <value> (allowed:
-    <range>)``) is logged as one error line.
+    <range>)``) is logged as one error line, or when the node was given a parameter it does
+    not declare (:func:`check_known_parameters`).
     """
     rclpy.init(args=None if args is None else list(args))
     node = None
     try:
         node = make_node()
+        check_known_parameters(node)
         # The start-up objects (modules, types, compiled code: ~10^5) would be traversed by
         # every full collection, a pause of several ms in the 1 kHz loop; frozen, they are not.
         gc.freeze()

@@ -38,6 +38,18 @@ class ParameterError(ValueError):
         return (type(self), (self.name, self.value, self.allowed))
 
 
+class UnknownParameterError(ParameterError):
+    """A parameter given to a node (file or ``-p``) that the node does not have.
+
+    ``allowed`` says which node and the nearest names; the message reads ``invalid parameter
+    '<name>': unknown parameter (value <value>; <allowed>)``.
+    """
+
+    def __init__(self, name: str, value: object, allowed: str) -> None:
+        super().__init__(name, value, allowed)
+        self.args = (f"invalid parameter '{name}': unknown parameter (value {value!r}; {allowed})",)
+
+
 def interval_text(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
     """Format an interval such as ``(0, inf)`` or ``[0, 1]``."""
     left = "(" if lo_open or lo is None else "["

@@ -1,0 +1,117 @@
+"""Tracking error of the DSC-BC loop under injected faults: the figures of docs/safety.md.
+
+Two parts, each printing one Markdown table row per case:
+
+- ``lockstep``: ``sea run --mode lockstep`` (one host, exact and load-independent) with the
+  plant's fault injection: ``command_delay`` 1, 2, 5 ms and ``command_drop_probability`` 0.1,
+  0.3 (``fault_seed`` 0), 6 s of the paper's run;
+- ``netns`` (root, iproute2, nftables): the realtime loop across two network namespaces
+  (``tests/netns_helpers.py``) with 0, 10, 30 % UDP loss (nftables, both namespaces) and with
+  the plant's delay and drops, ``RUN_S`` of wall time each.
+
+Run from the repository root, in the venv, e.g.
+``python tools/measure_faults.py lockstep netns``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+from domain_coordinator import domain_id  # noqa: E402
+from ros_helpers import ros_environment  # noqa: E402
+
+from sea_bringup_scripts.analyze import analyze_bag  # noqa: E402
+
+#: Plant fault cases: label, plant parameters.
+PLANT_FAULTS = [
+    ("none", {}),
+    ("command_delay 1 ms", {"command_delay": 0.001}),
+    ("command_delay 2 ms", {"command_delay": 0.002}),
+    ("command_delay 5 ms", {"command_delay": 0.005}),
+    ("command_drop_probability 0.1", {"command_drop_probability": 0.1}),
+    ("command_drop_probability 0.3", {"command_drop_probability": 0.3}),
+]
+LOCKSTEP_S = 6.0
+RUN_S = 3.0
+
+
+def _errors(metrics: dict) -> str:
+    return ", ".join(f"{e:.3g}" for e in metrics["max_abs_error"])
+
+
+def lockstep() -> None:
+    """The plant's faults in lockstep, one host."""
+    print("| fault (lockstep, 6 s) | max abs e rad (joint 1, 2) | max abs u N m | missed |")
+    print("|---|---|---|---|")
+    paper = (REPO / "sea_bringup_scripts" / "config" / "paper.yaml").read_text()
+    for label, params in PLANT_FAULTS:
+        with tempfile.TemporaryDirectory() as tmp, domain_id() as domain:
+            extra = "".join(f"    {k}: {v}\n" for k, v in params.items())
+            config = Path(tmp) / "faults.yaml"
+            config.write_text(paper.replace("    substeps: 1\n", "    substeps: 1\n" + extra, 1))
+            bag = Path(tmp) / "run.mcap"
+            argv = [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller"]
+            argv += ["dsc", "--mode", "lockstep", "--duration", str(LOCKSTEP_S)]
+            argv += ["--config", str(config), "--bag", str(bag), "--domain-id", str(domain)]
+            done = subprocess.run(
+                argv, env=ros_environment(domain), capture_output=True, text=True, timeout=900
+            )
+            if done.returncode != 0:
+                print(f"| {label} | run failed: {done.stderr[-300:]!r} | | |")
+                continue
+            analysis = analyze_bag(bag, LOCKSTEP_S)
+            torque = ", ".join(f"{u:.3g}" for u in analysis.metrics["max_abs_torque"])
+            errors = _errors(analysis.metrics)
+            print(f"| {label} | {errors} | {torque} | {analysis.steps.missing} |")
+
+
+def netns() -> None:
+    """UDP loss and the plant's faults in realtime, across two namespaces."""
+    import numpy as np
+    from netns_helpers import closed_loop_across_hosts, host_pair, sleep_while_running
+    from test_netns import PLANT_ONLY, motor_torques, watchdog_events
+
+    from sea_bringup_scripts.mcap_io import load_run
+
+    cases = [(f"UDP loss {p} %", p, {}) for p in (0, 10, 30)]
+    cases += [(label, 0, params) for label, params in PLANT_FAULTS[1:]]
+    print(
+        f"| fault (realtime across namespaces, {RUN_S:g} s) | max abs e rad (joint 1, 2) | "
+        "commands at the plant | watchdog trips | states at the safe torque |"
+    )
+    print("|---|---|---|---|---|")
+    for label, loss, params in cases:
+        with (
+            tempfile.TemporaryDirectory() as tmp,
+            domain_id() as domain,
+            host_pair(str(os.getpid() % 10_000)) as (plant_host, controller_host),
+        ):
+            if loss:
+                plant_host.drop_udp(loss)
+                controller_host.drop_udp(loss)
+            with closed_loop_across_hosts(
+                plant_host, controller_host, domain, Path(tmp), {**PLANT_ONLY, **params}
+            ) as run:
+                sleep_while_running(run, RUN_S)
+            analysis = run.analysis()
+            diag = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"][-1]
+            _, torques = motor_torques(run)
+            at_safe = np.mean(np.all(torques == 0.0, axis=1))
+            trips = len(watchdog_events(run.processes["plant_node"].output(), "tripped"))
+            print(
+                f"| {label} | {_errors(analysis.metrics)} | {diag.values['commands']} | "
+                f"{trips} | {at_safe:.0%} |"
+            )
+
+
+if __name__ == "__main__":
+    parts = {"lockstep": lockstep, "netns": netns}
+    for part in sys.argv[1:] or list(parts):
+        parts[part]()
