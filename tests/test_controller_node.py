@@ -371,6 +371,44 @@ def test_bad_inputs_publish_nothing_and_the_node_goes_on(start_controller, rng):
     assert "rejected joint_states" in output and "rejected reference" in output
 
 
+def test_references_outside_the_joint_range_are_rejected(start_controller, rng):
+    """A reference beyond joint_position_min/max: logged, counted, no command from it."""
+    loop = ClosedLoop("dsc", rng)
+    ends = np.array([loop.profile.q0, loop.profile.qf])
+    q_min, q_max = ends.min(axis=0) - 0.01, ends.max(axis=0) + 0.01  # the motion stays within
+    driver = start_controller(
+        "dsc",
+        wait_for_reference=True,
+        diagnostics_period=0.05,
+        joint_position_min=q_min.tolist(),
+        joint_position_max=q_max.tolist(),
+    )
+    loop.run(driver, range(0, 5), rng)
+    count = len(driver.commands)
+    stamp = 5 * DT_NS
+    driver.send_state(stamp, loop.x)
+    outside = []
+    for joint in range(2):
+        for bound, beyond in ((q_min, -1e-6), (q_max, 1e-6)):
+            reference = loop.reference(stamp).copy()
+            reference[0, joint] = bound[joint] + beyond
+            outside.append(reference)
+    for i, reference in enumerate(outside, start=1):
+        driver.send_reference(stamp, reference)
+        driver.wait(lambda i=i: driver.last_diagnostic(KEY_REJECTED) == str(i))
+    assert len(driver.commands) == count  # the state still waits: nothing from a bad one
+    # At the bounds exactly: accepted, and it answers the waiting state.
+    at_bound = loop.reference(stamp).copy()
+    at_bound[0] = np.where(rng.random(2) < 0.5, q_min, q_max)
+    driver.send_reference(stamp, at_bound)
+    u = driver.next_command(count)
+    np.testing.assert_allclose(u, loop.controller.step(stamp * 1e-9, loop.x, at_bound), atol=1e-9)
+    assert driver.last_diagnostic(KEY_REJECTED) == str(len(outside))
+    assert "outside" in driver.process.output() and "joint_position_min/max" in (
+        driver.process.output()
+    )
+
+
 def test_realtime_mode_uses_the_newest_older_reference(start_controller, rng):
     driver = start_controller("dsc", diagnostics_period=0.05)  # wait_for_reference false
     loop = ClosedLoop("dsc", rng)
@@ -463,6 +501,8 @@ def test_diagnostics_report_rate_latency_misses_and_compute_time(
         ("nominal.link_com:=[0.3, 0.1]", "nominal.link_com[0]"),
         ("robust:=abs", "robust"),
         ("control_period:=0.0", "control_period"),
+        ("joint_position_max:=[-4.0]", "joint_position_max[0]"),
+        ("joint_position_min:=[0.0, 0.0, 0.0]", "joint_position_min"),
     ],
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, kind, param, name):

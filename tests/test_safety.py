@@ -9,6 +9,7 @@ from sea_plant.safety import (
     RECOVERED,
     TRIPPED,
     CommandWatchdog,
+    JointRange,
     StateWatchdog,
     TorqueLimiter,
     validate_command,
@@ -275,3 +276,42 @@ def test_validate_state_checks_both_arrays_against_the_names() -> None:
         good, [0.0, 0.0, np.nan, 0.0], 4
     )
     assert "position" in validate_state([np.inf, 0, 0, 0], [np.nan, 0, 0, 0], 4)
+
+
+# --- JointRange ------------------------------------------------------------------------------
+
+
+def test_joint_range_rejects_exactly_the_positions_outside(rng: np.random.Generator) -> None:
+    for _ in range(200):
+        n = int(rng.integers(1, 5))
+        q_min = rng.uniform(-3.0, 0.0, n)
+        q_max = q_min + rng.uniform(1e-3, 4.0, n)
+        joints = JointRange(q_min, q_max, n)
+        q = rng.uniform(q_min - 1.0, q_max + 1.0)
+        # Some positions exactly at a bound (inside).
+        q = np.where(rng.random(n) < 0.2, q_min, np.where(rng.random(n) < 0.2, q_max, q))
+        outside = (q < q_min) | (q > q_max)
+        reason = joints.error(q)
+        assert (reason is None) == (not outside.any())
+        for i in range(n):
+            assert (f"joint{i + 1} outside" in (reason or "")) == outside[i]
+        if outside.any():
+            with pytest.raises(ParameterError) as info:
+                joints.check("goal_position", q)
+            assert info.value.name == f"goal_position[{int(np.argmax(outside))}]"
+        else:
+            joints.check("goal_position", q)  # the bounds themselves are inside
+
+
+def test_joint_range_one_value_is_every_joints_and_bad_ranges_raise() -> None:
+    joints = JointRange([-1.0], [2.0], 3)
+    np.testing.assert_array_equal(joints.q_min, [-1.0] * 3)
+    np.testing.assert_array_equal(joints.q_max, [2.0] * 3)
+    for q_min, q_max, name in [
+        ([0.0, 1.0], [1.0, 1.0], "joint_position_max[1]"),
+        ([0.0], [float("inf")], "joint_position_max[0]"),
+        ([0.0, 0.0, 0.0, 0.0], [1.0], "joint_position_min"),
+    ]:
+        with pytest.raises(ParameterError) as info:
+            JointRange(q_min, q_max, 2)
+        assert info.value.name == name

@@ -261,6 +261,12 @@ def test_resent_state_gets_the_same_samples_again(node_processes):
         ({"hold_time": -0.5}, "hold_time"),
         ({"start_on": "later"}, "start_on"),
         ({"sample_period": 0.0}, "sample_period"),
+        # Targets outside the joint range (default [-pi, pi]; or as configured).
+        ({"goal_position": [2.4, 3.2]}, "goal_position[1]"),
+        ({"start_position": [-3.5, 0.0]}, "start_position[0]"),
+        ({"joint_position_max": [1.0, 3.0], "goal_position": [2.4, 2.6]}, "goal_position[0]"),
+        ({"joint_position_min": [0.5], "joint_position_max": [0.5]}, "joint_position_max[0]"),
+        ({"joint_position_min": [0.0, 0.0, 0.0]}, "joint_position_min"),
     ],
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, params, name):

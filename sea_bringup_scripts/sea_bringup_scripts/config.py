@@ -90,6 +90,8 @@ CONTROLLER_NODE_SETTINGS = (
     "torque_limit",
     "torque_rate_limit",
     "state_timeout",
+    "joint_position_min",
+    "joint_position_max",
     "use_sim_time",
 )
 

@@ -53,6 +53,7 @@ from sea_plant.ros_params import (
     declare_all,
     decode_joint_state,
     help_text,
+    joint_range_decls,
     make_executor,
     physics_decls,
     reliable_qos,
@@ -63,6 +64,7 @@ from sea_plant.ros_params import (
 )
 from sea_plant.safety import (
     TRIPPED,
+    JointRange,
     StateWatchdog,
     TorqueLimiter,
     validate_command,
@@ -208,6 +210,7 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
             None,
             True,
         ),
+        *joint_range_decls(),
     ]
     return decls
 
@@ -432,6 +435,10 @@ class ControllerNode(Node):
         Limits of every motor's command (:class:`~sea_plant.safety.TorqueLimiter`); the rate
         limit applies over the time between the stamps of two commanded states; the first
         command is limited in magnitude only.
+    joint_position_min, joint_position_max : float lists, rad, read-only, default [-pi], [pi]
+        Joint range, one value for every joint or one per joint
+        (:class:`~sea_plant.safety.JointRange`): a reference with a position
+        outside it is rejected like a malformed one (logged, counted, no command from it).
     state_timeout : float, s, read-only, default 0.02
         State watchdog (:class:`~sea_plant.safety.StateWatchdog`) on the node clock: sim time
         with ``use_sim_time`` (lockstep), the ROS (system) clock otherwise, the clock the plant
@@ -493,6 +500,7 @@ class ControllerNode(Node):
         self._references = ReferenceBuffer()
         self._pending: _PendingState | None = None
         self._watchdog = StateWatchdog(values["state_timeout"])
+        self._range = JointRange(values["joint_position_min"], values["joint_position_max"], n)
         self._limiter = TorqueLimiter(
             values["torque_limit"], values["torque_rate_limit"], self._period, n=n
         )
@@ -600,6 +608,9 @@ class ControllerNode(Node):
             reference[2] = _floats(point.accelerations, size, "accelerations")[index]
         if not np.all(np.isfinite(reference)):
             raise InputError(f"non-finite reference {reference[:3].tolist()}")
+        reason = self._range.error(reference[0], "reference position")
+        if reason is not None:
+            raise InputError(reason)
         return reference
 
     def _on_state(self, data: bytes) -> None:

@@ -38,6 +38,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
+from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
 from sea_plant.validation import (
     ParameterError,
     UnknownParameterError,
@@ -124,6 +125,26 @@ def physics_decls(
             )
         )
     return decls
+
+
+def joint_range_decls() -> list[ParamDecl]:
+    """``joint_position_min`` / ``joint_position_max`` (:class:`~sea_plant.safety.JointRange`).
+
+    One declaration for the nodes that check positions against the joint range (controller:
+    each reference; trajectory node: its targets at start), so that both read the same values
+    from a parameter file.
+    """
+    limit = DEFAULT_JOINT_POSITION_LIMIT
+    return [
+        ParamDecl(
+            f"joint_position_{end}",
+            [sign * limit],
+            f"{end}imum link angle q, rad: one value for every joint or one per joint "
+            f"(default {sign * limit:.4g}: one turn centred on q = 0); a reference or target "
+            "beyond it is rejected",
+        )
+        for end, sign in (("min", -1.0), ("max", 1.0))
+    ]
 
 
 def descriptor(decl: ParamDecl) -> ParameterDescriptor:

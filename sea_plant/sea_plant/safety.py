@@ -11,6 +11,7 @@ ROS and costs a few microseconds per sample.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
+- :class:`JointRange`: the configured joint position range, and why a reference is outside it.
 
 Times given to the watchdogs are integer nanoseconds (ROS time or a monotonic clock, one clock
 per watchdog); time constants are seconds.
@@ -31,6 +32,12 @@ DEFAULT_COMMAND_TIMEOUT_S = 0.02
 #: Watchdog transition kinds, as recorded in :class:`WatchdogEvent`.
 TRIPPED = "tripped"
 RECOVERED = "recovered"
+#: Default joint position range, rad: [-pi, pi] on every joint, one turn centred on q = 0.
+#: The paper's arm has no stated joint limits; its motion (0 to [2.4, 2.6] rad, section 4)
+#: stays within it with 0.5 rad to spare, and a reference beyond half a turn from the
+#: zero is for this planar arm a runaway or wrapped angle, not a motion to follow. A real
+#: arm's end stops set it.
+DEFAULT_JOINT_POSITION_LIMIT = math.pi
 
 
 def array_error(values: Sequence[float] | np.ndarray, size: int, what: str) -> str | None:
@@ -88,6 +95,48 @@ def validate_state(
         Number of names of the message: each array must have one finite value per name.
     """
     return array_error(position, size, "position") or array_error(velocity, size, "velocity")
+
+
+class JointRange:
+    """Per-joint position range ``[q_min_i, q_max_i]`` (rad) of references and targets.
+
+    Parameters
+    ----------
+    q_min, q_max : sequence of float
+        Finite bounds (rad), one per joint or one for every joint, ``q_min_i < q_max_i``;
+        checked as the parameters ``joint_position_min`` and ``joint_position_max`` (a bad one
+        raises :class:`~sea_plant.validation.ParameterError` naming ``joint_position_max[i]``).
+    n : int
+        Number of joints.
+    """
+
+    def __init__(self, q_min: Sequence[float], q_max: Sequence[float], n: int) -> None:
+        self.q_min = _per_joint("joint_position_min", q_min, n)
+        self.q_max = _per_joint("joint_position_max", q_max, n)
+        for i in range(n):
+            check_scalar(f"joint_position_max[{i}]", self.q_max[i], self.q_min[i], lo_open=True)
+
+    def error(self, q: Sequence[float] | np.ndarray, what: str = "position") -> str | None:
+        """Why positions ``q`` (rad, finite, one per joint) are outside the range, or None."""
+        q = np.asarray(q, dtype=float)
+        outside = np.flatnonzero((q < self.q_min) | (q > self.q_max))
+        if outside.size == 0:
+            return None
+        return "; ".join(
+            f"{what} {q[i]:g} rad of joint{i + 1} outside [{self.q_min[i]:g}, "
+            f"{self.q_max[i]:g}] (joint_position_min/max)"
+            for i in outside
+        )
+
+    def check(self, name: str, q: Sequence[float] | np.ndarray) -> None:
+        """Raise :class:`~sea_plant.validation.ParameterError` naming ``name[i]`` if outside."""
+        for i, value in enumerate(np.asarray(q, dtype=float)):
+            check_scalar(f"{name}[{i}]", value, self.q_min[i], self.q_max[i])
+
+
+def _per_joint(name: str, values: Sequence[float], n: int) -> np.ndarray:
+    """``values`` (one for every joint, or one per joint) as n finite values."""
+    return check_vector(name, list(values) * n if len(values) == 1 else values, n)
 
 
 def _per_motor(name: str, value: float | Sequence[float], n: int) -> np.ndarray:

@@ -24,6 +24,7 @@ from sea_plant.ros_params import (
     LOOP_PUBLISHER_QOS,
     ParamDecl,
     declare_all,
+    joint_range_decls,
     joint_state_stamp_ns,
     make_executor,
     parse_help,
@@ -33,6 +34,7 @@ from sea_plant.ros_params import (
     spin_until_stopped,
     stamp_msg,
 )
+from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
 from sea_trajectory.profiles import (
     PAPER_Q0_RAD,
@@ -99,6 +101,7 @@ def trajectory_decls() -> list[ParamDecl]:
             None,
             True,
         ),
+        *joint_range_decls(),
     ]
 
 
@@ -204,12 +207,22 @@ class TrajectoryNode(Node):
         With repeat, rest at each end, >= 0.
     sample_period : float, s, default 0.001
         Lookahead (the plant's sample period), > 0, a whole number of ns.
+    joint_position_min, joint_position_max : float lists, rad, default [-pi], [pi]
+        Joint range, one value for every joint or one per joint (the controller's
+        parameters of the same names): a start or goal position outside it stops the node at
+        start (exit 2 naming ``goal_position[i]``).
     """
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)
         values = declare_all(self, trajectory_decls())
         forward = build_profile(values, values["start_position"], values["goal_position"])
+        # The profiles move monotonically from start to goal: the ends bound every sample.
+        joints = JointRange(
+            values["joint_position_min"], values["joint_position_max"], forward.n_joints
+        )
+        joints.check("start_position", forward.q0)
+        joints.check("goal_position", forward.qf)
         backward = (
             build_profile(values, values["goal_position"], values["start_position"])
             if values["repeat"]
