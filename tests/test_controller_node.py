@@ -8,6 +8,7 @@ trajectory node. Timeouts only bound hangs; no assertion is on timing.
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import time
@@ -50,6 +51,7 @@ from sea_controller.controller_node import (
     KEY_REPEATED,
     KEY_STALE,
     KEY_STAMP,
+    KEY_STATE_TIMEOUTS,
     KEY_STATES,
     KEY_UNANSWERED,
     NODE_NAMES,
@@ -695,6 +697,55 @@ def test_stale_and_out_of_order_states_are_ignored(start_controller, rng):
     assert len(driver.commands) == 2
     assert driver.last_diagnostic(KEY_STATES) == "2"
     assert driver.last_diagnostic(KEY_STALE) == "1"
+
+
+def test_state_watchdog_reports_error_without_states_and_recovers(start_controller, rng):
+    """States stop: ERROR in the diagnostics, no command, one log line; states return: OK."""
+    timeout = 0.2  # s, well above the test's own pace between two states
+    driver = start_controller("dsc", diagnostics_period=0.05, state_timeout=timeout)
+    loop = ClosedLoop("dsc", rng)
+
+    def feed(states: int) -> None:
+        for _ in range(states):
+            count = len(driver.commands)
+            stamp = time.time_ns()  # on the node's clock (ROS time): fresh
+            driver.send_reference(stamp, loop.reference(0))
+            driver.send_state(stamp, loop.x)
+            driver.next_command(count)
+
+    def reports_since(start: int) -> list[bytes]:
+        return driver.levels[start:]
+
+    feed(20)
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == "20")
+    assert DiagnosticStatus.ERROR not in reports_since(0)
+    # Silence: the first report after state_timeout is ERROR, and so is every later one.
+    commands, silent_from = len(driver.commands), len(driver.levels)
+    driver.wait(lambda: DiagnosticStatus.ERROR in reports_since(silent_from))
+    tripped_at = silent_from + reports_since(silent_from).index(DiagnosticStatus.ERROR)
+    driver.wait(lambda: len(driver.levels) >= tripped_at + 5)
+    assert set(reports_since(tripped_at)) == {DiagnosticStatus.ERROR}
+    assert driver.diagnostics[-1][KEY_STATE_TIMEOUTS] == "1"
+    assert len(driver.commands) == commands  # nothing published without a state
+    output = driver.process.output()
+    (line,) = [line for line in output.splitlines() if "no state for" in line]
+    silence = float(re.search(r"no state for ([0-9.]+) s", line).group(1))
+    assert silence > timeout  # reported only after state_timeout without a state
+    # States return: commands again, the level leaves ERROR, one info line.
+    feed(5)
+    back_from = len(driver.levels)
+    driver.wait(lambda: len(driver.levels) > back_from)
+    assert DiagnosticStatus.ERROR not in reports_since(back_from)
+    assert driver.last_diagnostic(KEY_STATE_TIMEOUTS) == "1"
+    # One line per transition: trip and recovery alternate (a later silence, after the
+    # last state sent, may add a trip).
+    events = [
+        "tripped" if "no state for" in line else "recovered"
+        for line in driver.process.output().splitlines()
+        if "no state for" in line or "states back after" in line
+    ]
+    assert events[:2] == ["tripped", "recovered"]
+    assert all(a != b for a, b in zip(events, events[1:]))
 
 
 def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_prior(rng):
