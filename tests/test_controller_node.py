@@ -745,7 +745,7 @@ def test_state_watchdog_reports_error_without_states_and_recovers(start_controll
         if "no state for" in line or "states back after" in line
     ]
     assert events[:2] == ["tripped", "recovered"]
-    assert all(a != b for a, b in zip(events, events[1:]))
+    assert all(a != b for a, b in zip(events, events[1:], strict=False))
 
 
 def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_prior(rng):
