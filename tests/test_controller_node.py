@@ -8,6 +8,7 @@ trajectory node. Timeouts only bound hangs; no assertion is on timing.
 
 from __future__ import annotations
 
+import copy
 import re
 import signal
 import sys
@@ -697,6 +698,51 @@ def test_stale_and_out_of_order_states_are_ignored(start_controller, rng):
     assert len(driver.commands) == 2
     assert driver.last_diagnostic(KEY_STATES) == "2"
     assert driver.last_diagnostic(KEY_STALE) == "1"
+
+
+def test_restarted_controller_starts_from_the_measured_state(
+    start_controller, rng, record_property
+):
+    """Bumpless restart: a controller killed mid-motion, a new one takes over the same loop.
+
+    The test is the plant (lockstep, exact integration, no limiter: the controllers' limits
+    off too, so nothing masks a spike). The new controller's filters start at their inputs for
+    the measured state (``Fi = Fib``): its torques equal an in-process fresh controller's, and
+    its first step obeys the triangle inequality over the old controller's own next step and
+    the reset's change ``|u_fresh(x_K) - u_old(x_K)|``, and is smaller than a restart with the
+    filters at zero (what a controller that did not start from the measured state would do).
+    """
+    loop = ClosedLoop("dsc", rng)
+    first = start_controller("dsc", wait_for_reference=True)
+    restart = 100  # mid-motion: the cruise of the 0.21 s profile
+    loop.run(first, range(restart), rng)
+    old = [np.array(m.data) for m in first.commands]
+    first.process.kill()
+    # What the old controller would have sent next, and a cold controller (filters at zero).
+    stamp, x = restart * DT_NS, loop.x
+    continued = copy.deepcopy(loop.controller).step(stamp * 1e-9, x, loop.reference(stamp))
+    cold = make_controller("dsc", SeaParams(), {}, DT)
+    cold.step(stamp * 1e-9, x, loop.reference(stamp))  # starts its filters ...
+    cold._F = np.zeros_like(cold._F)  # ... then sets them to zero
+    cold_u = cold.step(stamp * 1e-9 + DT, x, loop.reference(stamp))
+    loop.controller = make_controller("dsc", SeaParams(), {}, DT)  # the new node's replica
+    second = start_controller("dsc", wait_for_reference=True)
+    loop.run(second, range(restart, restart + 50), rng)  # 50 ms after the first new command
+    new = [np.array(m.data) for m in second.commands]
+
+    normal = np.abs(np.diff(old, axis=0)).max()
+    entry = np.abs(new[0] - old[-1]).max()
+    after = np.abs(np.diff(new, axis=0)).max()
+    reset = np.abs(new[0] - continued).max()
+    assert entry <= np.abs(continued - old[-1]).max() + reset + 1e-9
+    assert entry < np.abs(cold_u - old[-1]).max()
+    for key, value in (("normal", normal), ("entry", entry), ("after", after), ("reset", reset)):
+        record_property(f"restart_step_{key}_nm", float(value))
+    print(
+        f"restart: largest step normal {normal:.3g} N m, at the restart {entry:.3g} N m "
+        f"(reset term {reset:.3g}), in the 50 ms after {after:.3g} N m; cold start "
+        f"{np.abs(cold_u - old[-1]).max():.3g} N m"
+    )
 
 
 def test_state_watchdog_reports_error_without_states_and_recovers(start_controller, rng):
