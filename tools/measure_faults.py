@@ -5,6 +5,9 @@ Two parts, each printing one Markdown table row per case:
 - ``lockstep``: ``sea run --mode lockstep`` (one host, exact and load-independent) with the
   plant's fault injection: ``command_delay`` 1, 2, 5 ms and ``command_drop_probability`` 0.1,
   0.3 (``fault_seed`` 0), 6 s of the paper's run;
+- ``restart``: the paper's lockstep loop offline (the core, as ``sea sim``) with the DSC-BC
+  controller replaced at time t by a fresh one (what a restarted node does: its filters start
+  at the measured state), the torque step at the restart against the largest normal step;
 - ``netns`` (root, iproute2, nftables): the realtime loop across two network namespaces
   (``tests/netns_helpers.py``) with 0, 10, 30 % UDP loss (nftables, both namespaces) and with
   the plant's delay and drops, ``RUN_S`` of wall time each.
@@ -72,6 +75,42 @@ def lockstep() -> None:
             print(f"| {label} | {errors} | {torque} | {analysis.steps.missing} |")
 
 
+def restart() -> None:
+    """The torque step of a controller restarted mid-run, offline (exact, as lockstep)."""
+    import copy
+
+    import numpy as np
+
+    from sea_bringup_scripts.config import build_experiment, load_config
+    from sea_plant import ZohIntegrator
+
+    config = load_config(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    print("| restart at t s | step at the restart N m (motor 1, 2) | largest in the 50 ms after |")
+    print("|---|---|---|")
+    for restart_s in (None, 0.5, 1.0, 2.5, 4.5):  # None: no restart, the normal run
+        exp = build_experiment(config, "dsc")
+        fresh, controller = copy.deepcopy(exp.controller), exp.controller
+        integrator = ZohIntegrator(exp.plant.dynamics, exp.dt, exp.substeps)
+        k_restart = -1 if restart_s is None else round(restart_s / exp.dt)
+        x, us = exp.x0.copy(), []
+        for k in range(round(exp.duration / exp.dt)):
+            if k == k_restart:
+                controller = fresh
+            u = controller.step(k * exp.dt, x, exp.profile.sample(k * exp.dt, 4))
+            us.append(u)
+            x = integrator.step(x, u)
+        steps = np.abs(np.diff(np.array(us), axis=0))
+        if restart_s is None:
+            top = steps.max(axis=0)
+            print(f"| none (largest step of the run) | {top[0]:.3g}, {top[1]:.3g} | |")
+            continue
+        entry = steps[k_restart - 1]
+        after = steps[k_restart : k_restart + 50].max(axis=0)
+        print(
+            f"| {restart_s:g} | {entry[0]:.3g}, {entry[1]:.3g} | {after[0]:.3g}, {after[1]:.3g} |"
+        )
+
+
 def netns() -> None:
     """UDP loss and the plant's faults in realtime, across two namespaces."""
     import numpy as np
@@ -112,6 +151,6 @@ def netns() -> None:
 
 
 if __name__ == "__main__":
-    parts = {"lockstep": lockstep, "netns": netns}
+    parts = {"lockstep": lockstep, "restart": restart, "netns": netns}
     for part in sys.argv[1:] or list(parts):
         parts[part]()
