@@ -70,15 +70,17 @@ class Host:
         return ["ip", "netns", "exec", self.namespace, *argv]
 
     def drop_udp(self, percent: int) -> None:
-        """Drop this percentage of the UDP packets arriving (input hook), at random (nftables).
+        """Drop this percentage of the UDP packets arriving over the veth, at random (nftables).
 
-        The rule counts what it dropped (:meth:`dropped_packets`).
+        Input hook, matched on the veth end: the link loses packets, the namespace's own
+        loopback traffic does not. The rule counts what it dropped (:meth:`dropped_packets`).
         """
         nft = ["ip", "netns", "exec", self.namespace, "nft"]
         run(*nft, "add", "table", "inet", "faults")
         run(*nft, "add", "chain", "inet", "faults", "in", "{ type filter hook input priority 0; }")
-        run(*nft, "add", "rule", "inet", "faults", "in", "meta", "l4proto", "udp", "numgen",
-            "random", "mod", "100", "<", str(percent), "counter", "drop")  # fmt: skip
+        run(*nft, "add", "rule", "inet", "faults", "in", "iifname", self.interface, "meta",
+            "l4proto", "udp", "numgen", "random", "mod", "100", "<", str(percent), "counter",
+            "drop")  # fmt: skip
 
     def dropped_packets(self) -> int:
         """Packets the :meth:`drop_udp` rule dropped so far."""

@@ -39,6 +39,8 @@ pytestmark = pytest.mark.skipif(
 
 #: Wall time the loop runs (s), within the paper's 2-1-2 motion (5 s).
 RUN_S = 3.0
+#: Wall time the loop runs without loss before the loss is injected (s).
+LOSS_AFTER_S = 0.5
 #: The plant's defaults (docs/safety.md), in force in these runs.
 TORQUE_LIMIT = 20.0  # N m
 COMMAND_TIMEOUT_NS = 20_000_000
@@ -96,19 +98,20 @@ def assert_safe_while_tripped(run, stamps: np.ndarray, torques: np.ndarray) -> f
 def test_loop_across_hosts_with_packet_loss_never_exceeds_the_limits(
     hosts, ros_domain, tmp_path, record_property, loss_percent
 ):
-    """The loop runs across the link; under loss the watchdog holds the motors safe.
+    """The loop runs across the link; with loss injected the watchdog holds the motors safe.
 
     The loop's topics are RELIABLE: a lost packet holds back every later sample of its topic
     until the retransmission, so under loss the commands come in bursts after long silences,
     and the plant's watchdog applies the safe torque in between.
     """
     plant_host, controller_host = hosts
-    if loss_percent:
-        plant_host.drop_udp(loss_percent)  # states out, commands in: both directions lose
-        controller_host.drop_udp(loss_percent)
     with closed_loop_across_hosts(
         plant_host, controller_host, ros_domain, tmp_path, PLANT_ONLY
     ) as run:
+        sleep_while_running(run, LOSS_AFTER_S)
+        if loss_percent:  # both directions lose: states and commands
+            plant_host.drop_udp(loss_percent)
+            controller_host.drop_udp(loss_percent)
         sleep_while_running(run, RUN_S)
     analysis = run.analysis()
     plant = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"]

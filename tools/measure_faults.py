@@ -42,7 +42,6 @@ PLANT_FAULTS = [
     ("command_drop_probability 0.3", {"command_drop_probability": 0.3}),
 ]
 LOCKSTEP_S = 6.0
-RUN_S = 3.0
 
 
 def _errors(metrics: dict) -> str:
@@ -115,14 +114,15 @@ def netns() -> None:
     """UDP loss and the plant's faults in realtime, across two namespaces."""
     import numpy as np
     from netns_helpers import closed_loop_across_hosts, host_pair, sleep_while_running
-    from test_netns import PLANT_ONLY, motor_torques, watchdog_events
+    from test_netns import LOSS_AFTER_S, PLANT_ONLY, RUN_S, motor_torques, watchdog_events
 
     from sea_bringup_scripts.mcap_io import load_run
 
     cases = [(f"UDP loss {p} %", p, {}) for p in (0, 10, 30)]
     cases += [(label, 0, params) for label, params in PLANT_FAULTS[1:]]
     print(
-        f"| fault (realtime across namespaces, {RUN_S:g} s) | max abs e rad (joint 1, 2) | "
+        f"| fault (realtime across namespaces, loss from {LOSS_AFTER_S:g} s on, {RUN_S:g} s more) "
+        "| max abs e rad (joint 1, 2) | "
         "commands at the plant | watchdog trips | states at the safe torque |"
     )
     print("|---|---|---|---|---|")
@@ -132,12 +132,13 @@ def netns() -> None:
             domain_id() as domain,
             host_pair(str(os.getpid() % 10_000)) as (plant_host, controller_host),
         ):
-            if loss:
-                plant_host.drop_udp(loss)
-                controller_host.drop_udp(loss)
             with closed_loop_across_hosts(
                 plant_host, controller_host, domain, Path(tmp), {**PLANT_ONLY, **params}
             ) as run:
+                sleep_while_running(run, LOSS_AFTER_S)
+                if loss:
+                    plant_host.drop_udp(loss)
+                    controller_host.drop_udp(loss)
                 sleep_while_running(run, RUN_S)
             analysis = run.analysis()
             diag = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"][-1]
