@@ -102,6 +102,11 @@ class CommandFaults:
         self._queue.append((due, u))
         return True
 
+    def clear(self) -> None:
+        """Forget the commands not due yet (the brake engaged: they must never apply)."""
+        self._queue.clear()
+        self._last_due_ns = None
+
     def take(self, now_ns: int) -> np.ndarray | None:
         """The newest command due at ``now_ns`` (older due ones are superseded), or None."""
         latest = None
