@@ -113,7 +113,6 @@ def test_loop_across_hosts_with_packet_loss_never_exceeds_the_limits(
             plant_host.drop_udp(loss_percent)
             controller_host.drop_udp(loss_percent)
         sleep_while_running(run, RUN_S)
-    analysis = run.analysis()
     plant = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"]
     commands = int(plant[-1].values["commands"])
     # The loop ran across the link: the plant's commands came from the other namespace.
@@ -127,7 +126,10 @@ def test_loop_across_hosts_with_packet_loss_never_exceeds_the_limits(
     stamps, torques = motor_torques(run)
     assert np.all(np.isfinite(torques)) and np.all(np.abs(torques) <= TORQUE_LIMIT)
     tripped = assert_safe_while_tripped(run, stamps, torques)
-    error = analysis.metrics["max_abs_error"]
+    try:  # reported only: the recorder may get no reference at all across a lossy link
+        error = run.analysis().metrics["max_abs_error"]
+    except ValueError as exc:
+        error = str(exc)
     for key, value in (("max_abs_error_rad", error), ("tripped_fraction", tripped)):
         record_property(key, value)
     print(
