@@ -14,6 +14,7 @@ import yaml
 from ros_helpers import REPO, assert_exits_naming_parameter, node_processes, ros_domain, ros_env
 
 from sea_controller.controller_node import NODE_NAMES, parameter_decls
+from sea_plant.driver import LoopbackTransport, driver_decls
 from sea_plant.plant_node import plant_decls
 from sea_trajectory.trajectory_node import trajectory_decls
 
@@ -24,12 +25,14 @@ CONFIGS = REPO / "sea_bringup_scripts" / "config"
 #: (module, its arguments before --ros-args, node name) of each node that run_node starts.
 NODES = [
     ("sea_plant.plant_node", [], "plant_node"),
+    ("sea_plant.driver", [], "driver_node"),
     ("sea_trajectory.trajectory_node", [], "trajectory_node"),
     ("sea_controller.controller_node", ["--controller", "dsc"], "dsc_node"),
     ("sea_controller.controller_node", ["--controller", "adaptive"], "adaptive_dsc_node"),
 ]
 DECLS = {
     "plant_node": plant_decls(),
+    "driver_node": driver_decls(LoopbackTransport),
     "trajectory_node": trajectory_decls(),
     **{node: parameter_decls(kind) for kind, node in NODE_NAMES.items()},
 }
