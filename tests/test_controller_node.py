@@ -8,6 +8,8 @@ trajectory node. Timeouts only bound hangs; no assertion is on timing.
 
 from __future__ import annotations
 
+import copy
+import re
 import signal
 import sys
 import time
@@ -50,6 +52,7 @@ from sea_controller.controller_node import (
     KEY_REPEATED,
     KEY_STALE,
     KEY_STAMP,
+    KEY_STATE_TIMEOUTS,
     KEY_STATES,
     KEY_UNANSWERED,
     NODE_NAMES,
@@ -371,6 +374,44 @@ def test_bad_inputs_publish_nothing_and_the_node_goes_on(start_controller, rng):
     assert "rejected joint_states" in output and "rejected reference" in output
 
 
+def test_references_outside_the_joint_range_are_rejected(start_controller, rng):
+    """A reference beyond joint_position_min/max: logged, counted, no command from it."""
+    loop = ClosedLoop("dsc", rng)
+    ends = np.array([loop.profile.q0, loop.profile.qf])
+    q_min, q_max = ends.min(axis=0) - 0.01, ends.max(axis=0) + 0.01  # the motion stays within
+    driver = start_controller(
+        "dsc",
+        wait_for_reference=True,
+        diagnostics_period=0.05,
+        joint_position_min=q_min.tolist(),
+        joint_position_max=q_max.tolist(),
+    )
+    loop.run(driver, range(0, 5), rng)
+    count = len(driver.commands)
+    stamp = 5 * DT_NS
+    driver.send_state(stamp, loop.x)
+    outside = []
+    for joint in range(2):
+        for bound, beyond in ((q_min, -1e-6), (q_max, 1e-6)):
+            reference = loop.reference(stamp).copy()
+            reference[0, joint] = bound[joint] + beyond
+            outside.append(reference)
+    for i, reference in enumerate(outside, start=1):
+        driver.send_reference(stamp, reference)
+        driver.wait(lambda i=i: driver.last_diagnostic(KEY_REJECTED) == str(i))
+    assert len(driver.commands) == count  # the state still waits: nothing from a bad one
+    # At the bounds exactly: accepted, and it answers the waiting state.
+    at_bound = loop.reference(stamp).copy()
+    at_bound[0] = np.where(rng.random(2) < 0.5, q_min, q_max)
+    driver.send_reference(stamp, at_bound)
+    u = driver.next_command(count)
+    np.testing.assert_allclose(u, loop.controller.step(stamp * 1e-9, loop.x, at_bound), atol=1e-9)
+    assert driver.last_diagnostic(KEY_REJECTED) == str(len(outside))
+    assert "outside" in driver.process.output() and "joint_position_min/max" in (
+        driver.process.output()
+    )
+
+
 def test_realtime_mode_uses_the_newest_older_reference(start_controller, rng):
     driver = start_controller("dsc", diagnostics_period=0.05)  # wait_for_reference false
     loop = ClosedLoop("dsc", rng)
@@ -463,6 +504,8 @@ def test_diagnostics_report_rate_latency_misses_and_compute_time(
         ("nominal.link_com:=[0.3, 0.1]", "nominal.link_com[0]"),
         ("robust:=abs", "robust"),
         ("control_period:=0.0", "control_period"),
+        ("joint_position_max:=[-4.0]", "joint_position_max[0]"),
+        ("joint_position_min:=[0.0, 0.0, 0.0]", "joint_position_min"),
     ],
 )
 def test_bad_parameter_exits_2_naming_it(node_processes, kind, param, name):
@@ -655,6 +698,100 @@ def test_stale_and_out_of_order_states_are_ignored(start_controller, rng):
     assert len(driver.commands) == 2
     assert driver.last_diagnostic(KEY_STATES) == "2"
     assert driver.last_diagnostic(KEY_STALE) == "1"
+
+
+def test_restarted_controller_starts_from_the_measured_state(
+    start_controller, rng, record_property
+):
+    """Bumpless restart: a controller killed mid-motion, a new one takes over the same loop.
+
+    The test is the plant (lockstep, exact integration, no limiter: the controllers' limits
+    off too, so nothing masks a spike). The new controller's filters start at their inputs for
+    the measured state (``Fi = Fib``): its torques equal an in-process fresh controller's, and
+    its first step obeys the triangle inequality over the old controller's own next step and
+    the reset's change ``|u_fresh(x_K) - u_old(x_K)|``, and is smaller than a restart with the
+    filters at zero (what a controller that did not start from the measured state would do).
+    """
+    loop = ClosedLoop("dsc", rng)
+    first = start_controller("dsc", wait_for_reference=True)
+    restart = 100  # mid-motion: the cruise of the 0.21 s profile
+    loop.run(first, range(restart), rng)
+    old = [np.array(m.data) for m in first.commands]
+    first.process.kill()
+    # What the old controller would have sent next, and a cold controller (filters at zero).
+    stamp, x = restart * DT_NS, loop.x
+    continued = copy.deepcopy(loop.controller).step(stamp * 1e-9, x, loop.reference(stamp))
+    cold = make_controller("dsc", SeaParams(), {}, DT)
+    cold.step(stamp * 1e-9, x, loop.reference(stamp))  # starts its filters ...
+    cold._F = np.zeros_like(cold._F)  # ... then sets them to zero
+    cold_u = cold.step(stamp * 1e-9 + DT, x, loop.reference(stamp))
+    loop.controller = make_controller("dsc", SeaParams(), {}, DT)  # the new node's replica
+    second = start_controller("dsc", wait_for_reference=True)
+    loop.run(second, range(restart, restart + 50), rng)  # 50 ms after the first new command
+    new = [np.array(m.data) for m in second.commands]
+
+    normal = np.abs(np.diff(old, axis=0)).max()
+    entry = np.abs(new[0] - old[-1]).max()
+    after = np.abs(np.diff(new, axis=0)).max()
+    reset = np.abs(new[0] - continued).max()
+    assert entry <= np.abs(continued - old[-1]).max() + reset + 1e-9
+    assert entry < np.abs(cold_u - old[-1]).max()
+    for key, value in (("normal", normal), ("entry", entry), ("after", after), ("reset", reset)):
+        record_property(f"restart_step_{key}_nm", float(value))
+    print(
+        f"restart: largest step normal {normal:.3g} N m, at the restart {entry:.3g} N m "
+        f"(reset term {reset:.3g}), in the 50 ms after {after:.3g} N m; cold start "
+        f"{np.abs(cold_u - old[-1]).max():.3g} N m"
+    )
+
+
+def test_state_watchdog_reports_error_without_states_and_recovers(start_controller, rng):
+    """States stop: ERROR in the diagnostics, no command, one log line; states return: OK."""
+    timeout = 0.2  # s, well above the test's own pace between two states
+    driver = start_controller("dsc", diagnostics_period=0.05, state_timeout=timeout)
+    loop = ClosedLoop("dsc", rng)
+
+    def feed(states: int) -> None:
+        for _ in range(states):
+            count = len(driver.commands)
+            stamp = time.time_ns()  # on the node's clock (ROS time): fresh
+            driver.send_reference(stamp, loop.reference(0))
+            driver.send_state(stamp, loop.x)
+            driver.next_command(count)
+
+    def reports_since(start: int) -> list[bytes]:
+        return driver.levels[start:]
+
+    feed(20)
+    driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == "20")
+    assert DiagnosticStatus.ERROR not in reports_since(0)
+    # Silence: the first report after state_timeout is ERROR, and so is every later one.
+    commands, silent_from = len(driver.commands), len(driver.levels)
+    driver.wait(lambda: DiagnosticStatus.ERROR in reports_since(silent_from))
+    tripped_at = silent_from + reports_since(silent_from).index(DiagnosticStatus.ERROR)
+    driver.wait(lambda: len(driver.levels) >= tripped_at + 5)
+    assert set(reports_since(tripped_at)) == {DiagnosticStatus.ERROR}
+    assert driver.diagnostics[-1][KEY_STATE_TIMEOUTS] == "1"
+    assert len(driver.commands) == commands  # nothing published without a state
+    output = driver.process.output()
+    (line,) = [line for line in output.splitlines() if "no state for" in line]
+    silence = float(re.search(r"no state for ([0-9.]+) s", line).group(1))
+    assert silence > timeout  # reported only after state_timeout without a state
+    # States return: commands again, the level leaves ERROR, one info line.
+    feed(5)
+    back_from = len(driver.levels)
+    driver.wait(lambda: len(driver.levels) > back_from)
+    assert DiagnosticStatus.ERROR not in reports_since(back_from)
+    assert driver.last_diagnostic(KEY_STATE_TIMEOUTS) == "1"
+    # One line per transition: trip and recovery alternate (a later silence, after the
+    # last state sent, may add a trip).
+    events = [
+        "tripped" if "no state for" in line else "recovered"
+        for line in driver.process.output().splitlines()
+        if "no state for" in line or "states back after" in line
+    ]
+    assert events[:2] == ["tripped", "recovered"]
+    assert all(a != b for a, b in zip(events, events[1:], strict=False))
 
 
 def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_prior(rng):

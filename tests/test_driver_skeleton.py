@@ -25,7 +25,7 @@ from test_plant_node import DT, DT_NS, HOLD_TIMEOUT, RUN_TIMEOUT_S, PlantClient,
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.driver import LoopbackTransport, Measurement, driver_decls, measurement_error
-from sea_plant.plant_node import MODE_DECL, plant_decls
+from sea_plant.plant_node import MODE_DECL, fault_decls, plant_decls
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -114,9 +114,10 @@ def test_measurement_error_names_the_unusable_array(rng):
         assert field in measurement_error(Measurement(*bad), n)
 
 
-def test_loopback_driver_declares_the_plant_parameters_but_mode():
+def test_loopback_driver_declares_the_plant_parameters_but_mode_and_faults():
     driver = [(d.name, d.default) for d in driver_decls(LoopbackTransport)]
-    plant = [(d.name, d.default) for d in plant_decls() if d.name != MODE_DECL.name]
+    simulation_only = {MODE_DECL.name, *(d.name for d in fault_decls())}
+    plant = [(d.name, d.default) for d in plant_decls() if d.name not in simulation_only]
     assert driver == plant
 
 

@@ -210,7 +210,8 @@ class ActuatorNode(LifecycleNode):
       the last period), ``steps``, ``commands`` (received, rejected and ignored included),
       ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
       ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
-      ``watchdog_tripped``; level WARN while tripped.
+      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only);
+      level WARN while tripped.
 
     The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
     real-time loop are described in the subclasses' docstrings (the parameters too).
@@ -543,6 +544,7 @@ class ActuatorNode(LifecycleNode):
                 KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
                 KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
                 KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
+                KeyValue(key="dropped", value=str(gate.faults.dropped)),
             ],
         )
         msg = DiagnosticArray(status=[status])

@@ -29,12 +29,19 @@ from sea_plant.actuator_node import (
     actuator_decls,
 )
 from sea_plant.fast_model import FastSeaModel
+from sea_plant.faults import (
+    DEFAULT_COMMAND_DELAY_S,
+    DEFAULT_DROP_PROBABILITY,
+    DEFAULT_FAULT_SEED,
+    CommandFaults,
+)
 from sea_plant.model import SeaModel
 from sea_plant.params import params_from_values
 from sea_plant.ros_params import (
     ParamDecl,
     declare_all,
     make_executor,
+    on_parameter_change,
     parse_help,
     physics_decls,
     reliable_qos,
@@ -88,7 +95,43 @@ MODE_DECL = ParamDecl(
 
 def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
     """The plant node's parameters: physics (:data:`SEA_PARAM_SPECS`), simulation, mode, loop."""
-    return [*physics_decls(), *sim_decls(n_joints), MODE_DECL, *actuator_decls(n_joints)]
+    return [
+        *physics_decls(),
+        *sim_decls(n_joints),
+        MODE_DECL,
+        *actuator_decls(n_joints),
+        *fault_decls(),
+    ]
+
+
+def fault_decls() -> list[ParamDecl]:
+    """Fault injection (:class:`~sea_plant.faults.CommandFaults`): settable at run time."""
+    return [
+        ParamDecl(
+            "command_delay",
+            DEFAULT_COMMAND_DELAY_S,
+            "fault injection: each valid torque_command becomes the applied one this long "
+            "after it came, s of plant time (default 0: at once)",
+            0.0,
+            read_only=False,
+        ),
+        ParamDecl(
+            "command_drop_probability",
+            DEFAULT_DROP_PROBABILITY,
+            "fault injection: probability that a valid torque_command is dropped as if never "
+            "received (default 0)",
+            0.0,
+            1.0,
+            read_only=False,
+        ),
+        ParamDecl(
+            "fault_seed",
+            DEFAULT_FAULT_SEED,
+            "seed of the drops: the same seed drops the same commands",
+            0,
+            None,
+        ),
+    ]
 
 
 class PlantNode(ActuatorNode):
@@ -124,7 +167,8 @@ class PlantNode(ActuatorNode):
       (received, rejected and ignored included), ``rejected``, ``ignored``, ``missed``
       (realtime, since the start), ``limited_samples`` (steps the
       limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
-      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``; level WARN while tripped.
+      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
+      dropped by the fault injection); level WARN while tripped.
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -212,6 +256,15 @@ class PlantNode(ActuatorNode):
         ``[-torque_limit, torque_limit]``.
     autostart : bool, default true
         Configure and activate at start; false: wait in ``unconfigured`` for a manager.
+    command_delay : float, s, default 0.0, settable at run time
+        Fault injection: each valid command is applied this much plant time after it came
+        (:class:`~sea_plant.faults.CommandFaults`), in [0, inf).
+    command_drop_probability : float, default 0.0, settable at run time
+        Fault injection: each valid command is dropped (as if never received) with this
+        probability, in [0, 1]. In lockstep a dropped or not yet due command still advances
+        one step, with the latest command, as a rejected one does.
+    fault_seed : int, default 0
+        Seed of the drops: the same seed drops the same commands, in [0, inf).
 
     N is the length that most per-joint parameters share; all must have it.
     """
@@ -223,6 +276,11 @@ class PlantNode(ActuatorNode):
         sim = declare_all(self, [*sim_decls(n), MODE_DECL])
         self._q0 = check_vector("initial_position", sim["initial_position"], n)
         self._declare_actuator(n, sim["mode"])
+        faults = declare_all(self, fault_decls())
+        self._gate.faults = CommandFaults(
+            faults["command_delay"], faults["command_drop_probability"], faults["fault_seed"]
+        )
+        on_parameter_change(self, fault_decls(), self._set_faults)
         # The compiled RK4 step that `sea sim` (simulation.simulate) integrates with: lockstep
         # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
         self._integrator = FastSeaModel(self.model).integrator(self.dt, sim["substeps"])
@@ -343,6 +401,14 @@ class PlantNode(ActuatorNode):
             self._stop_hold()
             self._advance()
             self._publish_state()
+
+    def _set_faults(self, values: dict[str, object]) -> None:
+        faults = self._gate.faults
+        faults.configure(values.get("command_delay"), values.get("command_drop_probability"))
+        self.get_logger().info(
+            f"fault injection: command_delay {faults.delay_ns * 1e-9:g} s, "
+            f"command_drop_probability {faults.drop_probability:g}"
+        )
 
     def _publish_state(self) -> None:
         if self._clock_pub is not None:

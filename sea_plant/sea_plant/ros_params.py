@@ -12,6 +12,7 @@ its one line before exiting with code 2. Stamps are integer nanoseconds (:func:`
 from __future__ import annotations
 
 import argparse
+import difflib
 import gc
 import math
 import signal
@@ -22,7 +23,12 @@ from typing import NamedTuple
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -32,7 +38,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
-from sea_plant.validation import ParameterError, check_scalar, check_vector, interval_text
+from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
+from sea_plant.validation import (
+    ParameterError,
+    UnknownParameterError,
+    check_scalar,
+    check_vector,
+    interval_text,
+)
 
 #: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
 EXIT_BAD_PARAMETER = 2
@@ -114,6 +127,26 @@ def physics_decls(
     return decls
 
 
+def joint_range_decls() -> list[ParamDecl]:
+    """``joint_position_min`` / ``joint_position_max`` (:class:`~sea_plant.safety.JointRange`).
+
+    One declaration for the nodes that check positions against the joint range (controller:
+    each reference; trajectory node: its targets at start), so that both read the same values
+    from a parameter file.
+    """
+    limit = DEFAULT_JOINT_POSITION_LIMIT
+    return [
+        ParamDecl(
+            f"joint_position_{end}",
+            [sign * limit],
+            f"{end}imum link angle q, rad: one value for every joint or one per joint "
+            f"(default {sign * limit:.4g}: one turn centred on q = 0); a reference or target "
+            "beyond it is rejected",
+        )
+        for end, sign in (("min", -1.0), ("max", 1.0))
+    ]
+
+
 def descriptor(decl: ParamDecl) -> ParameterDescriptor:
     """The rcl_interfaces descriptor of a declaration: description with range, ranges, read-only."""
     desc = ParameterDescriptor(
@@ -187,6 +220,67 @@ def declare(node: Node, decl: ParamDecl) -> object:
 def declare_all(node: Node, decls: Sequence[ParamDecl]) -> dict[str, object]:
     """Declare every parameter of ``decls``; ``{name: validated value}``."""
     return {d.name: declare(node, d) for d in decls}
+
+
+def on_parameter_change(
+    node: Node, decls: Sequence[ParamDecl], apply: Callable[[dict[str, object]], None]
+) -> None:
+    """Let the (not read-only) parameters of ``decls`` change at run time, validated.
+
+    A new value is checked as at start (:func:`validate_value`); an invalid one is refused,
+    with the :class:`~sea_plant.validation.ParameterError` text as the reason. Once rclpy has
+    set them, ``apply`` gets ``{name: validated value}`` of the changed ones of ``decls``.
+    """
+    by_name = {d.name: d for d in decls}
+
+    def changed(parameters: list) -> dict[str, object]:
+        ours = [p for p in parameters if p.name in by_name]
+        return {p.name: validate_value(by_name[p.name], p.value) for p in ours}
+
+    def validate(parameters: list) -> SetParametersResult:
+        try:
+            changed(parameters)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def post(parameters: list) -> None:
+        values = changed(parameters)
+        if values:
+            apply(values)
+
+    node.add_on_set_parameters_callback(validate)
+    node.add_post_set_parameters_callback(post)
+
+
+def check_known_parameters(node: Node) -> None:
+    """Raise for a parameter given to ``node`` (file or ``-p``) that it did not declare.
+
+    rclpy keeps every override it was given for the node (its own section and ``/**`` of a
+    file, ``-p``) and ignores those never declared, so a misspelt key would silently leave a
+    default in force; call this once every parameter is declared. The standard ones
+    (``use_sim_time``, ...) are declared by rclpy itself. A key of a ``/**`` section must be a
+    parameter of every node that reads the file.
+
+    Raises
+    ------
+    UnknownParameterError
+        For the first unknown name (sorted), with the node's name and the nearest declared
+        names.
+    """
+    # rclpy has no public accessor for the overrides: _parameter_overrides is the dict that
+    # declare_parameter reads them from (rclpy 7.1, Jazzy).
+    declared = set(node._parameters)
+    unknown = sorted(set(node._parameter_overrides) - declared)
+    if unknown:
+        name = unknown[0]
+        near = difflib.get_close_matches(name, sorted(declared), n=3)
+        hint = f"did you mean {' or '.join(repr(n) for n in near)}? " if near else ""
+        raise UnknownParameterError(
+            name,
+            node._parameter_overrides[name].value,
+            f"{node.get_name()} has no such parameter; {hint}--help lists them",
+        )
 
 
 def help_text(decls: Sequence[ParamDecl]) -> str:
@@ -390,12 +484,14 @@ def run_node(
 
     Returns 0 after a clean stop and :data:`EXIT_BAD_PARAMETER` (2) when ``make_node`` raises
     :class:`ParameterError`, whose text (``invalid parameter '<name>': <value> (allowed:
-    <range>)``) is logged as one error line.
+    <range>)``) is logged as one error line, or when the node was given a parameter it does
+    not declare (:func:`check_known_parameters`).
     """
     rclpy.init(args=None if args is None else list(args))
     node = None
     try:
         node = make_node()
+        check_known_parameters(node)
         # The start-up objects (modules, types, compiled code: ~10^5) would be traversed by
         # every full collection, a pause of several ms in the 1 kHz loop; frozen, they are not.
         gc.freeze()

@@ -13,6 +13,7 @@ ROS and costs a few microseconds per sample.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
+- :class:`JointRange`: the configured joint position range, and why a reference is outside it.
 
 Times given to the watchdogs are integer nanoseconds (ROS time or a monotonic clock, one clock
 per watchdog); time constants are seconds.
@@ -26,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sea_plant.faults import CommandFaults
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
 #: Default ``command_timeout`` of the plant's watchdog, s (issue 5: 20 ms).
@@ -33,6 +35,12 @@ DEFAULT_COMMAND_TIMEOUT_S = 0.02
 #: Watchdog transition kinds, as recorded in :class:`WatchdogEvent`.
 TRIPPED = "tripped"
 RECOVERED = "recovered"
+#: Default joint position range, rad: [-pi, pi] on every joint, one turn centred on q = 0.
+#: The paper's arm has no stated joint limits; its motion (0 to [2.4, 2.6] rad, section 4)
+#: stays within it with 0.5 rad to spare, and a reference beyond half a turn from the
+#: zero is for this planar arm a runaway or wrapped angle, not a motion to follow. A real
+#: arm's end stops set it.
+DEFAULT_JOINT_POSITION_LIMIT = math.pi
 
 
 def array_error(values: Sequence[float] | np.ndarray, size: int, what: str) -> str | None:
@@ -90,6 +98,48 @@ def validate_state(
         Number of names of the message: each array must have one finite value per name.
     """
     return array_error(position, size, "position") or array_error(velocity, size, "velocity")
+
+
+class JointRange:
+    """Per-joint position range ``[q_min_i, q_max_i]`` (rad) of references and targets.
+
+    Parameters
+    ----------
+    q_min, q_max : sequence of float
+        Finite bounds (rad), one per joint or one for every joint, ``q_min_i < q_max_i``;
+        checked as the parameters ``joint_position_min`` and ``joint_position_max`` (a bad one
+        raises :class:`~sea_plant.validation.ParameterError` naming ``joint_position_max[i]``).
+    n : int
+        Number of joints.
+    """
+
+    def __init__(self, q_min: Sequence[float], q_max: Sequence[float], n: int) -> None:
+        self.q_min = _per_joint("joint_position_min", q_min, n)
+        self.q_max = _per_joint("joint_position_max", q_max, n)
+        for i in range(n):
+            check_scalar(f"joint_position_max[{i}]", self.q_max[i], self.q_min[i], lo_open=True)
+
+    def error(self, q: Sequence[float] | np.ndarray, what: str = "position") -> str | None:
+        """Why positions ``q`` (rad, finite, one per joint) are outside the range, or None."""
+        q = np.asarray(q, dtype=float)
+        outside = np.flatnonzero((q < self.q_min) | (q > self.q_max))
+        if outside.size == 0:
+            return None
+        return "; ".join(
+            f"{what} {q[i]:g} rad of joint{i + 1} outside [{self.q_min[i]:g}, "
+            f"{self.q_max[i]:g}] (joint_position_min/max)"
+            for i in outside
+        )
+
+    def check(self, name: str, q: Sequence[float] | np.ndarray) -> None:
+        """Raise :class:`~sea_plant.validation.ParameterError` naming ``name[i]`` if outside."""
+        for i, value in enumerate(np.asarray(q, dtype=float)):
+            check_scalar(f"{name}[{i}]", value, self.q_min[i], self.q_max[i])
+
+
+def _per_joint(name: str, values: Sequence[float], n: int) -> np.ndarray:
+    """``values`` (one for every joint, or one per joint) as n finite values."""
+    return check_vector(name, list(values) * n if len(values) == 1 else values, n)
 
 
 def _per_motor(name: str, value: float | Sequence[float], n: int) -> np.ndarray:
@@ -349,7 +399,9 @@ class TorqueGate:
     What the plant node and the driver skeleton both do with ``torque_command``: a command is
     applied only while the gate is active (the node's lifecycle state ``active``); a valid one
     (:func:`validate_command`) becomes the latest command and feeds the watchdog; at each step
-    :meth:`torque` gives ``limiter.apply(watchdog.command(t_k, u_latest))``. From construction
+    :meth:`torque` gives ``limiter.apply(watchdog.command(t_k, u_latest))``. A valid command
+    goes through :attr:`faults` (:class:`~sea_plant.faults.CommandFaults`: injected delay and
+    drops; none by default) before it becomes the latest one. From construction
     and from each :meth:`deactivate` until the first valid command received while active, the
     brake is engaged: no torque (zeros), the arm held.
 
@@ -373,6 +425,8 @@ class TorqueGate:
     commands, rejected, ignored : int
         Commands received (all of them), rejected as unusable while active, and ignored
         because the gate was not active.
+    faults : CommandFaults
+        Fault injection on the valid commands (settable; the default injects nothing).
     """
 
     def __init__(self, limiter: TorqueLimiter, watchdog: CommandWatchdog) -> None:
@@ -386,6 +440,7 @@ class TorqueGate:
         self.commands = 0
         self.rejected = 0
         self.ignored = 0
+        self.faults = CommandFaults()
 
     def activate(self) -> None:
         """Let valid commands through; the brake stays engaged until the first one."""
@@ -401,6 +456,7 @@ class TorqueGate:
         self.braked = True
         self.applied = np.zeros(self.n)
         self.limiter.reset(None)
+        self.faults.clear()
 
     def receive(self, u: Sequence[float] | np.ndarray, now_ns: int) -> str | None:
         """Take a command received at ``now_ns`` (ns); None if it will be applied, else why not.
@@ -410,7 +466,8 @@ class TorqueGate:
         str or None
             :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the reason of
             :func:`validate_command` (counted in ``rejected``; the latest valid command stays)
-            for an unusable one; None for a valid one, which releases the brake.
+            for an unusable one; None for a valid one, which releases the brake when
+            :attr:`faults` hands it out (at once without a fault; later, or never if dropped).
         """
         self.commands += 1
         if not self.active:
@@ -420,13 +477,22 @@ class TorqueGate:
         if reason is not None:
             self.rejected += 1
             return reason
-        self.command = np.asarray(u, dtype=float)
-        self.braked = False
-        self.watchdog.feed(now_ns)
+        self.faults.put(now_ns, np.asarray(u, dtype=float))
+        self._take_due(now_ns)
         return None
+
+    def _take_due(self, now_ns: int) -> None:
+        """Make the newest command that :attr:`faults` hands out at ``now_ns`` the latest."""
+        u = self.faults.take(now_ns)
+        if u is not None:
+            self.command = u
+            self.braked = False
+            self.watchdog.feed(now_ns)
 
     def torque(self, now_ns: int) -> np.ndarray:
         """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked."""
+        if self.active:
+            self._take_due(now_ns)
         if not self.braked:
             u, _ = self.watchdog.command(now_ns, self.command)
             self.applied = self.limiter.apply(u)

@@ -1,0 +1,157 @@
+"""Tracking error of the DSC-BC loop under injected faults: the figures of docs/safety.md.
+
+Two parts, each printing one Markdown table row per case:
+
+- ``lockstep``: ``sea run --mode lockstep`` (one host, exact and load-independent) with the
+  plant's fault injection: ``command_delay`` 1, 2, 5 ms and ``command_drop_probability`` 0.1,
+  0.3 (``fault_seed`` 0), 6 s of the paper's run;
+- ``restart``: the paper's lockstep loop offline (the core, as ``sea sim``) with the DSC-BC
+  controller replaced at time t by a fresh one (what a restarted node does: its filters start
+  at the measured state), the torque step at the restart against the largest normal step;
+- ``netns`` (root, iproute2, nftables): the realtime loop across two network namespaces
+  (``tests/netns_helpers.py``) with 0, 10, 30 % UDP loss (nftables, both namespaces) and with
+  the plant's delay and drops, ``RUN_S`` of wall time each.
+
+Run from the repository root, in the venv, e.g.
+``python tools/measure_faults.py lockstep netns``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+from domain_coordinator import domain_id  # noqa: E402
+from ros_helpers import ros_environment  # noqa: E402
+
+from sea_bringup_scripts.analyze import analyze_bag  # noqa: E402
+
+#: Plant fault cases: label, plant parameters.
+PLANT_FAULTS = [
+    ("none", {}),
+    ("command_delay 1 ms", {"command_delay": 0.001}),
+    ("command_delay 2 ms", {"command_delay": 0.002}),
+    ("command_delay 5 ms", {"command_delay": 0.005}),
+    ("command_drop_probability 0.1", {"command_drop_probability": 0.1}),
+    ("command_drop_probability 0.3", {"command_drop_probability": 0.3}),
+]
+LOCKSTEP_S = 6.0
+
+
+def _errors(metrics: dict) -> str:
+    return ", ".join(f"{e:.3g}" for e in metrics["max_abs_error"])
+
+
+def lockstep() -> None:
+    """The plant's faults in lockstep, one host."""
+    print("| fault (lockstep, 6 s) | max abs e rad (joint 1, 2) | max abs u N m | missed |")
+    print("|---|---|---|---|")
+    paper = (REPO / "sea_bringup_scripts" / "config" / "paper.yaml").read_text()
+    for label, params in PLANT_FAULTS:
+        with tempfile.TemporaryDirectory() as tmp, domain_id() as domain:
+            extra = "".join(f"    {k}: {v}\n" for k, v in params.items())
+            config = Path(tmp) / "faults.yaml"
+            config.write_text(paper.replace("    substeps: 1\n", "    substeps: 1\n" + extra, 1))
+            bag = Path(tmp) / "run.mcap"
+            argv = [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller"]
+            argv += ["dsc", "--mode", "lockstep", "--duration", str(LOCKSTEP_S)]
+            argv += ["--config", str(config), "--bag", str(bag), "--domain-id", str(domain)]
+            done = subprocess.run(
+                argv, env=ros_environment(domain), capture_output=True, text=True, timeout=900
+            )
+            if done.returncode != 0:
+                print(f"| {label} | run failed: {done.stderr[-300:]!r} | | |")
+                continue
+            analysis = analyze_bag(bag, LOCKSTEP_S)
+            torque = ", ".join(f"{u:.3g}" for u in analysis.metrics["max_abs_torque"])
+            errors = _errors(analysis.metrics)
+            print(f"| {label} | {errors} | {torque} | {analysis.steps.missing} |")
+
+
+def restart() -> None:
+    """The torque step of a controller restarted mid-run, offline (exact, as lockstep)."""
+    import copy
+
+    import numpy as np
+
+    from sea_bringup_scripts.config import build_experiment, load_config
+    from sea_plant import ZohIntegrator
+
+    config = load_config(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    print("| restart at t s | step at the restart N m (motor 1, 2) | largest in the 50 ms after |")
+    print("|---|---|---|")
+    for restart_s in (None, 0.5, 1.0, 2.5, 4.5):  # None: no restart, the normal run
+        exp = build_experiment(config, "dsc")
+        fresh, controller = copy.deepcopy(exp.controller), exp.controller
+        integrator = ZohIntegrator(exp.plant.dynamics, exp.dt, exp.substeps)
+        k_restart = -1 if restart_s is None else round(restart_s / exp.dt)
+        x, us = exp.x0.copy(), []
+        for k in range(round(exp.duration / exp.dt)):
+            if k == k_restart:
+                controller = fresh
+            u = controller.step(k * exp.dt, x, exp.profile.sample(k * exp.dt, 4))
+            us.append(u)
+            x = integrator.step(x, u)
+        steps = np.abs(np.diff(np.array(us), axis=0))
+        if restart_s is None:
+            top = steps.max(axis=0)
+            print(f"| none (largest step of the run) | {top[0]:.3g}, {top[1]:.3g} | |")
+            continue
+        entry = steps[k_restart - 1]
+        after = steps[k_restart : k_restart + 50].max(axis=0)
+        print(
+            f"| {restart_s:g} | {entry[0]:.3g}, {entry[1]:.3g} | {after[0]:.3g}, {after[1]:.3g} |"
+        )
+
+
+def netns() -> None:
+    """UDP loss and the plant's faults in realtime, across two namespaces."""
+    import numpy as np
+    from netns_helpers import closed_loop_across_hosts, host_pair, sleep_while_running
+    from test_netns import LOSS_AFTER_S, PLANT_ONLY, RUN_S, motor_torques, watchdog_events
+
+    from sea_bringup_scripts.mcap_io import load_run
+
+    cases = [(f"UDP loss {p} %", p, {}) for p in (0, 10, 30)]
+    cases += [(label, 0, params) for label, params in PLANT_FAULTS[1:]]
+    print(
+        f"| fault (realtime across namespaces, loss from {LOSS_AFTER_S:g} s on, {RUN_S:g} s more) "
+        "| max abs e rad (joint 1, 2) | "
+        "commands at the plant | watchdog trips | states at the safe torque |"
+    )
+    print("|---|---|---|---|---|")
+    for label, loss, params in cases:
+        with (
+            tempfile.TemporaryDirectory() as tmp,
+            domain_id() as domain,
+            host_pair(str(os.getpid() % 10_000)) as (plant_host, controller_host),
+        ):
+            with closed_loop_across_hosts(
+                plant_host, controller_host, domain, Path(tmp), {**PLANT_ONLY, **params}
+            ) as run:
+                sleep_while_running(run, LOSS_AFTER_S)
+                if loss:
+                    plant_host.drop_udp(loss)
+                    controller_host.drop_udp(loss)
+                sleep_while_running(run, RUN_S)
+            analysis = run.analysis()
+            diag = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"][-1]
+            _, torques = motor_torques(run)
+            at_safe = np.mean(np.all(torques == 0.0, axis=1))
+            trips = len(watchdog_events(run.processes["plant_node"].output(), "tripped"))
+            print(
+                f"| {label} | {_errors(analysis.metrics)} | {diag.values['commands']} | "
+                f"{trips} | {at_safe:.0%} |"
+            )
+
+
+if __name__ == "__main__":
+    parts = {"lockstep": lockstep, "restart": restart, "netns": netns}
+    for part in sys.argv[1:] or list(parts):
+        parts[part]()
