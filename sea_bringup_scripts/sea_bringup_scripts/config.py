@@ -81,7 +81,7 @@ def physics_params(params: dict, prefix: str = "") -> SeaParams:
 
 
 #: Parameters of a controller node that are neither its nominal model nor gains of the
-#: control law (node settings: ROS timing, limits, watchdog); ``sea sim`` leaves them out.
+#: control law (node settings: ROS timing, limits, watchdog, lifecycle); ``sea sim`` leaves them out.
 #: ``tests/test_controller_node.py`` checks this list against the node's declarations.
 CONTROLLER_NODE_SETTINGS = (
     "control_period",
@@ -90,6 +90,7 @@ CONTROLLER_NODE_SETTINGS = (
     "torque_limit",
     "torque_rate_limit",
     "state_timeout",
+    "autostart",
     "use_sim_time",
 )
 
