@@ -1,0 +1,148 @@
+"""Client side of the ROS 2 managed lifecycle: query and drive other nodes' states.
+
+Used by ``sea run`` (which configures and activates the plant and the controller, and at the
+end deactivates, cleans up and shuts them down) and by ``sea check-driver``. It talks to the
+standard services of an rclpy or rclcpp lifecycle node ``<node>/get_state`` and
+``<node>/change_state`` (lifecycle_msgs/srv/GetState, ChangeState); every call is bounded by
+a timeout and a failure is a :class:`LifecycleError` naming the node and the transition.
+
+The client spins its own executor holding only its own node, so it can share a context with
+other nodes without running their callbacks.
+"""
+
+from __future__ import annotations
+
+import time
+
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.client import Client
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+#: Transition labels of lifecycle_msgs/msg/Transition, by the primary state they lead to (the
+#: three shutdown transitions share the label ``shutdown``).
+TRANSITION_GOALS = {
+    "configure": "inactive",
+    "activate": "active",
+    "deactivate": "inactive",
+    "cleanup": "unconfigured",
+    "shutdown": "finalized",
+}
+#: Default bound on one service call, s.
+DEFAULT_TIMEOUT_S = 10.0
+# Longest single wait of the client's executor, s.
+_POLL_S = 0.01
+
+
+class LifecycleError(RuntimeError):
+    """A lifecycle query or transition that failed or timed out.
+
+    Attributes
+    ----------
+    node : str
+        Name of the node (as given to the client).
+    transition : str
+        Transition label, or ``get_state``.
+    """
+
+    def __init__(self, node: str, transition: str, reason: str) -> None:
+        super().__init__(f"node {node}: {transition} failed: {reason}")
+        self.node = node
+        self.transition = transition
+
+
+class LifecycleClient:
+    """Calls the lifecycle services of other nodes from a node of its own.
+
+    Parameters
+    ----------
+    context : rclpy.context.Context
+        An initialised context.
+    name : str
+        Name of the client's node.
+    """
+
+    def __init__(self, context: object, name: str) -> None:
+        self.node = Node(name, context=context)
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self.node)
+        self._clients: dict[tuple[str, str], Client] = {}
+
+    def _client(self, node: str, service: str, srv_type: type) -> Client:
+        key = (node, service)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(srv_type, f"{node}/{service}")
+        return self._clients[key]
+
+    def _call(
+        self, node: str, what: str, service: str, srv_type: type, request: object, timeout_s: float
+    ) -> object:
+        """Wait for the service, call it, spin until the response; LifecycleError on time-out."""
+        client = self._client(node, service, srv_type)
+        deadline = time.monotonic() + timeout_s
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise LifecycleError(
+                    node, what, f"no {node}/{service} service after {timeout_s:g} s"
+                )
+            self._executor.spin_once(timeout_sec=_POLL_S)
+        future = client.call_async(request)
+        while not future.done():
+            if time.monotonic() > deadline:
+                client.remove_pending_request(future)
+                raise LifecycleError(node, what, f"no response within {timeout_s:g} s")
+            self._executor.spin_once(timeout_sec=_POLL_S)
+        return future.result()
+
+    def wait_for_node(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
+        """Whether ``node``'s ``get_state`` and ``change_state`` services appear in time."""
+        clients = [
+            self._client(node, "get_state", GetState),
+            self._client(node, "change_state", ChangeState),
+        ]
+        deadline = time.monotonic() + timeout_s
+        while not all(c.service_is_ready() for c in clients):
+            if time.monotonic() > deadline:
+                return False
+            self._executor.spin_once(timeout_sec=_POLL_S)
+        return True
+
+    def get_state(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> str:
+        """Label of ``node``'s current lifecycle state (e.g. ``unconfigured``, ``active``)."""
+        response = self._call(
+            node, "get_state", "get_state", GetState, GetState.Request(), timeout_s
+        )
+        return response.current_state.label
+
+    def change_state(self, node: str, transition: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> str:
+        """Trigger ``transition`` (a label of :data:`TRANSITION_GOALS`) on ``node``.
+
+        Returns
+        -------
+        str
+            The state reached (the transition's goal).
+
+        Raises
+        ------
+        LifecycleError
+            The node refused the transition or failed it (its state is then named), or a
+            service did not answer within ``timeout_s`` (s).
+        """
+        if transition not in TRANSITION_GOALS:
+            raise ValueError(f"unknown transition {transition!r}: one of {list(TRANSITION_GOALS)}")
+        deadline = time.monotonic() + timeout_s
+        request = ChangeState.Request(transition=Transition(label=transition))
+        response = self._call(node, transition, "change_state", ChangeState, request, timeout_s)
+        if not response.success:
+            try:
+                state = self.get_state(node, max(0.0, deadline - time.monotonic()))
+            except LifecycleError:
+                state = "unknown"
+            raise LifecycleError(node, transition, f"the node refused or failed it (now {state})")
+        return TRANSITION_GOALS[transition]
+
+    def close(self) -> None:
+        """Destroy the client's node (the context stays)."""
+        self._executor.shutdown()
+        self.node.destroy_node()
