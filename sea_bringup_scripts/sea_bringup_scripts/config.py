@@ -81,7 +81,8 @@ def physics_params(params: dict, prefix: str = "") -> SeaParams:
 
 
 #: Parameters of a controller node that are neither its nominal model nor gains of the
-#: control law (node settings: ROS timing, limits, watchdog, lifecycle); ``sea sim`` leaves them out.
+#: control law (node settings: ROS timing, limits, watchdog, lifecycle); ``sea sim`` leaves
+#: them out.
 #: ``tests/test_controller_node.py`` checks this list against the node's declarations.
 CONTROLLER_NODE_SETTINGS = (
     "control_period",
