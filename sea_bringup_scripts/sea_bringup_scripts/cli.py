@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sea_bringup_scripts import analyze, bench, bringup, sim, study
+from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
 from sea_plant.validation import ParameterError
 
 
@@ -37,6 +37,13 @@ def build_parser() -> argparse.ArgumentParser:
         )
     )
     bench.add_arguments(sub.add_parser("bench", help="the performance benchmarks"))
+    check_driver.add_arguments(
+        sub.add_parser(
+            "check-driver",
+            help="start a driver node and check it against docs/driver_interface.md",
+            usage="sea check-driver [options] -- COMMAND [ARGS...]",
+        )
+    )
     return parser
 
 
@@ -47,6 +54,7 @@ COMMANDS = {
     "replay": bringup.replay_main,
     "study": study.main,
     "bench": bench.main,
+    "check-driver": check_driver.main,
 }
 
 

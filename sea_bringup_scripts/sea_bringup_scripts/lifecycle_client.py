@@ -6,18 +6,19 @@ standard services of an rclpy or rclcpp lifecycle node ``<node>/get_state`` and
 ``<node>/change_state`` (lifecycle_msgs/srv/GetState, ChangeState); every call is bounded by
 a timeout and a failure is a :class:`LifecycleError` naming the node and the transition.
 
-The client spins its own executor holding only its own node, so it can share a context with
-other nodes without running their callbacks.
+The client spins an executor while it waits: its own, holding only its node (so that it can
+share a context with other nodes without running their callbacks), or the caller's.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.client import Client
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
 #: Transition labels of lifecycle_msgs/msg/Transition, by the primary state they lead to (the
@@ -61,11 +62,15 @@ class LifecycleClient:
         An initialised context.
     name : str
         Name of the client's node.
+    executor : Executor, optional
+        Spun while waiting for a response (with the caller's nodes in it, their callbacks
+        run meanwhile); by default an executor of the client's node alone.
     """
 
-    def __init__(self, context: object, name: str) -> None:
+    def __init__(self, context: object, name: str, executor: Executor | None = None) -> None:
         self.node = Node(name, context=context)
-        self._executor = SingleThreadedExecutor(context=context)
+        self._own_executor = executor is None
+        self._executor = SingleThreadedExecutor(context=context) if executor is None else executor
         self._executor.add_node(self.node)
         self._clients: dict[tuple[str, str], Client] = {}
 
@@ -95,15 +100,24 @@ class LifecycleClient:
             self._executor.spin_once(timeout_sec=_POLL_S)
         return future.result()
 
-    def wait_for_node(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
-        """Whether ``node``'s ``get_state`` and ``change_state`` services appear in time."""
+    def wait_for_node(
+        self,
+        node: str,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        alive: Callable[[], bool] = lambda: True,
+    ) -> bool:
+        """Whether ``node``'s ``get_state`` and ``change_state`` services appear in time.
+
+        ``alive``: the wait ends (False) once it returns False, e.g. when the node's process
+        exited.
+        """
         clients = [
             self._client(node, "get_state", GetState),
             self._client(node, "change_state", ChangeState),
         ]
         deadline = time.monotonic() + timeout_s
         while not all(c.service_is_ready() for c in clients):
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or not alive():
                 return False
             self._executor.spin_once(timeout_sec=_POLL_S)
         return True
@@ -144,5 +158,8 @@ class LifecycleClient:
 
     def close(self) -> None:
         """Destroy the client's node (the context stays)."""
-        self._executor.shutdown()
+        if self._own_executor:
+            self._executor.shutdown()
+        else:
+            self._executor.remove_node(self.node)
         self.node.destroy_node()

@@ -40,6 +40,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -632,8 +635,14 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _destroy_entities(self) -> None:
+        # Through the node, which also drops them from the executor's wait set.
+        destroy = {
+            Publisher: self.destroy_publisher,
+            Subscription: self.destroy_subscription,
+            Timer: self.destroy_timer,
+        }
         for entity in self._entities:
-            entity.destroy()
+            destroy[type(entity)](entity)
         self._entities = []
         self._pending = None
 

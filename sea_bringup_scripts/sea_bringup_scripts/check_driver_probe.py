@@ -1,0 +1,353 @@
+"""The ROS side of ``sea check-driver``: start the driver, drive its lifecycle, record its states.
+
+:func:`probe_driver` starts the driver command in its own process group and an isolated ROS
+domain, then a probe node (:class:`DriverProbe`) in this process runs the sequence below and
+hands the recorded ``joint_states`` to the rules of :mod:`sea_bringup_scripts.check_driver`:
+
+1. wait for the node's lifecycle services; it must be ``unconfigured``; ``configure``,
+   ``activate``; wait for the first state (N from its names);
+2. command ``u`` (:data:`COMMAND_NM`, alternating signs) for ``rate_window`` s: rate, stamps,
+   motor effort follows the command;
+3. NaN and wrong-size commands, alternating, for :data:`PHASE_S`;
+4. ``u`` again for :data:`PHASE_S`, then no command for ``command_timeout`` (the driver's
+   parameter, or :data:`~sea_bringup_scripts.check_driver.COMMAND_TIMEOUT_MAX_S`) plus
+   :data:`~sea_bringup_scripts.check_driver.WATCHDOG_MARGIN_S` plus :data:`PHASE_S`: the
+   safe torque (the driver's ``safe_torque`` parameter, or zeros);
+5. ``u`` again for :data:`PHASE_S`, ``deactivate`` while ``u`` is still sent, :data:`PHASE_S`
+   more: zero motor effort, states still published;
+6. ``cleanup``, ``shutdown``: the process exits 0.
+
+Commands go out every :data:`COMMAND_PERIOD_S` (faster than any ``command_timeout`` the
+contract allows); the phases are placed on the states' stamps with the system clock, the ROS
+clock the contract has the driver stamp with.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rcl_interfaces.srv import GetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from sea_bringup_scripts.bringup import (
+    NodeProcess,
+    NodeSpec,
+    ros_context,
+    run_environment,
+    stop_processes,
+)
+from sea_bringup_scripts.check_driver import (
+    COMMAND_TIMEOUT_MAX_S,
+    SETTLE_S,
+    WATCHDOG_MARGIN_S,
+    Sample,
+    Verdict,
+    all_verdicts,
+    between,
+    check_bad_commands,
+    check_follows,
+    check_names,
+    check_rate,
+    check_safe,
+    check_stamps,
+    check_values,
+    joint_count,
+    names_error,
+)
+from sea_bringup_scripts.lifecycle_client import LifecycleClient, LifecycleError
+from sea_plant.ros_params import decode_joint_state, reliable_qos
+
+#: Magnitude of the probe's torque command, N m (signs alternate over the motors): small, so
+#: that it is within any motor's limits and moves a real arm gently.
+COMMAND_NM = 0.5
+#: Period of the probe's commands, s.
+COMMAND_PERIOD_S = 0.005
+#: Length of the short phases (bad commands, re-established command, inactive), s.
+PHASE_S = 0.3
+#: QoS of the probe's joint_states subscription: RELIABLE, depth 1000 (1 s of states: none is
+#: lost while a service call is waited for); of its torque_command publisher: RELIABLE, 10.
+STATE_QOS = reliable_qos(1000)
+COMMAND_QOS = reliable_qos(10)
+
+
+class DriverProbe:
+    """The checker's node: lifecycle calls, torque commands, recorded joint_states.
+
+    Parameters
+    ----------
+    context : rclpy.context.Context
+        Initialised, in the driver's domain.
+    node_name : str
+        The driver's node name.
+    process : NodeProcess
+        The driver's process (its exit ends every wait).
+    """
+
+    def __init__(self, context: object, node_name: str, process: NodeProcess) -> None:
+        self.process = process
+        self.target = f"/{node_name}"
+        self.node = Node("sea_check_driver", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.lifecycle = LifecycleClient(context, "sea_check_driver_lifecycle", self.executor)
+        #: Every state received, in arrival order.
+        self.samples: list[Sample] = []
+        self.node.create_subscription(
+            JointState, "joint_states", self._on_state, STATE_QOS, raw=True
+        )
+        self._publisher = self.node.create_publisher(
+            Float64MultiArray, "torque_command", COMMAND_QOS
+        )
+        #: Commands sent in turn every COMMAND_PERIOD_S (none: silence).
+        self.payloads: list[list[float]] = []
+        self._sent = 0
+        self.node.create_timer(COMMAND_PERIOD_S, self._publish)
+
+    def _on_state(self, data: bytes) -> None:
+        arrival = time.time_ns()
+        try:
+            view = decode_joint_state(data)
+        except ValueError:  # not a JointState: the values check reports missing states
+            return
+        self.samples.append(Sample(arrival, *view))
+
+    def _publish(self) -> None:
+        if not self.payloads:
+            return
+        data = self.payloads[self._sent % len(self.payloads)]
+        self._sent += 1
+        msg = Float64MultiArray(data=data)
+        msg.layout.dim = [MultiArrayDimension(label="motors", size=len(data), stride=len(data))]
+        self._publisher.publish(msg)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the driver's process still runs."""
+        return self.process.poll() is None
+
+    def spin_for(self, seconds: float) -> bool:
+        """Run the callbacks for ``seconds``; False (at once) if the driver exited."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if not self.alive:
+                return False
+            self.executor.spin_once(timeout_sec=0.005)
+        return self.alive
+
+    def parameters(self, names: Sequence[str], timeout_s: float) -> dict[str, object]:
+        """The driver's values of ``names`` (None where not declared or not answered)."""
+        client = self.node.create_client(GetParameters, f"{self.target}/get_parameters")
+        values: dict[str, object] = dict.fromkeys(names)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not client.service_is_ready() and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.01)
+            for name in names:  # one by one: an undeclared name empties the whole answer
+                future = client.call_async(GetParameters.Request(names=[name]))
+                while not future.done() and time.monotonic() < deadline:
+                    self.executor.spin_once(timeout_sec=0.01)
+                if future.done() and len(future.result().values) == 1:
+                    values[name] = parameter_value_to_python(future.result().values[0])
+            return values
+        finally:
+            self.node.destroy_client(client)
+
+    def run(self, timeout_s: float, rate_window_s: float) -> list[Verdict]:
+        """The whole sequence; every check's verdict, in the order of ``CHECKS``."""
+        verdicts: list[Verdict] = []
+        try:
+            self._sequence(verdicts, timeout_s, rate_window_s)
+        except _StopError as stop:
+            return all_verdicts(verdicts, str(stop))
+        return all_verdicts(verdicts, "an earlier step failed")
+
+    def _transition(self, verdicts: list[Verdict], name: str, transition: str, t: float) -> None:
+        try:
+            reached = self.lifecycle.change_state(self.target, transition, t)
+        except LifecycleError as exc:
+            verdicts.append(Verdict(name, False, str(exc)))
+            raise _StopError(f"{transition} failed") from None
+        verdicts.append(Verdict(name, True, f"{transition} -> {reached}"))
+
+    def _sequence(self, verdicts: list[Verdict], timeout_s: float, window_s: float) -> None:
+        if not self.lifecycle.wait_for_node(self.target, timeout_s, lambda: self.alive):
+            how = "its process exited" if not self.alive else f"not within {timeout_s:g} s"
+            verdicts.append(
+                Verdict("node_appears", False, f"no {self.target}/get_state, change_state: {how}")
+            )
+            raise _StopError("the node did not appear")
+        verdicts.append(Verdict("node_appears", True, f"{self.target} lifecycle services"))
+        state = self.lifecycle.get_state(self.target, timeout_s)
+        verdicts.append(
+            Verdict("starts_unconfigured", state == "unconfigured", f"state at start: {state}")
+        )
+        if state != "unconfigured":
+            raise _StopError("the node did not start unconfigured")
+        settings = self.parameters(["command_timeout", "safe_torque"], timeout_s)
+
+        self._transition(verdicts, "configure", "configure", timeout_s)
+        self._transition(verdicts, "activate", "activate", timeout_s)
+        first = time.monotonic()
+        while not self.samples:
+            if time.monotonic() - first > timeout_s or not self.spin_for(0.01):
+                verdicts[-1] = Verdict("activate", False, "active, but no joint_states received")
+                raise _StopError("no joint_states")
+        if names_error(self.samples[0].name) is not None:
+            verdicts += [check_names(self.samples), check_values(self.samples)]
+            raise _StopError("joint_states names break the contract: no torque can be checked")
+        n = joint_count(self.samples[0].name)
+        timeout = settings["command_timeout"]
+        timeout = COMMAND_TIMEOUT_MAX_S if not isinstance(timeout, float) else timeout
+        safe = settings["safe_torque"]
+        safe = np.zeros(n) if safe is None or len(safe) != n else np.asarray(safe, dtype=float)
+        u = COMMAND_NM * (-1.0) ** np.arange(n)
+
+        # 2. Commanding: rate, stamps, following.
+        self.payloads = [u.tolist()]
+        start = time.time_ns()
+        alive = self.spin_for(window_s)
+        window = between(self.samples, start + _ns(SETTLE_S), time.time_ns())
+        verdicts += [check_rate(window), check_stamps(window), check_follows(window, u)]
+        if not alive:
+            raise _StopError(f"the driver exited ({self.process.poll()})")
+
+        # 3. Bad commands: NaN, then one value too many.
+        self.payloads = [[float("nan")] * n, [0.0] * (n + 1)]
+        start = time.time_ns()
+        alive = self.spin_for(PHASE_S)
+        bad = between(self.samples, start + _ns(SETTLE_S), time.time_ns())
+        verdicts.append(check_bad_commands(bad, u, safe, alive and self.spin_for(SETTLE_S)))
+        if not self.alive:
+            raise _StopError(f"the driver exited ({self.process.poll()})")
+
+        # 4. Watchdog: u, then silence.
+        self.payloads = [u.tolist()]
+        start = time.time_ns()
+        self.spin_for(PHASE_S)
+        self.payloads = []
+        stop = time.time_ns()
+        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u)
+        self.spin_for(timeout + WATCHDOG_MARGIN_S + PHASE_S)
+        if not before.passed:
+            verdicts.append(
+                Verdict(
+                    "watchdog",
+                    False,
+                    f"the command was not applied before the stop: {before.reason}",
+                )
+            )
+        else:
+            after = f"from {timeout + WATCHDOG_MARGIN_S:g} s after the last command"
+            late = between(self.samples, stop + _ns(timeout + WATCHDOG_MARGIN_S), time.time_ns())
+            verdicts.append(check_safe("watchdog", late, safe, "the safe torque", after))
+
+        # 5. Deactivate while commands keep coming.
+        self.payloads = [u.tolist()]
+        self.spin_for(PHASE_S)
+        try:
+            self.lifecycle.change_state(self.target, "deactivate", timeout_s)
+        except LifecycleError as exc:
+            verdicts.append(Verdict("deactivate_zero_torque", False, str(exc)))
+            raise _StopError("deactivate failed") from None
+        deactivated = time.time_ns()
+        self.spin_for(PHASE_S)
+        self.payloads = []
+        inactive = between(self.samples, deactivated + _ns(SETTLE_S), time.time_ns())
+        verdicts.append(
+            check_safe(
+                "deactivate_zero_torque",
+                inactive,
+                np.zeros(n),
+                "zero torque",
+                "after deactivate (torque commands still sent)",
+            )
+        )
+        verdicts += [check_names(self.samples), check_values(self.samples)]
+
+        # 6. Cleanup, shutdown, exit.
+        try:
+            for transition in ("cleanup", "shutdown"):
+                self.lifecycle.change_state(self.target, transition, timeout_s)
+        except LifecycleError as exc:
+            verdicts.append(Verdict("shutdown", False, str(exc)))
+            return
+        try:
+            code = self.process.popen.wait(timeout_s)
+        except Exception:  # subprocess.TimeoutExpired: still running
+            verdicts.append(
+                Verdict("shutdown", False, f"still running {timeout_s:g} s after shutdown")
+            )
+            return
+        verdicts.append(Verdict("shutdown", code == 0, f"exit code {code} after shutdown"))
+
+    def close(self) -> None:
+        """Destroy the probe's nodes."""
+        self.lifecycle.close()
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+class _StopError(Exception):
+    """The sequence cannot go on; the message says why (the rest are "not run")."""
+
+
+def _ns(seconds: float) -> int:
+    return round(seconds * 1e9)
+
+
+def driver_argv(command: Sequence[str]) -> list[str]:
+    """The driver's command line: ``command`` plus ``--ros-args -p autostart:=false``.
+
+    rcl accepts several ``--ros-args`` sections, so this also works after the command's own.
+    """
+    return [*command, "--ros-args", "-p", "autostart:=false"]
+
+
+def probe_driver(
+    command: Sequence[str],
+    *,
+    node: str = "plant_node",
+    timeout_s: float = 30.0,
+    rate_window_s: float = 2.0,
+    domain_id: int | None = None,
+    log_path: str | Path | None = None,
+) -> list[Verdict]:
+    """Start the driver ``command``, run the sequence, stop it; the verdicts of every check.
+
+    The driver runs in ``domain_id`` (default: a free one from ``domain_coordinator``) with
+    discovery on loopback, its output in ``log_path`` (default
+    ``<temp dir>/sea_check_driver.log``); it is stopped (SIGINT, SIGTERM, SIGKILL) if it is
+    still running at the end.
+    """
+    with ExitStack() as stack:
+        if domain_id is None:
+            from domain_coordinator import domain_id as free_domain
+
+            domain_id = stack.enter_context(free_domain())
+        log = Path(log_path or Path(tempfile.gettempdir()) / "sea_check_driver.log")
+        env = run_environment(domain_id)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        spec = NodeSpec(node, "", command[0], "")
+        process = NodeProcess(spec, driver_argv(command), log, env)
+        print(
+            f"sea check-driver: started {' '.join(command)} (pid {process.pid}), "
+            f"ROS_DOMAIN_ID {domain_id}, log {log}",
+            flush=True,
+        )
+        stack.callback(stop_processes, [[process]])
+        context = ros_context(domain_id)
+        stack.callback(rclpy.try_shutdown, context=context)
+        probe = DriverProbe(context, node, process)
+        stack.callback(probe.close)
+        return probe.run(timeout_s, rate_window_s)
