@@ -108,13 +108,14 @@ def joint_count(names: Sequence[str]) -> int:
 
 def names_error(names: Sequence[str]) -> str | None:
     """Why a joint_states name list breaks the contract, or None."""
-    n = joint_count(names)
-    wanted = expected_names(n)
-    missing = [w for w in wanted if w not in names]
-    if n == 0 or missing:
-        return f"names {list(names)}: missing {missing or ['joint1', 'motor1']}"
     if len(set(names)) != len(names):
         return f"names {list(names)}: duplicates"
+    n = joint_count(names)
+    missing = [w for w in expected_names(n) if w not in names]
+    if n == 0:
+        return f"names {list(names)}: no joint1..jointN"
+    if missing:
+        return f"names {list(names)}: missing {missing}"
     return None
 
 
