@@ -163,6 +163,16 @@ class DriverProbe:
         finally:
             self.node.destroy_client(client)
 
+    def _wait_for_effort(self, torque: np.ndarray, timeout_s: float) -> bool:
+        """Spin until a new state shows ``torque`` (N m) as motor effort, at most ``timeout_s``."""
+        seen = len(self.samples)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.spin_for(0.01):
+            new, seen = self.samples[seen:], len(self.samples)
+            if any(check_follows([s], torque).passed for s in new):
+                return True
+        return False
+
     def run(self, timeout_s: float, rate_window_s: float) -> list[Verdict]:
         """The whole sequence; every check's verdict, in the order of ``CHECKS``."""
         verdicts: list[Verdict] = []
@@ -213,8 +223,10 @@ class DriverProbe:
         safe = np.zeros(n) if safe is None or len(safe) != n else np.asarray(safe, dtype=float)
         u = COMMAND_NM * (-1.0) ** np.arange(n)
 
-        # 2. Commanding: rate, stamps, following.
+        # 2. Commanding: rate, stamps, following; from the first state showing the command
+        # (the driver's command subscription, made by configure, may still be matching).
         self.payloads = [u.tolist()]
+        self._wait_for_effort(u, timeout_s)
         start = time.time_ns()
         alive = self.spin_for(window_s)
         window = between(self.samples, start + _ns(SETTLE_S), time.time_ns())

@@ -53,12 +53,12 @@ from sea_controller.adaptive import AdaptiveDscController
 from sea_controller.backstepping import ROBUST_KINDS, DscController
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
+from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
 from sea_plant.params import joint_count
 from sea_plant.ros_params import (
     LOOP_PUBLISHER_QOS,
     JointStateView,
     ParamDecl,
-    StopRequest,
     declare_all,
     decode_joint_state,
     help_text,
@@ -66,6 +66,7 @@ from sea_plant.ros_params import (
     physics_decls,
     reliable_qos,
     run_node,
+    spin_until_stopped,
     stamp_ns,
     validate_value,
 )
@@ -101,8 +102,6 @@ DIAGNOSTICS_QOS = reliable_qos(10)
 STAMP_TOLERANCE_NS = 1_000
 #: Reference samples held at most (the newest are kept); a few suffice with one of lookahead.
 REFERENCE_CAPACITY = 64
-#: Longest wait of one ``spin_once`` of the node's loop, s: bounds the reaction to a stop.
-SPIN_TIMEOUT_S = 0.1
 #: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
 STATS_CAPACITY = 8192
 
@@ -127,13 +126,8 @@ KEY_COMPUTE = "compute time {} (us)"
 KEY_LIFECYCLE = "lifecycle_state"
 
 
-#: The lifecycle's start parameter (docs/driver_interface.md), as on plant_node.
-AUTOSTART_DECL = ParamDecl(
-    "autostart",
-    True,
-    "true: configure and activate at start; false: wait in 'unconfigured' for a lifecycle "
-    "manager (sea run) to drive the transitions",
-)
+#: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
+AUTOSTART_DECL = next(d for d in actuator_decls() if d.name == "autostart")
 
 
 class InputError(ValueError):
@@ -903,9 +897,8 @@ def parse_args(args: list[str] | None, kind: str | None) -> str:
 def _spin(node: ControllerNode) -> None:
     """Autostart the lifecycle if asked, then run callbacks until a stop or ``shutdown``.
 
-    A loop of bounded ``spin_once`` as :func:`sea_plant.ros_params.spin_until_stopped`, which
-    also ends once the lifecycle transition ``shutdown`` finalized the node (checked between
-    two callbacks: the transition's response has been sent).
+    After ``shutdown`` the process stays up :data:`~sea_plant.actuator_node.FINALIZED_LINGER_S`
+    more, so that the response reaches the manager that asked for it.
     """
     executor = make_executor(node.context)
     executor.add_node(node)
@@ -913,9 +906,9 @@ def _spin(node: ControllerNode) -> None:
         for transition in (node.trigger_configure, node.trigger_activate):
             if transition() != TransitionCallbackReturn.SUCCESS:
                 raise RuntimeError(f"{node.get_name()}: autostart {transition.__name__} failed")
-    stop = StopRequest()
-    while not (stop.requested or node.finalized) and node.context.ok():
-        executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    spin_until_stopped(executor, node.context, done=lambda: node.finalized)
+    if node.finalized:
+        time.sleep(FINALIZED_LINGER_S)
 
 
 def main(args: list[str] | None = None, kind: str | None = None) -> int:
