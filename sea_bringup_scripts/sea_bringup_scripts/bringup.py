@@ -138,32 +138,51 @@ def set_realtime_priority(pid: int, priority: int) -> str | None:
     return None
 
 
-def node_parameters(spec: NodeSpec, mode: str, bag: str | Path) -> dict[str, object]:
+def managed_nodes(specs: Sequence[NodeSpec]) -> list[NodeSpec]:
+    """The lifecycle nodes of a run, whose transitions ``sea run`` drives: plant, controller."""
+    return [s for s in specs if s == PLANT or s.package == "sea_controller"]
+
+
+def transition_event_topic(spec: NodeSpec) -> str:
+    """The lifecycle transition topic of a managed node, ``/<node>/transition_event``."""
+    return f"/{spec.name}/transition_event"
+
+
+def node_parameters(
+    spec: NodeSpec, mode: str, bag: str | Path, managed: Sequence[NodeSpec] = ()
+) -> dict[str, object]:
     """Parameters set on top of the config file for ``spec`` in ``mode``.
 
     Lockstep: the plant steps once per command and publishes ``/clock``; every other node uses
     sim time and the controller waits for the reference sample of each state. Real time: wall
-    clock everywhere, the controller takes the newest older sample if one is late. The
-    recorder writes ``bag``.
+    clock everywhere, the controller takes the newest older sample if one is late. The plant
+    and the controller start ``unconfigured`` (``autostart`` false): ``sea run`` drives their
+    lifecycle. The recorder writes ``bag``, with the transition events of the ``managed``
+    nodes besides its default topics.
     """
     if mode not in MODES:
         raise ParameterError("mode", mode, f"one of {list(MODES)}")
     lockstep = mode == "lockstep"
     if spec == PLANT:
         # Recorder, controller, trajectory and the run's watcher: the first state reaches all.
-        params = {"mode": mode, "min_subscribers": RUN_SUBSCRIBERS}
+        params = {"mode": mode, "min_subscribers": RUN_SUBSCRIBERS, "autostart": False}
         if not lockstep:
             params["stats_output"] = str(plant_stats_path(bag))
         return params
     params: dict[str, object] = {"use_sim_time": lockstep}
     if spec.package == "sea_controller":
         params["wait_for_reference"] = lockstep
+        params["autostart"] = False
     if spec == TRAJECTORY:
         # Real time: the plant runs (braked) before the controller's first command; starting
         # the reference then would hand the controller a step. Lockstep: t0 is the first state.
         params["start_on"] = "first_state" if lockstep else "first_command"
     if spec == RECORDER:
+        from sea_bringup_scripts.recorder_node import DEFAULT_TOPICS  # imports rclpy
+
         params["output"] = str(bag)
+        if managed:
+            params["topics"] = DEFAULT_TOPICS + [transition_event_topic(m) for m in managed]
     return params
 
 
@@ -364,8 +383,14 @@ def ros_context(domain_id: int | None) -> object:
     return context
 
 
-#: Node name of ``sea run``'s :class:`LoopWatcher`.
+#: Node name of ``sea run``'s :class:`LoopWatcher`, and of its lifecycle client.
 WATCHER = "sea_run_watcher"
+LIFECYCLE_CLIENT = "sea_run_lifecycle"
+#: Wall time waited after a managed node's transition events show in the graph with the
+#: recorder's subscription, s: the graph is this process's view, and the recorder's side of
+#: the match comes later; with 0.25 s a loaded machine lost the plant's first events to the
+#: recorder in 2 of 4 runs, with 0.5 s and more none in 6.
+TRANSITION_SETTLE_S = 0.5
 
 
 class LoopWatcher:
@@ -454,6 +479,10 @@ class LoopWatcher:
             (i.node_name, "publisher") for i in self.node.get_publishers_info_by_topic(name)
         } | {(i.node_name, "subscription") for i in self.node.get_subscriptions_info_by_topic(name)}
 
+    def has_service(self, name: str) -> bool:
+        """Whether a service ``name`` (fully qualified) shows in the ROS graph."""
+        return any(n == name for n, _types in self.node.get_service_names_and_types())
+
     def close(self) -> None:
         """Destroy the node and shut its context down."""
         self.node.destroy_node()
@@ -528,6 +557,11 @@ class Supervisor:
             "torque_command": {(controller.name, "publisher"), (recorder.name, "subscription")},
         }
         self.signal_received: int | None = None
+        #: The managed nodes, in the order they are configured (controller, plant).
+        self.managed = [s for s in self.specs if s in managed_nodes(self.specs)]
+        #: Managed nodes that went through ``shutdown`` (their exit code 0 is a clean stop).
+        self.shut_down: set[str] = set()
+        self.lifecycle = None  # LifecycleClient, made at the first transition (imports rclpy)
         #: SCHED_FIFO priority of the plant (0: normal scheduling), see RT_PRIORITY_OFFSETS.
         self.rt_priority = 0
         self.node_cpu_cores: dict[str, float] = {}
@@ -556,13 +590,13 @@ class Supervisor:
         return {name: process_cpu_seconds(p.pid) for name, p in self.processes.items()}
 
     def check(self) -> None:
-        """Raise RunError if a node has exited or a signal came."""
+        """Raise RunError if a node has exited (not after its shutdown) or a signal came."""
         if self.signal_received is not None:
             name = signal.Signals(self.signal_received).name
             raise RunError(f"interrupted by {name}", 128 + self.signal_received)
         for name, process in self.processes.items():
             code = process.poll()
-            if code is not None:
+            if code is not None and name not in self.shut_down:
                 how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
                 raise RunError(
                     f"node {name} died ({how}); last lines of {process.log_path}:\n"
@@ -579,12 +613,56 @@ class Supervisor:
             self.watcher.spin_once(_POLL_S)
         self.check()
 
+    def transition(self, spec: NodeSpec, transition: str, timeout_s: float) -> None:
+        """Drive one lifecycle transition; RunError naming the node and the transition."""
+        from sea_bringup_scripts.lifecycle_client import LifecycleClient, LifecycleError
+
+        if self.lifecycle is None:
+            self.lifecycle = LifecycleClient(
+                self.watcher.context, LIFECYCLE_CLIENT, on_wait=self.check
+            )
+        try:
+            state = self.lifecycle.change_state(f"/{spec.name}", transition, timeout_s)
+        except LifecycleError as exc:
+            raise RunError(f"lifecycle transition failed: {exc}") from None
+        if transition == "shutdown":
+            self.shut_down.add(spec.name)
+        print(f"{spec.name}: {transition} -> {state}", flush=True)
+
+    def wait_managed(self, spec: NodeSpec, timeout_s: float) -> None:
+        """Until a managed node's lifecycle services and transition events show in the graph.
+
+        The recorder's subscription to the events too, then :data:`TRANSITION_SETTLE_S` more
+        for the recorder's side of the match.
+        """
+        topic = transition_event_topic(spec)[1:]
+        ends = {(spec.name, "publisher"), (RECORDER.name, "subscription")}
+        self.wait_until(
+            lambda: (
+                ends <= self.watcher.endpoints(topic)
+                and self.watcher.has_service(f"/{spec.name}/change_state")
+            ),
+            timeout_s,
+            f"the lifecycle services and transition events of {spec.name}",
+        )
+        settle = time.monotonic() + TRANSITION_SETTLE_S
+        self.wait_until(lambda: time.monotonic() > settle, timeout_s, "the discovery to settle")
+
     def run(self, duration: float, startup_timeout_s: float, stall_timeout_s: float) -> None:
-        """Start the nodes, wait until the plant has run ``duration`` (s) plus the margin."""
+        """Start the nodes, activate them, run ``duration`` (s), then shut the managed down.
+
+        The run lasts until the plant has run ``duration`` plus :data:`STOP_MARGIN_S`.
+        Order: recorder, controller (configured), trajectory; once their topics show, the
+        plant (configured); activate the plant, then the controller. At the end: deactivate
+        the controller, then the plant; clean up and shut down both.
+        """
         *others, plant = self.specs
         for spec in others:
             self.start(spec)
             self.check()
+            if spec in self.managed:
+                self.wait_managed(spec, startup_timeout_s)
+                self.transition(spec, "configure", startup_timeout_s)
         # The others are up (their endpoints in the graph) before the plant's first state.
         self.wait_until(
             lambda: all(ends <= self.watcher.endpoints(t) for t, ends in self.ready.items()),
@@ -592,6 +670,10 @@ class Supervisor:
             "the nodes' topics: " + ", ".join(sorted(self.ready)),
         )
         self.start(plant)
+        self.wait_managed(plant, startup_timeout_s)
+        self.transition(plant, "configure", startup_timeout_s)
+        for spec in [plant] + [s for s in self.managed if s != plant]:
+            self.transition(spec, "activate", startup_timeout_s)
         self.wait_until(
             lambda: self.watcher.elapsed is not None,
             startup_timeout_s,
@@ -614,6 +696,16 @@ class Supervisor:
         self.node_cpu_cores = {
             name: (used - cpu[name]) / self.loop_wall_s for name, used in self.cpu_seconds().items()
         }
+        controller_first = [s for s in self.managed if s != plant] + [plant]
+        for transition in ("deactivate", "cleanup", "shutdown"):
+            for spec in controller_first:
+                self.transition(spec, transition, startup_timeout_s)
+
+    def close(self) -> None:
+        """Destroy the lifecycle client's node (the watcher's context stays)."""
+        if self.lifecycle is not None:
+            self.lifecycle.close()
+            self.lifecycle = None
 
     def stop(self) -> dict[str, Ending]:
         """Stop every started node: the loop's three together, then the recorder.
@@ -673,9 +765,10 @@ def main(args: argparse.Namespace) -> int:
     log_dir = logs_dir(bag)
     log_dir.mkdir(parents=True, exist_ok=True)
     specs = run_nodes(args.controller)
+    managed = managed_nodes(specs)
     commands = {
         s.name: node_command(
-            s, None if s == RECORDER else config_path, node_parameters(s, args.mode, bag)
+            s, None if s == RECORDER else config_path, node_parameters(s, args.mode, bag, managed)
         )
         for s in specs
     }
@@ -700,6 +793,7 @@ def main(args: argparse.Namespace) -> int:
     except RunError as exc:
         failure = exc
     finally:
+        supervisor.close()
         endings = supervisor.stop()
         watcher.close()
         if supervisor.rt_priority:
@@ -709,10 +803,12 @@ def main(args: argparse.Namespace) -> int:
     if failure is not None:
         print(f"sea run: {failure}", file=sys.stderr)
     # After a failure, nodes stopped while starting up end uncleanly: only escalations count.
+    # A managed node shut down through its lifecycle exits 0 before the stop.
     unclean = {
         name: ending
         for name, ending in endings.items()
-        if not ending.clean and (failure is None or ending.escalated)
+        if not (ending.clean or (name in supervisor.shut_down and ending.code == 0))
+        and (failure is None or ending.escalated)
     }
     for name, ending in unclean.items():
         print(f"sea run: {name} did not stop cleanly ({ending})", file=sys.stderr)

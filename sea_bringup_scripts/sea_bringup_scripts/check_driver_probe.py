@@ -100,7 +100,9 @@ class DriverProbe:
         self.node = Node("sea_check_driver", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.lifecycle = LifecycleClient(context, "sea_check_driver_lifecycle", self.executor)
+        self.lifecycle = LifecycleClient(
+            context, "sea_check_driver_lifecycle", self.executor, self._check_alive
+        )
         #: Every state received, in arrival order.
         self.samples: list[Sample] = []
         self.node.create_subscription(
@@ -130,6 +132,11 @@ class DriverProbe:
         msg = Float64MultiArray(data=data)
         msg.layout.dim = [MultiArrayDimension(label="motors", size=len(data), stride=len(data))]
         self._publisher.publish(msg)
+
+    def _check_alive(self) -> None:
+        """Abort a wait (and the sequence) once the driver's process has exited."""
+        if not self.alive:
+            raise _StopError(f"the driver process exited with code {self.process.poll()}")
 
     @property
     def alive(self) -> bool:
@@ -191,11 +198,14 @@ class DriverProbe:
         verdicts.append(Verdict(name, True, f"{transition} -> {reached}"))
 
     def _sequence(self, verdicts: list[Verdict], timeout_s: float, window_s: float) -> None:
-        if not self.lifecycle.wait_for_node(self.target, timeout_s, lambda: self.alive):
-            how = "its process exited" if not self.alive else f"not within {timeout_s:g} s"
-            verdicts.append(
-                Verdict("node_appears", False, f"no {self.target}/get_state, change_state: {how}")
-            )
+        try:
+            appeared = self.lifecycle.wait_for_node(self.target, timeout_s)
+        except _StopError as exc:
+            verdicts.append(Verdict("node_appears", False, str(exc)))
+            raise
+        if not appeared:
+            reason = f"no {self.target}/get_state, change_state within {timeout_s:g} s"
+            verdicts.append(Verdict("node_appears", False, reason))
             raise _StopError("the node did not appear")
         verdicts.append(Verdict("node_appears", True, f"{self.target} lifecycle services"))
         state = self.lifecycle.get_state(self.target, timeout_s)

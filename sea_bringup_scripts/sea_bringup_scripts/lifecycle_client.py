@@ -65,10 +65,20 @@ class LifecycleClient:
     executor : Executor, optional
         Spun while waiting for a response (with the caller's nodes in it, their callbacks
         run meanwhile); by default an executor of the client's node alone.
+    on_wait : callable, optional
+        Called at every poll of a wait; it may raise to abort the wait (e.g. when the node's
+        process died, or a signal came).
     """
 
-    def __init__(self, context: object, name: str, executor: Executor | None = None) -> None:
+    def __init__(
+        self,
+        context: object,
+        name: str,
+        executor: Executor | None = None,
+        on_wait: Callable[[], None] = lambda: None,
+    ) -> None:
         self.node = Node(name, context=context)
+        self._on_wait = on_wait
         self._own_executor = executor is None
         self._executor = SingleThreadedExecutor(context=context) if executor is None else executor
         self._executor.add_node(self.node)
@@ -91,35 +101,30 @@ class LifecycleClient:
                 raise LifecycleError(
                     node, what, f"no {node}/{service} service after {timeout_s:g} s"
                 )
-            self._executor.spin_once(timeout_sec=_POLL_S)
+            self._poll()
         future = client.call_async(request)
         while not future.done():
             if time.monotonic() > deadline:
                 client.remove_pending_request(future)
                 raise LifecycleError(node, what, f"no response within {timeout_s:g} s")
-            self._executor.spin_once(timeout_sec=_POLL_S)
+            self._poll()
         return future.result()
 
-    def wait_for_node(
-        self,
-        node: str,
-        timeout_s: float = DEFAULT_TIMEOUT_S,
-        alive: Callable[[], bool] = lambda: True,
-    ) -> bool:
-        """Whether ``node``'s ``get_state`` and ``change_state`` services appear in time.
+    def _poll(self) -> None:
+        self._on_wait()
+        self._executor.spin_once(timeout_sec=_POLL_S)
 
-        ``alive``: the wait ends (False) once it returns False, e.g. when the node's process
-        exited.
-        """
+    def wait_for_node(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> bool:
+        """Whether ``node``'s ``get_state`` and ``change_state`` services appear in time."""
         clients = [
             self._client(node, "get_state", GetState),
             self._client(node, "change_state", ChangeState),
         ]
         deadline = time.monotonic() + timeout_s
         while not all(c.service_is_ready() for c in clients):
-            if time.monotonic() > deadline or not alive():
+            if time.monotonic() > deadline:
                 return False
-            self._executor.spin_once(timeout_sec=_POLL_S)
+            self._poll()
         return True
 
     def get_state(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> str:

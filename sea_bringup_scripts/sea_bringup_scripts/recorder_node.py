@@ -20,6 +20,7 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import TransitionEvent
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, SingleThreadedExecutor
@@ -49,6 +50,7 @@ TOPIC_TYPES: dict[str, type] = {
     "estimates": Float64MultiArray,
     "diagnostics": DiagnosticArray,
     "clock": Clock,
+    "transition_event": TransitionEvent,
 }
 
 DEFAULT_TOPICS = [
