@@ -387,10 +387,11 @@ def ros_context(domain_id: int | None) -> object:
 WATCHER = "sea_run_watcher"
 LIFECYCLE_CLIENT = "sea_run_lifecycle"
 #: Wall time waited after a managed node's transition events show in the graph with the
-#: recorder's subscription, s: the graph is this process's view, and the recorder's side of
-#: the match comes later; with 0.25 s a loaded machine lost the plant's first events to the
-#: recorder in 2 of 4 runs, with 0.5 s and more none in 6.
-TRANSITION_SETTLE_S = 0.5
+#: recorder's subscription, s: the graph is this process's view, the recorder's side of the
+#: match comes later. Not a guarantee: on a loaded machine the plant's first two transitions
+#: (configure, activate) were missing from 2 of 7 bags, with 0.25 s and with 1 s alike; the
+#: later ones were always recorded.
+TRANSITION_SETTLE_S = 0.25
 
 
 class LoopWatcher:
