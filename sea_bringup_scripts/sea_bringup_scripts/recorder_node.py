@@ -133,6 +133,10 @@ class RecorderNode(Node):
     - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz)
     - ``/clock`` (rosgraph_msgs/msg/Clock, lockstep mode only)
 
+    and any other topic of ``topics`` whose name ends in one of :data:`TOPIC_TYPES`, e.g. the
+    lifecycle events ``/plant_node/transition_event`` (lifecycle_msgs/msg/TransitionEvent)
+    that ``sea run`` adds.
+
     A topic's channel is created in the file on its first message, with the QoS offered by the
     publishers the ROS graph lists at that moment as channel metadata (none if they are gone by
     then); a topic that never publishes (``/clock`` outside lockstep mode) is not in the file.
