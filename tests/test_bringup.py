@@ -303,17 +303,32 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
         }
         if controller == "adaptive":  # its parameter estimates are published and recorded
             expected_types["/estimates"] = "std_msgs/msg/Float64MultiArray"
+        managed = ["plant_node", CONTROLLER_SPECS[controller].name]
+        for name in managed:  # sea run drives their lifecycle; the bag shows it
+            expected_types[f"/{name}/transition_event"] = "lifecycle_msgs/msg/TransitionEvent"
         assert types == expected_types
         states, references, clock = {}, {}, []
+        transitions = {name: [] for name in managed}
         for conn, _, data in reader.messages():
             msg = reader.deserialize(data, conn.msgtype)
-            if conn.topic == "/joint_states":
+            if conn.topic.endswith("/transition_event"):
+                transitions[conn.topic.split("/")[1]].append(msg.goal_state.label)
+            elif conn.topic == "/joint_states":
                 assert list(msg.name) == ["joint1", "joint2", "motor1", "motor2"]
                 states[stamp_ns(msg.header.stamp)] = msg
             elif conn.topic == "/reference":
                 references[stamp_ns(msg.header.stamp)] = msg.points[0]
             elif conn.topic == "/clock":
                 clock.append(stamp_ns(msg.clock))
+    # Each managed node went configure, activate, deactivate, cleanup, shutdown. The plant's
+    # first events can be missed when the recorder matches its publisher late (README).
+    lifecycle = [
+        "configuring", "inactive", "activating", "active", "deactivating", "inactive",
+        "cleaningup", "unconfigured", "shuttingdown", "finalized",
+    ]  # fmt: skip
+    assert transitions[managed[1]] == lifecycle
+    assert lifecycle[-len(transitions["plant_node"]) :] == transitions["plant_node"]
+    assert len(transitions["plant_node"]) >= 6
     # Lockstep: the plant's sim time runs from 0 in steps of dt, none missing; /clock too.
     stamps = np.array(sorted(states))
     np.testing.assert_array_equal(stamps, np.arange(stamps.size) * dt_ns)
@@ -367,6 +382,35 @@ def test_node_with_bad_parameter_stops_the_run(tmp_path):
     assert "invalid parameter 'hold_time'" in run.stderr, run.output()
     assert run.pids, run.output()
     assert processes_left(run.pids, str(tmp_path)) == []
+
+
+def test_refused_transition_stops_the_run_naming_node_and_transition(tmp_path):
+    spec = CONTROLLER_SPECS["bc"]
+    bag = tmp_path / "refused.mcap"
+    command = bringup.node_command(
+        spec, paper_config(tmp_path), bringup.node_parameters(spec, "lockstep", bag)
+    )
+    with domain_id() as domain:
+        watcher = bringup.LoopWatcher(domain)
+        env = ros_environment(domain)
+        supervisor = bringup.Supervisor(
+            bringup.run_nodes("bc"), {spec.name: command}, tmp_path, env, watcher
+        )
+        try:
+            supervisor.start(spec)
+            # autostart:=false: the node waits in unconfigured, where activate is refused.
+            with pytest.raises(bringup.RunError) as raised:
+                supervisor.transition(spec, "activate", RUN_TIMEOUT_S)
+            endings = supervisor.stop()
+        finally:
+            supervisor.close()
+            supervisor.stop()
+            watcher.close()
+    message = str(raised.value)
+    assert "node /bc_node: activate failed" in message, message
+    assert "now unconfigured" in message
+    assert raised.value.exit_code == bringup.EXIT_FAILED
+    assert endings["bc_node"].clean
 
 
 def test_killed_node_stops_the_run_and_no_process_is_left(tmp_path):
