@@ -123,8 +123,8 @@ def test_a_command_that_is_no_node_fails_the_first_check(ros_env, ros_domain, tm
         [sys.executable, "-c", "pass"], ros_env, ros_domain, tmp_path
     )
     assert code == 1
-    assert verdicts["node_appears"] == (False, verdicts["node_appears"][1])
-    assert "process exited" in verdicts["node_appears"][1], output
+    passed, reason = verdicts["node_appears"]
+    assert not passed and "process exited with code 0" in reason, output
     assert all(reason.startswith("not run") for _, reason in list(verdicts.values())[1:])
 
 

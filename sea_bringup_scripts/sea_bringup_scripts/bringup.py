@@ -7,6 +7,14 @@ once the other three's ``joint_states`` subscriptions show in the ROS graph, so 
 recorder is there for the first state. Each process runs in its own process group, with its
 output in ``<bag>.logs/<node>.log``.
 
+The plant and the controller are lifecycle nodes started with ``autostart:=false``; ``sea
+run`` drives them through their ``change_state`` services
+(:mod:`sea_bringup_scripts.lifecycle_client`): each is configured once started; then the
+plant is activated, then the controller. After the run: deactivate the controller, then the
+plant, clean up and shut down both (they exit 0), then stop the other processes. A refused or
+unanswered transition stops the run like a dead node, with a message naming the node and the
+transition; after a failure the processes are stopped by signals only.
+
 A small in-process node (:class:`LoopWatcher`) follows the stamps of the loop: the run lasts
 ``duration`` seconds of plant time from the trajectory's start (sim time in lockstep, which may
 take more or less wall time; wall time in real time) plus :data:`STOP_MARGIN_S`, so that the

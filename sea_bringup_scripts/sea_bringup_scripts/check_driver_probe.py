@@ -25,6 +25,7 @@ clock the contract has the driver stamp with.
 from __future__ import annotations
 
 import os
+import subprocess
 import tempfile
 import time
 from collections.abc import Sequence
@@ -306,7 +307,7 @@ class DriverProbe:
             return
         try:
             code = self.process.popen.wait(timeout_s)
-        except Exception:  # subprocess.TimeoutExpired: still running
+        except subprocess.TimeoutExpired:
             verdicts.append(
                 Verdict("shutdown", False, f"still running {timeout_s:g} s after shutdown")
             )
