@@ -128,6 +128,20 @@ def test_a_command_that_is_no_node_fails_the_first_check(ros_env, ros_domain, tm
     assert all(reason.startswith("not run") for _, reason in list(verdicts.values())[1:])
 
 
+def test_a_command_that_cannot_start_exits_2_naming_it(ros_env, tmp_path):
+    missing = str(tmp_path / "no_such_driver")
+    done = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "check-driver", "--", missing],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+        check=False,
+    )
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert missing in done.stderr
+
+
 # -- the rules, on synthetic samples -------------------------------------------------------------
 def samples(
     n: int, count: int, period_ns: int, effort: np.ndarray | None = None, lag_ns: int = 10**5

@@ -353,11 +353,25 @@ def probe_driver(
     ``<temp dir>/sea_check_driver.log``); it is stopped (SIGINT, SIGTERM, SIGKILL) if it is
     still running at the end.
     """
-    with ExitStack() as stack:
-        if domain_id is None:
-            from domain_coordinator import domain_id as free_domain
+    if domain_id is None:
+        from domain_coordinator import domain_id as free_domain
 
-            domain_id = stack.enter_context(free_domain())
+        with free_domain() as domain:
+            # domain_coordinator's generator swallows an OSError thrown into it (its own retry
+            # loop): a driver that cannot start (FileNotFoundError) is re-raised after it.
+            try:
+                return probe_driver(
+                    command,
+                    node=node,
+                    timeout_s=timeout_s,
+                    rate_window_s=rate_window_s,
+                    domain_id=domain,
+                    log_path=log_path,
+                )
+            except OSError as exc:
+                failure = exc
+        raise failure
+    with ExitStack() as stack:
         log = Path(log_path or Path(tempfile.gettempdir()) / "sea_check_driver.log")
         env = run_environment(domain_id)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
