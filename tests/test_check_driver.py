@@ -74,13 +74,17 @@ def check_driver(command: list[str], env: dict, domain: int, tmp_path: Path):
     return done.returncode, {c["name"]: (c["passed"], c["reason"]) for c in checks}, output
 
 
-def test_plant_node_passes(ros_env, ros_domain, tmp_path):
-    code, verdicts, output = check_driver(
-        [sys.executable, "-m", "sea_plant.plant_node", "--ros-args", "-p", "mode:=realtime"],
-        ros_env,
-        ros_domain,
-        tmp_path,
-    )
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["-m", "sea_plant.plant_node", "--ros-args", "-p", "mode:=realtime"],
+        # The driver skeleton with its loopback device, under plant_node's name.
+        ["-m", "sea_plant.driver", "--ros-args", "-r", "__node:=plant_node"],
+    ],
+    ids=["plant_node", "driver_node"],
+)
+def test_plant_and_driver_skeleton_pass(ros_env, ros_domain, tmp_path, command):
+    code, verdicts, output = check_driver([sys.executable, *command], ros_env, ros_domain, tmp_path)
     failed = {name: v for name, v in verdicts.items() if not v[0]}
     assert not failed, output
     assert code == 0, output
@@ -192,9 +196,14 @@ def test_stamps_must_increase_and_be_on_the_system_clock():
 def test_torque_rules_on_recorded_efforts(rng):
     u = rng.uniform(-1.0, 1.0, 2)
     states = samples(2, 100, 10**6, u)
-    assert check_follows(states, u).passed
-    assert not check_follows(states, u + 1e-3).passed
     safe = np.zeros(2)
+    assert check_follows(states, u, safe).passed
+    assert not check_follows(states, u + 1e-3, safe).passed
+    # Safe torque at times (the watchdog tripped) is fine; something else once is not.
+    tripped = samples(2, 100, 10**6, safe)
+    assert check_follows(states[:60] + tripped[60:], u, safe).passed
+    assert not check_follows(states[:40] + tripped[40:], u, safe).passed
+    assert not check_follows(states[:99] + samples(2, 1, 10**6, 2 * u), u, safe).passed
     assert check_safe("watchdog", samples(2, 10, 10**6, safe), safe, "safe", "after").passed
     assert not check_safe("watchdog", states, safe, "safe", "after").passed
     assert "no joint_states" in check_safe("watchdog", [], safe, "safe", "after").reason

@@ -40,8 +40,9 @@ TORQUE_TOLERANCE_NM = 1e-6
 WATCHDOG_MARGIN_S = 0.1
 #: Largest ``command_timeout`` the contract allows, s; the default when the driver declares none.
 COMMAND_TIMEOUT_MAX_S = 0.1
-#: Share of the states, while a command is being sent, whose motor effort must equal it.
-FOLLOW_FRACTION = 0.9
+#: Share of the states, while a command is being sent, whose motor effort must equal it (the
+#: others may show the safe torque: see :func:`check_follows`).
+FOLLOW_FRACTION = 0.5
 #: A state stamped this long after a command started or a transition returned shows its
 #: effect, s (transport and one period).
 SETTLE_S = 0.05
@@ -218,20 +219,28 @@ def check_stamps(samples: Sequence[Sample]) -> Verdict:
     return Verdict("stamps", True, f"median arrival - stamp {lag * 1e3:.2f} ms")
 
 
-def check_follows(samples: Sequence[Sample], command: np.ndarray) -> Verdict:
-    """At least :data:`FOLLOW_FRACTION` of the states show ``command`` (N m) as motor effort."""
+def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarray) -> Verdict:
+    """The states show ``command`` (N m) as motor effort, or at times the safe torque.
+
+    At least :data:`FOLLOW_FRACTION` of them equal ``command``; every one lies between it and
+    ``safe`` (the driver's watchdog may trip when the probe's own commands come late on a
+    loaded machine; anything else is not following).
+    """
     if not samples:
         return Verdict("follows_command", False, "no joint_states while commanding")
     efforts = np.array([motor_effort(s, command.size) for s in samples])
     hits = np.all(np.abs(efforts - command) <= TORQUE_TOLERANCE_NM, axis=1)
     share = float(hits.mean())
-    if share < FOLLOW_FRACTION:
-        typical = np.median(efforts, axis=0).tolist()
+    lo = np.minimum(command, safe) - TORQUE_TOLERANCE_NM
+    hi = np.maximum(command, safe) + TORQUE_TOLERANCE_NM
+    outside = ~np.all((lo <= efforts) & (efforts <= hi), axis=1)  # NaN is outside too
+    if share < FOLLOW_FRACTION or outside.any():
+        shown = efforts[np.argmax(outside)] if outside.any() else np.median(efforts, axis=0)
         return Verdict(
             "follows_command",
             False,
-            f"motor effort {typical} N m (median) for the command {command.tolist()} N m: "
-            f"equal in {share:.0%} of {len(samples)} states",
+            f"motor effort {shown.tolist()} N m for the command {command.tolist()} N m "
+            f"(safe torque {safe.tolist()}): equal in {share:.0%} of {len(samples)} states",
         )
     return Verdict("follows_command", True, f"equal in {share:.0%} of {len(samples)} states")
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import subprocess
 import tempfile
+import threading
 import time
 from collections.abc import Sequence
 from contextlib import ExitStack
@@ -112,10 +113,14 @@ class DriverProbe:
         self._publisher = self.node.create_publisher(
             Float64MultiArray, "torque_command", COMMAND_QOS
         )
-        #: Commands sent in turn every COMMAND_PERIOD_S (none: silence).
+        #: Commands sent in turn every COMMAND_PERIOD_S (none: silence), by a thread of their
+        #: own: in the executor's thread, behind 1000 states/s, they came late on a loaded
+        #: machine (gaps beyond a 20 ms command_timeout).
         self.payloads: list[list[float]] = []
         self._sent = 0
-        self.node.create_timer(COMMAND_PERIOD_S, self._publish)
+        self._stop = threading.Event()
+        self._sender = threading.Thread(target=self._send_loop, daemon=True)
+        self._sender.start()
 
     def _on_state(self, data: bytes) -> None:
         arrival = time.time_ns()
@@ -125,10 +130,18 @@ class DriverProbe:
             return
         self.samples.append(Sample(arrival, *view))
 
+    def _send_loop(self) -> None:
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            self._publish()
+            deadline += COMMAND_PERIOD_S
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
+
     def _publish(self) -> None:
-        if not self.payloads:
+        payloads = self.payloads  # replaced whole by the sequence, never changed in place
+        if not payloads:
             return
-        data = self.payloads[self._sent % len(self.payloads)]
+        data = payloads[self._sent % len(payloads)]
         self._sent += 1
         msg = Float64MultiArray(data=data)
         msg.layout.dim = [MultiArrayDimension(label="motors", size=len(data), stride=len(data))]
@@ -177,7 +190,7 @@ class DriverProbe:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.spin_for(0.01):
             new, seen = self.samples[seen:], len(self.samples)
-            if any(check_follows([s], torque).passed for s in new):
+            if any(check_follows([s], torque, torque).passed for s in new):
                 return True
         return False
 
@@ -241,7 +254,7 @@ class DriverProbe:
         start = time.time_ns()
         alive = self.spin_for(window_s)
         window = between(self.samples, start + _ns(SETTLE_S), time.time_ns())
-        verdicts += [check_rate(window), check_stamps(window), check_follows(window, u)]
+        verdicts += [check_rate(window), check_stamps(window), check_follows(window, u, safe)]
         if not alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
 
@@ -260,7 +273,7 @@ class DriverProbe:
         self.spin_for(PHASE_S)
         self.payloads = []
         stop = time.time_ns()
-        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u)
+        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u, safe)
         self.spin_for(timeout + WATCHDOG_MARGIN_S + PHASE_S)
         if not before.passed:
             verdicts.append(
@@ -316,6 +329,8 @@ class DriverProbe:
 
     def close(self) -> None:
         """Destroy the probe's nodes."""
+        self._stop.set()
+        self._sender.join()
         self.lifecycle.close()
         self.executor.shutdown()
         self.node.destroy_node()
