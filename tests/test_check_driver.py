@@ -185,8 +185,9 @@ def test_torque_rules_on_recorded_efforts(rng):
     assert not rules.check_follows(states, u + 1e-3, safe).passed
     # Safe torque at times (the watchdog tripped) is fine; something else once is not.
     tripped = samples(2, 100, 10**6, safe)
-    assert rules.check_follows(states[:60] + tripped[60:], u, safe).passed
-    assert not rules.check_follows(states[:40] + tripped[40:], u, safe).passed
+    share = round(100 * rules.FOLLOW_FRACTION)
+    assert rules.check_follows(states[:share] + tripped[share:], u, safe).passed
+    assert not rules.check_follows(states[: share - 1] + tripped[share - 1 :], u, safe).passed
     assert not rules.check_follows(states[:99] + samples(2, 1, 10**6, 2 * u), u, safe).passed
     assert rules.check_safe("watchdog", samples(2, 10, 10**6, safe), safe, "safe", "after").passed
     assert not rules.check_safe("watchdog", states, safe, "safe", "after").passed

@@ -40,9 +40,11 @@ TORQUE_TOLERANCE_NM = 1e-6
 WATCHDOG_MARGIN_S = 0.1
 #: Largest ``command_timeout`` the contract allows, s; the default when the driver declares none.
 COMMAND_TIMEOUT_MAX_S = 0.1
-#: Share of the states, while a command is being sent, whose motor effort must equal it (the
-#: others may show the safe torque: see :func:`check_follows`).
-FOLLOW_FRACTION = 0.5
+#: Share of the states, while a command is being sent, whose motor effort must equal it; the
+#: others may show the safe torque (:func:`check_follows`): on a loaded machine (load 4 on 2
+#: cores) the checker's own commands came late enough for a 20 ms watchdog to trip in up to
+#: half of the states of a window.
+FOLLOW_FRACTION = 0.25
 #: A state stamped this long after a command started or a transition returned shows its
 #: effect, s (transport and one period).
 SETTLE_S = 0.05

@@ -77,6 +77,8 @@ COMMAND_NM = 0.5
 COMMAND_PERIOD_S = 0.005
 #: Length of the short phases (bad commands, re-established command, inactive), s.
 PHASE_S = 0.3
+#: Longest wait for the states stamped before the end of a phase to arrive, s.
+DRAIN_S = 2.0
 #: QoS of the probe's joint_states subscription: RELIABLE, depth 1000 (1 s of states: none is
 #: lost while a service call is waited for); of its torque_command publisher: RELIABLE, 10.
 STATE_QOS = reliable_qos(1000)
@@ -184,6 +186,19 @@ class DriverProbe:
         finally:
             self.node.destroy_client(client)
 
+    def _received_until_now(self) -> int:
+        """Now (system clock, ns), once the states stamped up to now have been received.
+
+        A loaded machine delays them; at most :data:`DRAIN_S` is waited (a driver that
+        stopped publishing).
+        """
+        now = time.time_ns()
+        deadline = time.monotonic() + DRAIN_S
+        while not (self.samples and self.samples[-1].stamp_ns >= now):
+            if time.monotonic() > deadline or not self.spin_for(0.005):
+                break
+        return now
+
     def _wait_for_effort(self, torque: np.ndarray, timeout_s: float) -> bool:
         """Spin until a new state shows ``torque`` (N m) as motor effort, at most ``timeout_s``."""
         seen = len(self.samples)
@@ -253,7 +268,7 @@ class DriverProbe:
         self._wait_for_effort(u, timeout_s)
         start = time.time_ns()
         alive = self.spin_for(window_s)
-        window = between(self.samples, start + _ns(SETTLE_S), time.time_ns())
+        window = between(self.samples, start + _ns(SETTLE_S), self._received_until_now())
         verdicts += [check_rate(window), check_stamps(window), check_follows(window, u, safe)]
         if not alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
@@ -262,7 +277,7 @@ class DriverProbe:
         self.payloads = [[float("nan")] * n, [0.0] * (n + 1)]
         start = time.time_ns()
         alive = self.spin_for(PHASE_S)
-        bad = between(self.samples, start + _ns(SETTLE_S), time.time_ns())
+        bad = between(self.samples, start + _ns(SETTLE_S), self._received_until_now())
         verdicts.append(check_bad_commands(bad, u, safe, alive and self.spin_for(SETTLE_S)))
         if not self.alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
@@ -273,8 +288,9 @@ class DriverProbe:
         self.spin_for(PHASE_S)
         self.payloads = []
         stop = time.time_ns()
-        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u, safe)
         self.spin_for(timeout + WATCHDOG_MARGIN_S + PHASE_S)
+        end = self._received_until_now()
+        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u, safe)
         if not before.passed:
             verdicts.append(
                 Verdict(
@@ -285,7 +301,7 @@ class DriverProbe:
             )
         else:
             after = f"from {timeout + WATCHDOG_MARGIN_S:g} s after the last command"
-            late = between(self.samples, stop + _ns(timeout + WATCHDOG_MARGIN_S), time.time_ns())
+            late = between(self.samples, stop + _ns(timeout + WATCHDOG_MARGIN_S), end)
             verdicts.append(check_safe("watchdog", late, safe, "the safe torque", after))
 
         # 5. Deactivate while commands keep coming.
@@ -299,7 +315,7 @@ class DriverProbe:
         deactivated = time.time_ns()
         self.spin_for(PHASE_S)
         self.payloads = []
-        inactive = between(self.samples, deactivated + _ns(SETTLE_S), time.time_ns())
+        inactive = between(self.samples, deactivated + _ns(SETTLE_S), self._received_until_now())
         verdicts.append(
             check_safe(
                 "deactivate_zero_torque",
