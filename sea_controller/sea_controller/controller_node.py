@@ -559,8 +559,13 @@ class ControllerNode(LifecycleNode):
         self.unanswered = 0
         self.rejected = 0
         self._reported = (0, 0, 0)  # (states, missed, rejected) at the last report
-        #: ``autostart`` parameter: :func:`_spin` configures and activates the node at start.
+        #: ``autostart`` parameter: configured and activated here, so that the node also
+        #: works when composed with others in one executor (``sea_bringup_scripts.composed``).
         self.autostart = bool(values["autostart"])
+        if self.autostart:
+            for transition in (self.trigger_configure, self.trigger_activate):
+                if transition() != TransitionCallbackReturn.SUCCESS:
+                    raise RuntimeError(f"autostart: {transition.__name__} failed")
 
     # -- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -895,17 +900,13 @@ def parse_args(args: list[str] | None, kind: str | None) -> str:
 
 
 def _spin(node: ControllerNode) -> None:
-    """Autostart the lifecycle if asked, then run callbacks until a stop or ``shutdown``.
+    """Run the node's callbacks until SIGINT, SIGTERM or the lifecycle's ``shutdown``.
 
     After ``shutdown`` the process stays up :data:`~sea_plant.actuator_node.FINALIZED_LINGER_S`
     more, so that the response reaches the manager that asked for it.
     """
     executor = make_executor(node.context)
     executor.add_node(node)
-    if node.autostart:
-        for transition in (node.trigger_configure, node.trigger_activate):
-            if transition() != TransitionCallbackReturn.SUCCESS:
-                raise RuntimeError(f"{node.get_name()}: autostart {transition.__name__} failed")
     spin_until_stopped(executor, node.context, done=lambda: node.finalized)
     if node.finalized:
         time.sleep(FINALIZED_LINGER_S)
