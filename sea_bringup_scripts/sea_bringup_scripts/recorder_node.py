@@ -20,6 +20,7 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import TransitionEvent
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, SingleThreadedExecutor
@@ -49,6 +50,7 @@ TOPIC_TYPES: dict[str, type] = {
     "estimates": Float64MultiArray,
     "diagnostics": DiagnosticArray,
     "clock": Clock,
+    "transition_event": TransitionEvent,
 }
 
 DEFAULT_TOPICS = [
@@ -130,6 +132,10 @@ class RecorderNode(Node):
     - ``estimates`` (std_msgs/msg/Float64MultiArray, 1 kHz, ``adaptive_dsc_node`` only)
     - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz)
     - ``/clock`` (rosgraph_msgs/msg/Clock, lockstep mode only)
+
+    and any other topic of ``topics`` whose name ends in one of :data:`TOPIC_TYPES`, e.g. the
+    lifecycle events ``/plant_node/transition_event`` (lifecycle_msgs/msg/TransitionEvent)
+    that ``sea run`` adds.
 
     A topic's channel is created in the file on its first message, with the QoS offered by the
     publishers the ROS graph lists at that moment as channel metadata (none if they are gone by
