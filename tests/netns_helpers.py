@@ -176,6 +176,8 @@ def closed_loop_across_hosts(
     try:
         for spec, host, peer in specs:
             params = bringup.node_parameters(spec, "realtime", bag)
+            if "autostart" in params:  # no sea run here to drive the lifecycle
+                params["autostart"] = True
             if spec == bringup.PLANT:
                 # Recorder, controller, trajectory: no sea run watcher here.
                 params["min_subscribers"] = bringup.RUN_SUBSCRIBERS - 1

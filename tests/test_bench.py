@@ -18,6 +18,7 @@ from ros_helpers import ros_environment
 from sea_bringup_scripts import bench, cli
 
 TINY = {
+    "timer": ["--timer-duration", "0.05", "--rt-priority", "0"],
     "step": ["--iterations", "30"],
     "sim": ["--duration", "0.05", "--repeats", "1"],
     "batch": ["--duration", "0.05", "--plants", "2"],
@@ -31,7 +32,7 @@ def run_bench(argv: list[str], tmp_path) -> list[dict]:
 
 
 def test_issue_benchmarks_are_registered_with_their_keys():
-    assert list(bench.BENCHMARKS) == ["loop", "step", "sim", "batch", "record"]
+    assert list(bench.BENCHMARKS) == ["timer", "loop", "step", "sim", "batch", "record"]
     keys = {name: set(b.keys) for name, b in bench.BENCHMARKS.items()}
     assert keys["step"] == {"dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"}
     assert {"realtime_factor", "baseline_realtime_factor"} == keys["sim"]
@@ -55,6 +56,14 @@ def test_sim_baseline_is_the_same_closed_loop(tmp_path):
     assert result["baseline_max_state_difference"] < 1e-5
 
 
+def test_timer_lateness_counts_every_tick_and_orders_its_percentiles():
+    result = bench.timer_lateness(0.2, period_s=2e-3)
+    assert result["ticks"] == 100
+    assert 0.0 <= result["late_fraction"] <= 1.0
+    # A tick cannot start before its deadline: the sleep ends at or after it.
+    assert 0.0 <= result["late_ms_p50"] <= result["late_ms_p99"] <= result["late_ms_max"]
+
+
 def test_benchmarks_not_written_yet_report_their_keys_as_null(monkeypatch):
     unwritten = bench.Benchmark("later", "not written yet", ("a", "b"))
     monkeypatch.setitem(bench.BENCHMARKS, unwritten.name, unwritten)
@@ -67,19 +76,23 @@ def test_every_issue_benchmark_is_written():
     assert all(b.run is not None for b in bench.BENCHMARKS.values())
 
 
-@pytest.mark.parametrize("controller", ["dsc", "bc"])
-def test_tiny_realtime_loop_and_record_report_their_keys(controller, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("controller", "composed"), [("dsc", False), ("bc", True)])
+def test_tiny_realtime_loop_and_record_report_their_keys(
+    controller, composed, tmp_path, monkeypatch
+):
     """Short realtime runs (real processes): the keys are there and sane, no timing bound."""
     with domain_id() as domain:
         for name, value in ros_environment(domain).items():
             monkeypatch.setenv(name, value)  # the in-process sea run reads its environment
         results = run_bench(
             ["--only", "loop,record", "--loop-duration", "0.5", "--record-duration", "0.5"]
-            + ["--loop-controller", controller, "--domain-id", str(domain)],
+            + ["--loop-controller", controller, "--domain-id", str(domain)]
+            + (["--composed"] if composed else []),
             tmp_path,
         )
     loop, record = results
     assert loop["benchmark"] == "loop" and record["benchmark"] == "record"
+    assert loop["composed"] is composed
     for key in ("rate_hz", "latency_ms_p50", "latency_ms_p99", "latency_ms_max", "cpu_cores"):
         assert math.isfinite(loop[key]) and loop[key] > 0, key
     assert loop["latency_ms_p50"] <= loop["latency_ms_p99"] <= loop["latency_ms_max"]

@@ -74,7 +74,15 @@ def sea_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "sea_bringup_scripts.cli", *args]
 
 
-def run_args(bag: Path, config: Path, controller: str, mode: str, duration: float, domain: int):
+def run_args(
+    bag: Path,
+    config: Path,
+    controller: str,
+    mode: str,
+    duration: float,
+    domain: int,
+    *extra: str,
+):
     return sea_command(
         "run",
         "--controller",
@@ -89,15 +97,18 @@ def run_args(bag: Path, config: Path, controller: str, mode: str, duration: floa
         str(bag),
         "--domain-id",
         str(domain),
+        *extra,
     )
 
 
-def sea_run(tmp: Path, controller: str, mode: str, duration: float, config: Path) -> SeaRun:
-    """``sea run`` to completion in a domain of its own."""
+def sea_run(
+    tmp: Path, controller: str, mode: str, duration: float, config: Path, *extra: str
+) -> SeaRun:
+    """``sea run`` to completion in a domain of its own (``extra``: more options)."""
     bag = tmp / f"{controller}_{mode}.mcap"
     with domain_id() as domain:
         result = subprocess.run(
-            run_args(bag, config, controller, mode, duration, domain),
+            run_args(bag, config, controller, mode, duration, domain, *extra),
             env=ros_environment(domain),
             cwd=tmp,
             capture_output=True,
@@ -283,6 +294,23 @@ def test_lockstep_run_reproduces_sea_sim(lockstep_runs, controller):
     assert {p.stem for p in logs_dir(run.bag).glob("*.log")} == {
         s.name for s in run_nodes(controller)
     }
+
+
+def test_composed_lockstep_run_reproduces_sea_sim(tmp_path):
+    """``sea run --composed``: the loop's three nodes in one process, the same experiment."""
+    run = sea_run(
+        tmp_path, "dsc", "lockstep", LOCKSTEP_DURATION_S, paper_config(tmp_path), "--composed"
+    )
+    assert run.returncode == 0, run.output()
+    _exp, sim = offline(run.config, "dsc", LOCKSTEP_DURATION_S)
+    analysis = analyze_bag(run.bag, LOCKSTEP_DURATION_S)
+    assert analysis.steps.head == 0 and analysis.steps.gaps == [] and analysis.lost == {}
+    np.testing.assert_allclose(analysis.trace.q, sim.q, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(analysis.trace.u, sim.u, rtol=1e-6, atol=1e-6)
+    # Two processes; the lifecycle driven through the composed nodes' own services.
+    assert {p.stem for p in logs_dir(run.bag).glob("*.log")} == {"sea_recorder", "composed_loop"}
+    for line in ("dsc_node: activate -> active", "plant_node: shutdown -> finalized"):
+        assert line in run.stdout
 
 
 @pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))

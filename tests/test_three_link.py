@@ -100,6 +100,39 @@ def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
     )
 
 
+@pytest.mark.parametrize("composed", [False, True])
+def test_sea_run_three_link_realtime_runs_every_joint(tmp_path, composed):
+    """Real time (wall clock, SCHED_FIFO if allowed): three joints end to end, nothing lost.
+
+    No tracking bound: on this shared 2-core machine a bare 1 kHz timer already starts a
+    tenth of its ticks late (``sea bench --only timer``, README Performance).
+    """
+    from domain_coordinator import domain_id
+    from ros_helpers import ros_environment
+
+    from sea_bringup_scripts.analyze import analyze_bag
+
+    duration = 0.5
+    bag = tmp_path / "three_rt.mcap"
+    with domain_id() as domain:
+        proc = subprocess.run(
+            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--config", CONFIG]
+            + ["--mode", "realtime", "--duration", str(duration), "--bag", str(bag)]
+            + ["--domain-id", str(domain)]
+            + (["--composed"] if composed else []),
+            env=ros_environment(domain),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    analysis = analyze_bag(bag, duration, "dsc")
+    assert analysis.lost == {}
+    assert analysis.trace.q.shape[1] == analysis.trace.u.shape[1] == 3
+    assert np.all(np.isfinite(analysis.trace.q)) and np.any(analysis.trace.u != 0)
+
+
 def test_sea_study_three_link(tmp_path):
     out = tmp_path / "study.json"
     proc = subprocess.run(

@@ -212,6 +212,8 @@ def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tup
         argv += ["--config", args.config]
     if args.domain_id is not None:
         argv += ["--domain-id", str(args.domain_id)]
+    if args.composed:
+        argv += ["--composed"]
     code = bringup.main(parser.parse_args(argv))
     if code != 0:
         raise RuntimeError(f"sea run {' '.join(argv)} failed with exit code {code}")
@@ -244,6 +246,7 @@ def bench_loop(args: argparse.Namespace) -> dict:
         lateness_ms_max=stats["lateness_ms_max"],
         max_error_rad=max_error,
         rt_priority=args.rt_priority,
+        composed=args.composed,
     )
     return result
 
@@ -271,6 +274,56 @@ def bench_record(args: argparse.Namespace) -> dict:
     }
 
 
+def timer_lateness(duration_s: float, period_s: float = 1e-3) -> dict:
+    """A bare 1 kHz timer loop: how late this machine wakes a thread at absolute deadlines.
+
+    The loop sleeps until ``t_0 + k period`` (``time.sleep`` on the remaining time, the timer
+    slack at 1 us as in the plant) and does nothing else, so what it measures is the
+    machine's own scheduling: the floor under any loop's missed cycles here, whatever the
+    code. Returns ``late_fraction`` (ticks that started more than a period late),
+    ``late_ms_p50``, ``late_ms_p99``, ``late_ms_max`` and ``ticks``.
+    """
+    from sea_plant.actuator_node import _reduce_timer_slack
+
+    _reduce_timer_slack()
+    ticks = int(round(duration_s / period_s))
+    late = np.empty(ticks)
+    start = time.monotonic()
+    for k in range(ticks):
+        deadline = start + (k + 1) * period_s
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
+        late[k] = time.monotonic() - deadline
+    p50, p99, top = np.percentile(late, [50, 99, 100]) * 1e3
+    return {
+        "late_fraction": float(np.mean(late > period_s)),
+        "late_ms_p50": float(p50),
+        "late_ms_p99": float(p99),
+        "late_ms_max": float(top),
+        "ticks": ticks,
+    }
+
+
+def bench_timer(args: argparse.Namespace) -> dict:
+    """:func:`timer_lateness` for ``--timer-duration`` s, under ``--rt-priority`` if allowed."""
+    priority = args.rt_priority
+    error = bringup.set_realtime_priority(os.getpid(), priority) if priority else None
+    try:
+        result = timer_lateness(args.timer_duration)
+    finally:
+        if priority and error is None:
+            bringup.set_realtime_priority(os.getpid(), 0)
+    result.update(duration_s=args.timer_duration, rt_priority=priority if error is None else 0)
+    return result
+
+
+def _add_timer_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--timer-duration", type=float, default=30.0, help="timer: run length, s (default 30)"
+    )
+
+
 def _add_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--loop-duration", type=float, default=30.0, help="loop: run length, s (default 30)"
@@ -279,6 +332,11 @@ def _add_loop_arguments(parser: argparse.ArgumentParser) -> None:
         "--loop-controller", choices=("dsc", "bc"), default="dsc", help="loop, record: controller"
     )
     parser.add_argument("--domain-id", type=int, help="loop, record: ROS_DOMAIN_ID")
+    parser.add_argument(
+        "--composed",
+        action="store_true",
+        help="loop, record: plant, trajectory and controller in one process (sea run --composed)",
+    )
     parser.add_argument(
         "--rt-priority",
         type=int,
@@ -321,6 +379,14 @@ def _add_batch_arguments(parser: argparse.ArgumentParser) -> None:
 BENCHMARKS: dict[str, Benchmark] = {
     b.name: b
     for b in (
+        Benchmark(
+            "timer",
+            "a bare 1 kHz timer loop (sleep to absolute deadlines, no work): the machine's "
+            "own wake-up lateness, the floor under the loop's missed cycles",
+            ("late_fraction", "late_ms_p50", "late_ms_p99", "late_ms_max"),
+            bench_timer,
+            _add_timer_arguments,
+        ),
         Benchmark(
             "loop",
             "30 s of `sea run --mode realtime` with the recorder: rate and state-to-command "

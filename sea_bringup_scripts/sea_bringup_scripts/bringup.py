@@ -2,15 +2,17 @@
 
 A run starts four processes, each ``python -m <module> --ros-args --params-file <config>
 -p ...`` (ros2 launch is not on PyPI; ``launch/sim.launch.py`` does the same on a full ROS
-install): the recorder first, then the controller and the trajectory node, and the plant last,
-once the other three's ``joint_states`` subscriptions show in the ROS graph, so that the
-recorder is there for the first state. Each process runs in its own process group, with its
-output in ``<bag>.logs/<node>.log``.
+install): the recorder, the controller, the trajectory node and the plant; with
+``--composed``, two: the recorder and :mod:`sea_bringup_scripts.composed` (trajectory,
+controller and plant in one process, their parameters in a file of per-node sections). Each
+process runs in its own process group, with its output in ``<bag>.logs/<process>.log``.
 
 The plant and the controller are lifecycle nodes started with ``autostart:=false``; ``sea
 run`` drives them through their ``change_state`` services
-(:mod:`sea_bringup_scripts.lifecycle_client`): each is configured once started; then the
-plant is activated, then the controller. After the run: deactivate the controller, then the
+(:mod:`sea_bringup_scripts.lifecycle_client`): the controller is configured, then the plant
+once every other node's ``joint_states`` subscription shows in the ROS graph (so that the
+recorder is there for the first state); then the controller is activated, then the plant
+(whose clock starts then). After the run: deactivate the controller, then the
 plant, clean up and shut down both (they exit 0), then stop the other processes. A refused or
 unanswered transition stops the run like a dead node, with a message naming the node and the
 transition; after a failure the processes are stopped by signals only.
@@ -77,6 +79,9 @@ class NodeSpec:
         ``python -m <module>`` starts it.
     args : tuple of str
         Options before ``--ros-args``.
+    parts : tuple of NodeSpec
+        A composition (``sea run --composed``): the nodes the process runs, each with its
+        section of the parameter file; empty for a process of one node (``name``).
     """
 
     name: str
@@ -84,6 +89,12 @@ class NodeSpec:
     executable: str
     module: str
     args: tuple[str, ...] = ()
+    parts: tuple[NodeSpec, ...] = ()
+
+    @property
+    def nodes(self) -> tuple[NodeSpec, ...]:
+        """The nodes the process runs: its ``parts``, or itself."""
+        return self.parts or (self,)
 
 
 PLANT = NodeSpec("plant_node", "sea_plant", "plant_node", "sea_plant.plant_node")
@@ -99,12 +110,31 @@ CONTROLLER_SPECS = {
 RECORDER = NodeSpec(
     "sea_recorder", "sea_bringup_scripts", "recorder_node", "sea_bringup_scripts.recorder_node"
 )
+#: ``sea run --composed``: trajectory, controller and plant in one process
+#: (:mod:`sea_bringup_scripts.composed`), one per controller kind.
+COMPOSED_SPECS = {
+    kind: NodeSpec(
+        "composed_loop",
+        "sea_bringup_scripts",
+        "composed_loop",
+        "sea_bringup_scripts.composed",
+        ("--controller", kind),
+        (TRAJECTORY, spec, PLANT),
+    )
+    for kind, spec in CONTROLLER_SPECS.items()
+}
 
 
-def run_nodes(controller: str) -> tuple[NodeSpec, ...]:
-    """The processes of a run with ``controller`` (``dsc`` or ``bc``), in start order."""
+def run_nodes(controller: str, composed: bool = False) -> tuple[NodeSpec, ...]:
+    """The processes of a run with ``controller`` (``dsc``, ``bc``, ...), in start order.
+
+    Recorder, controller, trajectory, plant; or, ``composed``, the recorder and one process
+    with the other three.
+    """
     if controller not in CONTROLLER_SPECS:
         raise ParameterError("controller", controller, f"one of {sorted(CONTROLLER_SPECS)}")
+    if composed:
+        return (RECORDER, COMPOSED_SPECS[controller])
     return (RECORDER, CONTROLLER_SPECS[controller], TRAJECTORY, PLANT)
 
 
@@ -119,6 +149,7 @@ RUN_SUBSCRIBERS = 4
 #: (measured: plant ticks late by up to 25 ms, then 11 ms with the recorder under FIFO).
 RT_PRIORITY_OFFSETS = {
     "plant_node": 0,
+    "composed_loop": 0,
     "dsc_node": -1,
     "bc_node": -1,
     "trajectory_node": -2,
@@ -147,8 +178,12 @@ def set_realtime_priority(pid: int, priority: int) -> str | None:
 
 
 def managed_nodes(specs: Sequence[NodeSpec]) -> list[NodeSpec]:
-    """The lifecycle nodes of a run, whose transitions ``sea run`` drives: plant, controller."""
-    return [s for s in specs if s == PLANT or s.package == "sea_controller"]
+    """The lifecycle nodes of a run's processes, whose transitions ``sea run`` drives.
+
+    The controller and the plant, in the order they are configured (controller first).
+    """
+    nodes = [n for s in specs for n in s.nodes if n == PLANT or n.package == "sea_controller"]
+    return sorted(nodes, key=lambda n: n == PLANT)
 
 
 def transition_event_topic(spec: NodeSpec) -> str:
@@ -213,6 +248,31 @@ def node_command(
 ) -> list[str]:
     """The command line of one node process (this interpreter, ``-m``)."""
     return [sys.executable, "-m", spec.module, *spec.args, *ros_args(config, params)]
+
+
+def process_command(
+    spec: NodeSpec,
+    config: Path,
+    mode: str,
+    bag: Path,
+    managed: Sequence[NodeSpec],
+    log_dir: Path,
+) -> list[str]:
+    """The command line of one process of a run, with its nodes' :func:`node_parameters`.
+
+    A composition gets them in a parameter file of its own, one section per node, written
+    into ``log_dir`` (a ``-p`` would set a parameter on each of its nodes).
+    """
+    if spec == RECORDER:
+        return node_command(spec, None, node_parameters(spec, mode, bag, managed))
+    if not spec.parts:
+        return node_command(spec, config, node_parameters(spec, mode, bag, managed))
+    sections = {
+        n.name: {"ros__parameters": node_parameters(n, mode, bag, managed)} for n in spec.parts
+    }
+    overrides = log_dir / f"{spec.name}.params.yaml"
+    overrides.write_text(json.dumps(sections, indent=2))  # JSON is YAML
+    return node_command(spec, config, {}) + ["--params-file", str(overrides)]
 
 
 def default_bag_path(controller: str, mode: str, now: datetime.datetime | None = None) -> Path:
@@ -556,19 +616,19 @@ class Supervisor:
         self.env = env
         self.watcher = watcher
         self.processes: dict[str, NodeProcess] = {}
-        *others, _plant = self.specs
-        recorder, controller, trajectory = others
-        #: Endpoints each topic must show before the plant starts: every node's subscription to
-        #: joint_states, and the recorder matching the reference and command publishers.
+        nodes = [n for s in self.specs for n in s.nodes]
+        (controller,) = [n for n in nodes if n.package == "sea_controller"]
+        #: Endpoints each topic must show before the plant is configured: every other node's
+        #: subscription to joint_states, the recorder matching reference and torque_command.
         self.ready = {
-            "joint_states": {(s.name, "subscription") for s in others},
-            "reference": {(trajectory.name, "publisher"), (recorder.name, "subscription")},
-            "torque_command": {(controller.name, "publisher"), (recorder.name, "subscription")},
+            "joint_states": {(n.name, "subscription") for n in nodes if n != PLANT},
+            "reference": {(TRAJECTORY.name, "publisher"), (RECORDER.name, "subscription")},
+            "torque_command": {(controller.name, "publisher"), (RECORDER.name, "subscription")},
         }
         self.signal_received: int | None = None
         #: The managed nodes, in the order they are configured (controller, plant).
-        self.managed = [s for s in self.specs if s in managed_nodes(self.specs)]
-        #: Managed nodes that went through ``shutdown`` (their exit code 0 is a clean stop).
+        self.managed = managed_nodes(self.specs)
+        #: Managed nodes that went through ``shutdown``.
         self.shut_down: set[str] = set()
         self.lifecycle = None  # LifecycleClient, made at the first transition (imports rclpy)
         #: SCHED_FIFO priority of the plant (0: normal scheduling), see RT_PRIORITY_OFFSETS.
@@ -598,6 +658,12 @@ class Supervisor:
         """CPU time (user + system, s) used so far by each started node still running."""
         return {name: process_cpu_seconds(p.pid) for name, p in self.processes.items()}
 
+    def ended_by_shutdown(self, process_name: str) -> bool:
+        """Whether every managed node of a process went through ``shutdown`` (it may exit 0)."""
+        (spec,) = [s for s in self.specs if s.name == process_name]
+        managed = [n.name for n in spec.nodes if n in self.managed]
+        return bool(managed) and set(managed) <= self.shut_down
+
     def check(self) -> None:
         """Raise RunError if a node has exited (not after its shutdown) or a signal came."""
         if self.signal_received is not None:
@@ -605,7 +671,7 @@ class Supervisor:
             raise RunError(f"interrupted by {name}", 128 + self.signal_received)
         for name, process in self.processes.items():
             code = process.poll()
-            if code is not None and name not in self.shut_down:
+            if code is not None and not self.ended_by_shutdown(name):
                 how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
                 raise RunError(
                     f"node {name} died ({how}); last lines of {process.log_path}:\n"
@@ -661,27 +727,31 @@ class Supervisor:
         """Start the nodes, activate them, run ``duration`` (s), then shut the managed down.
 
         The run lasts until the plant has run ``duration`` plus :data:`STOP_MARGIN_S`.
-        Order: recorder, controller (configured), trajectory; once their topics show, the
-        plant (configured); activate the plant, then the controller. At the end: deactivate
-        the controller, then the plant; clean up and shut down both.
+        Order: start every process (recorder first); configure the controller; once every
+        subscriber's topics show, configure the plant; activate the controller, then the
+        plant. At the end: deactivate the controller, then the plant; clean up and shut down
+        both.
         """
-        *others, plant = self.specs
-        for spec in others:
+        for spec in self.specs:
             self.start(spec)
             self.check()
-            if spec in self.managed:
-                self.wait_managed(spec, startup_timeout_s)
-                self.transition(spec, "configure", startup_timeout_s)
-        # The others are up (their endpoints in the graph) before the plant's first state.
+        # Configured once every subscriber is up, so that the recorder gets the first state
+        # (the plant's clock starts at its activation, min_subscribers matched).
+        *first, plant = self.managed
+        for spec in first:
+            self.wait_managed(spec, startup_timeout_s)
+            self.transition(spec, "configure", startup_timeout_s)
         self.wait_until(
             lambda: all(ends <= self.watcher.endpoints(t) for t, ends in self.ready.items()),
             startup_timeout_s,
             "the nodes' topics: " + ", ".join(sorted(self.ready)),
         )
-        self.start(plant)
         self.wait_managed(plant, startup_timeout_s)
         self.transition(plant, "configure", startup_timeout_s)
-        for spec in [plant] + [s for s in self.managed if s != plant]:
+        # The controller first: active before the plant's clock starts, it answers the first
+        # state at once, so the (real-time) plant does not run braked while the controller's
+        # activation is still on its way (a run is timed from the trajectory's first sample).
+        for spec in self.managed:
             self.transition(spec, "activate", startup_timeout_s)
         self.wait_until(
             lambda: self.watcher.elapsed is not None,
@@ -705,9 +775,8 @@ class Supervisor:
         self.node_cpu_cores = {
             name: (used - cpu[name]) / self.loop_wall_s for name, used in self.cpu_seconds().items()
         }
-        controller_first = [s for s in self.managed if s != plant] + [plant]
         for transition in ("deactivate", "cleanup", "shutdown"):
-            for spec in controller_first:
+            for spec in self.managed:
                 self.transition(spec, transition, startup_timeout_s)
 
     def close(self) -> None:
@@ -741,6 +810,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
     parser.add_argument(
+        "--composed",
+        action="store_true",
+        help="run plant, trajectory and controller in one process and executor (composed_loop)",
+    )
+    parser.add_argument(
         "--startup-timeout",
         type=float,
         default=60.0,
@@ -773,13 +847,10 @@ def main(args: argparse.Namespace) -> int:
     bag = Path(args.bag or default_bag_path(args.controller, args.mode)).resolve()
     log_dir = logs_dir(bag)
     log_dir.mkdir(parents=True, exist_ok=True)
-    specs = run_nodes(args.controller)
+    specs = run_nodes(args.controller, args.composed)
     managed = managed_nodes(specs)
     commands = {
-        s.name: node_command(
-            s, None if s == RECORDER else config_path, node_parameters(s, args.mode, bag, managed)
-        )
-        for s in specs
+        s.name: process_command(s, config_path, args.mode, bag, managed, log_dir) for s in specs
     }
     env = run_environment(args.domain_id)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
@@ -816,7 +887,7 @@ def main(args: argparse.Namespace) -> int:
     unclean = {
         name: ending
         for name, ending in endings.items()
-        if not (ending.clean or (name in supervisor.shut_down and ending.code == 0))
+        if not (ending.clean or (supervisor.ended_by_shutdown(name) and ending.code == 0))
         and (failure is None or ending.escalated)
     }
     for name, ending in unclean.items():

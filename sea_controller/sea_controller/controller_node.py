@@ -417,12 +417,13 @@ class ControllerNode(LifecycleNode):
       ``parameters``; their names (and units) are in the node's startup log line and the
       README.
     - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray), QoS :data:`DIAGNOSTICS_QOS`,
-      every ``diagnostics_period`` s of wall time while configured: one status named after
-      the node, OK, WARN (active: something rejected or missed in the window, or no state
-      yet) or ERROR (active: the state watchdog tripped, no state for ``state_timeout``),
-      with the values keyed by the ``KEY_*`` constants: ``lifecycle_state`` (``inactive`` or
-      ``active``), loop rate from the state stamps, counts (clipped torques per motor
-      included), latency percentiles (state arrival -> publish; state stamp -> publish on the
+      every ``diagnostics_period`` s of wall time while configured, and at each
+      deactivation: one status named after the node, OK, WARN (active: something rejected
+      or missed in the window, or no state yet) or ERROR (active: the state watchdog
+      tripped, no state for ``state_timeout``), with the values keyed by the ``KEY_*``
+      constants: ``lifecycle_state`` (``inactive`` or ``active``), loop rate from the state
+      stamps, counts (clipped torques per motor included), latency percentiles (state
+      arrival -> publish; state stamp -> publish on the
       ROS clock only), compute time per step.
     - ``~/transition_event`` (lifecycle_msgs/msg/TransitionEvent) and the lifecycle services
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
@@ -623,9 +624,15 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Stop answering states; nothing more is published on ``torque_command``."""
+        """Stop answering states; report the active period's last window at once.
+
+        Nothing more is published on ``torque_command``; the diagnostics of the window up
+        to now go out without waiting for the timer, so that a run's record ends with the
+        controller's final counts (and names its controller, however short the run).
+        """
         self.active = False
         self._pending = None
+        self.publish_diagnostics()
         self.get_logger().info("deactivated: no torque_command until activated again")
         return TransitionCallbackReturn.SUCCESS
 

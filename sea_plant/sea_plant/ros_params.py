@@ -485,13 +485,15 @@ def run_node(
     Returns 0 after a clean stop and :data:`EXIT_BAD_PARAMETER` (2) when ``make_node`` raises
     :class:`ParameterError`, whose text (``invalid parameter '<name>': <value> (allowed:
     <range>)``) is logged as one error line, or when the node was given a parameter it does
-    not declare (:func:`check_known_parameters`).
+    not declare (:func:`check_known_parameters`). ``make_node`` may also build a composition
+    of nodes run by one ``spin``: an object with ``destroy_node()`` and a ``nodes`` list.
     """
     rclpy.init(args=None if args is None else list(args))
     node = None
     try:
         node = make_node()
-        check_known_parameters(node)
+        for each in getattr(node, "nodes", (node,)):
+            check_known_parameters(each)
         # The start-up objects (modules, types, compiled code: ~10^5) would be traversed by
         # every full collection, a pause of several ms in the 1 kHz loop; frozen, they are not.
         gc.freeze()
