@@ -64,23 +64,19 @@ def test_sea_sim_three_link_with_twenty_percent_error_stays_bounded(controller, 
     assert max(data["max_abs_torque"]) < 3 * hold
 
 
-def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
-    """The three-link arm over ROS (four processes, lockstep) equals the offline loop."""
+def sea_run_three_link(tmp_path, mode: str, duration: float, *extra: str):
+    """``sea run`` of the three-link config in a domain of its own; the analysis of its bag."""
     from domain_coordinator import domain_id
     from ros_helpers import ros_environment
 
     from sea_bringup_scripts.analyze import analyze_bag
-    from sea_bringup_scripts.config import resolve_config
-    from sea_bringup_scripts.metrics import run_metrics
-    from sea_bringup_scripts.simulation import simulate
 
-    duration = 0.5
-    bag = tmp_path / "three.mcap"
+    bag = tmp_path / f"three_{mode}.mcap"
     with domain_id() as domain:
         proc = subprocess.run(
             [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--config", CONFIG]
-            + ["--mode", "lockstep", "--duration", str(duration), "--bag", str(bag)]
-            + ["--domain-id", str(domain)],
+            + ["--mode", mode, "--duration", str(duration), "--bag", str(bag)]
+            + ["--domain-id", str(domain), *extra],
             env=ros_environment(domain),
             capture_output=True,
             text=True,
@@ -88,9 +84,19 @@ def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
             check=False,
         )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    return analyze_bag(bag, duration, "dsc")
+
+
+def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
+    """The three-link arm over ROS (four processes, lockstep) equals the offline loop."""
+    from sea_bringup_scripts.config import resolve_config
+    from sea_bringup_scripts.metrics import run_metrics
+    from sea_bringup_scripts.simulation import simulate
+
+    duration = 0.5
+    analysis = sea_run_three_link(tmp_path, "lockstep", duration)
     exp = build_experiment(load_config(resolve_config(CONFIG)), "dsc", None, duration)
     sim = simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
-    analysis = analyze_bag(bag, duration)
     assert analysis.steps.gaps == []
     np.testing.assert_allclose(
         analysis.metrics["max_abs_error"],
@@ -107,27 +113,7 @@ def test_sea_run_three_link_realtime_runs_every_joint(tmp_path, composed):
     No tracking bound: on this shared 2-core machine a bare 1 kHz timer already starts a
     tenth of its ticks late (``sea bench --only timer``, README Performance).
     """
-    from domain_coordinator import domain_id
-    from ros_helpers import ros_environment
-
-    from sea_bringup_scripts.analyze import analyze_bag
-
-    duration = 0.5
-    bag = tmp_path / "three_rt.mcap"
-    with domain_id() as domain:
-        proc = subprocess.run(
-            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--config", CONFIG]
-            + ["--mode", "realtime", "--duration", str(duration), "--bag", str(bag)]
-            + ["--domain-id", str(domain)]
-            + (["--composed"] if composed else []),
-            env=ros_environment(domain),
-            capture_output=True,
-            text=True,
-            timeout=300,
-            check=False,
-        )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    analysis = analyze_bag(bag, duration, "dsc")
+    analysis = sea_run_three_link(tmp_path, "realtime", 0.5, *(["--composed"] * composed))
     assert analysis.lost == {}
     assert analysis.trace.q.shape[1] == analysis.trace.u.shape[1] == 3
     assert np.all(np.isfinite(analysis.trace.q)) and np.any(analysis.trace.u != 0)
