@@ -63,6 +63,7 @@ from sea_plant.ros_params import (
     decode_joint_state,
     help_text,
     joint_range_decls,
+    lifecycle_state,
     make_executor,
     physics_decls,
     reliable_qos,
@@ -663,8 +664,7 @@ class ControllerNode(LifecycleNode):
     @property
     def lifecycle_state(self) -> str:
         """Label of the current lifecycle state (``unconfigured``, ``inactive``, ...)."""
-        # rclpy 7.1 has no public getter; the state machine is what get_state answers from.
-        return self._state_machine.current_state[1]
+        return lifecycle_state(self)
 
     def _make_controller(self, gains: dict) -> object:
         """A controller with ``gains``, warmed up (:func:`warmed_up`): its first step is fast."""

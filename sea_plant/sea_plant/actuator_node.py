@@ -51,6 +51,7 @@ from sea_plant.ros_params import (
     ParamDecl,
     StopRequest,
     declare_all,
+    lifecycle_state,
     period_ns,
     reliable_qos,
     stamp_msg,
@@ -290,8 +291,7 @@ class ActuatorNode(LifecycleNode):
     @property
     def lifecycle_state(self) -> str:
         """Label of the current lifecycle state, e.g. ``"inactive"``."""
-        # rclpy 7.1 has no public accessor of the state machine's current state.
-        return self._state_machine.current_state[1]
+        return lifecycle_state(self)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Build the topics and timers and make the device ready; FAILURE if it cannot be."""

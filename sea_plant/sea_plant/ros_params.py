@@ -510,6 +510,15 @@ def run_node(
         rclpy.try_shutdown()
 
 
+def lifecycle_state(node: Node) -> str:
+    """Label of a lifecycle node's current state (``unconfigured``, ``inactive``, ...).
+
+    rclpy 7.1 (Jazzy) has no public accessor; its state machine is what ``get_state`` answers
+    from.
+    """
+    return node._state_machine.current_state[1]
+
+
 def reliable_qos(depth: int) -> QoSProfile:
     """RELIABLE, KEEP_LAST ``depth``, VOLATILE: the QoS of every topic of the suite.
 
