@@ -168,3 +168,24 @@ def test_launch_file_runs_the_loop(controller: str, tmp_path: Path) -> None:
     run = load_run(bag)
     assert run.joint_states_stamp.size > 1
     assert run.torque_command.shape[0] > 1
+
+
+def test_launched_lifecycle_nodes_activate_themselves() -> None:
+    """No lifecycle manager in the launch: plant and controller get ``autostart`` true."""
+    from sea_bringup_scripts.bringup import PLANT, node_parameters
+
+    tree = launch_tree()
+    (definition,) = [
+        n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "self_managed"
+    ]
+    namespace: dict[str, object] = {}
+    exec(compile(ast.Module([definition], []), str(LAUNCH_FILE), "exec"), namespace)  # noqa: S102
+    for spec in (PLANT, CONTROLLER_SPECS["dsc"]):
+        params = node_parameters(spec, "realtime", "bag.mcap")
+        assert params["autostart"] is False  # what sea run, the lifecycle manager, passes
+        assert namespace["self_managed"](params) == {**params, "autostart": True}
+    # Every node with parameters of node_parameters gets them through self_managed.
+    for call in calls_to(tree, "Node"):
+        name = ast.unparse(keyword(call, "name"))
+        if name != "RECORDER.name":
+            assert "self_managed(node_parameters(" in ast.unparse(keyword(call, "parameters"))

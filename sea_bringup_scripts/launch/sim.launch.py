@@ -4,7 +4,9 @@
 [mode:=lockstep|realtime] [bag:=FILE]`` starts the same four nodes with the same parameters as
 ``sea run`` (which needs no launch and also stops the run and prints its metrics): each node
 reads ``config`` (default: the installed ``paper.yaml``), then the mode's parameters of
-:func:`sea_bringup_scripts.bringup.node_parameters` on top. The run goes on until Ctrl-C;
+:func:`sea_bringup_scripts.bringup.node_parameters` on top, with ``autostart`` true (the
+plant and the controller bring themselves to ``active``; ``ros2 lifecycle set`` still drives
+them afterwards). The run goes on until Ctrl-C;
 ``sea analyze BAG`` then computes its metrics.
 """
 
@@ -27,6 +29,15 @@ from sea_bringup_scripts.bringup import (
 )
 
 
+def self_managed(params: dict[str, object]) -> dict[str, object]:
+    """``params`` with ``autostart`` true where it is set (the plant's and the controller's).
+
+    No lifecycle manager drives the nodes here (``sea run`` does), so they configure and
+    activate themselves.
+    """
+    return {**params, "autostart": True} if "autostart" in params else params
+
+
 def launch_nodes(context: object) -> list[Node]:
     """The four nodes, for the launch arguments' values in ``context``."""
     controller = LaunchConfiguration("controller").perform(context)
@@ -47,21 +58,21 @@ def launch_nodes(context: object) -> list[Node]:
             package="sea_controller",
             executable=controller_spec.executable,
             name=controller_spec.name,
-            parameters=[config, node_parameters(controller_spec, mode, bag)],
+            parameters=[config, self_managed(node_parameters(controller_spec, mode, bag))],
             output="screen",
         ),
         Node(
             package="sea_trajectory",
             executable="trajectory_node",
             name=TRAJECTORY.name,
-            parameters=[config, node_parameters(TRAJECTORY, mode, bag)],
+            parameters=[config, self_managed(node_parameters(TRAJECTORY, mode, bag))],
             output="screen",
         ),
         Node(
             package="sea_plant",
             executable="plant_node",
             name=PLANT.name,
-            parameters=[config, node_parameters(PLANT, mode, bag)],
+            parameters=[config, self_managed(node_parameters(PLANT, mode, bag))],
             output="screen",
         ),
     ]
