@@ -66,8 +66,10 @@ DEBIAN_PACKAGES := iproute2=6.1.0-3 nftables=1.0.6-2+deb12u2
 
 ci-deps:
 	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-			--no-install-recommends $(DEBIAN_PACKAGES); \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			--no-install-recommends $(DEBIAN_PACKAGES); } || \
+		echo "ci-deps: WARNING: could not install $(DEBIAN_PACKAGES) (a mirror that no" \
+			"longer has these versions?); the tests that need them will skip, saying why"; \
 	else \
 		echo "ci-deps: not root or no apt-get: $(DEBIAN_PACKAGES) not installed"; \
 	fi
