@@ -283,9 +283,9 @@ def timer_lateness(duration_s: float, period_s: float = 1e-3) -> dict:
     code. Returns ``late_fraction`` (ticks that started more than a period late),
     ``late_ms_p50``, ``late_ms_p99``, ``late_ms_max`` and ``ticks``.
     """
-    from sea_plant.actuator_node import _reduce_timer_slack
+    from sea_plant.actuator_node import reduce_timer_slack
 
-    _reduce_timer_slack()
+    reduce_timer_slack()
     ticks = int(round(duration_s / period_s))
     late = np.empty(ticks)
     start = time.monotonic()

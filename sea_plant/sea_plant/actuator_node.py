@@ -79,7 +79,7 @@ DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
-#: :func:`_reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
+#: :func:`reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
 #: took a fifth of a core from the other nodes of the loop on this 2-core machine.
 SPIN_MARGIN_S = 100e-6
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
@@ -98,7 +98,7 @@ DEFAULT_TORQUE_RATE_LIMIT = 5000.0
 CONFIGURED_STATES = ("inactive", "active", "activating", "deactivating")
 
 
-def _reduce_timer_slack() -> None:
+def reduce_timer_slack() -> None:
     """Let this thread's timed waits end within 1 us of their time (Linux ``PR_SET_TIMERSLACK``).
 
     The default slack (50 us) lets the kernel end a wait that much late; elsewhere: nothing.
@@ -388,7 +388,7 @@ class ActuatorNode(LifecycleNode):
         matched subscriptions; it runs on through ``inactive`` (zero torque) until cleanup.
         """
         stop = StopRequest()
-        _reduce_timer_slack()
+        reduce_timer_slack()
         while not stop.requested and self.context.ok() and not self.finalized:
             if self._clock_start is None:
                 executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
