@@ -75,7 +75,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", sorted(str(p) for p in Path("config").glob("*.yaml"))),
+        (
+            f"share/{PACKAGE}/config",
+            sorted(str(p) for p in Path("config").glob("*") if p.suffix in {".yaml", ".xml"}),
+        ),
         (f"share/{PACKAGE}/launch", sorted(str(p) for p in Path("launch").glob("*.launch.py"))),
     ],
     zip_safe=False,

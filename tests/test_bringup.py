@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -36,11 +37,18 @@ from sea_bringup_scripts.bringup import (
     run_nodes,
     stop_processes,
 )
-from sea_bringup_scripts.config import build_experiment, config_dir, load_config
+from sea_bringup_scripts.config import (
+    DDS_PROFILE,
+    DDS_PROFILE_VARIABLE,
+    build_experiment,
+    config_dir,
+    load_config,
+)
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
 from sea_bringup_scripts.sim import format_table
 from sea_bringup_scripts.simulation import simulate
+from sea_plant.ros_params import LOOP_PUBLISHER_QOS
 
 # The fixtures of ros_helpers (ros_env, ros_domain).
 pytest_plugins = ["ros_helpers"]
@@ -399,6 +407,76 @@ def test_realtime_run_records_1khz_without_loss(tmp_path, record_property):
     assert steps.step.size == steps.step[-1] - steps.step[0] + 1 > 1
     assert 100.0 < analysis.joint_states_rate < 10_000.0
     assert "/clock" not in analysis.message_counts and analysis.mode == "realtime"
+
+
+def test_realtime_recording_loses_nothing_when_the_recorder_stalls(tmp_path):
+    """The recorder process frozen for 0.6 s, twice, while the loop runs at 1 kHz: a recorder
+    starved of CPU on a loaded machine. The writers keep 1 s of samples, so what it missed is
+    resent when it wakes; its backlog of ~2000 messages must then fit its own subscription
+    queues (KEEP_LAST 1000 dropped hundreds of states here, unknown to the recorder).
+    """
+    bag = tmp_path / "stalls.mcap"
+    out, err = tmp_path / "stdout", tmp_path / "stderr"
+    with (
+        domain_id() as domain,
+        open(out, "w") as stdout,
+        open(err, "w") as stderr,
+        subprocess.Popen(
+            run_args(bag, paper_config(tmp_path), "dsc", "realtime", 4.0, domain),
+            env=ros_environment(domain),
+            cwd=tmp_path,
+            stdout=stdout,
+            stderr=stderr,
+        ) as sea,
+    ):
+        try:
+
+            def active() -> bool:
+                return out.read_text().count("activate -> active") == 2 or sea.poll() is not None
+
+            assert wait_until(active, RUN_TIMEOUT_S)
+            recorder = dict(STARTED.findall(out.read_text())).get(bringup.RECORDER.name)
+            assert recorder and sea.poll() is None, out.read_text() + err.read_text()
+            for _ in range(2):
+                time.sleep(0.5)
+                os.killpg(int(recorder), signal.SIGSTOP)
+                time.sleep(0.6)
+                os.killpg(int(recorder), signal.SIGCONT)
+            code = sea.wait(RUN_TIMEOUT_S)
+        finally:
+            if sea.poll() is None:
+                sea.kill()
+    assert code == 0, out.read_text() + err.read_text()
+    counts = recorder_counts(bag)
+    assert all(c["written"] == c["received"] for c in counts.values()), counts
+    analysis = analyze_bag(bag)
+    steps = analysis.steps
+    assert steps.gaps == [] and steps.repeated == 0, format_report(analysis)
+    # The stalls fell inside the recorded loop (which runs 4 s of plant time).
+    assert steps.step.size == steps.step[-1] - steps.step[0] + 1 > 3000
+
+
+def test_nodes_load_the_suite_dds_profile_unless_one_is_set(tmp_path):
+    env = bringup.run_environment(None, base={})
+    profile = Path(env[DDS_PROFILE_VARIABLE])
+    assert profile == config_dir() / DDS_PROFILE and profile.is_file()
+    own = str(tmp_path / "mine.xml")
+    assert bringup.run_environment(3, base={DDS_PROFILE_VARIABLE: own})[DDS_PROFILE_VARIABLE] == own
+
+
+def test_dds_profile_resends_lost_samples_well_within_the_loop_history():
+    """The writers' heartbeat period (when a reader can ask for what it lost) is a small part
+    of the time the loop's publishers keep their samples (depth / 1 kHz)."""
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ElementTree.parse(config_dir() / DDS_PROFILE).getroot()
+    (writer,) = root.findall("d:profiles/d:data_writer", ns)
+    assert writer.get("is_default_profile") == "true"
+    period = writer.find("d:times/d:heartbeatPeriod", ns)
+    heartbeat_s = int(period.findtext("d:sec", "0", ns)) + 1e-9 * int(
+        period.findtext("d:nanosec", "0", ns)
+    )
+    history_s = LOOP_PUBLISHER_QOS.depth / 1000.0  # at the loop's 1 kHz
+    assert 0.0 < heartbeat_s <= history_s / 10
 
 
 def test_node_with_bad_parameter_stops_the_run(tmp_path):

@@ -189,3 +189,12 @@ def test_launched_lifecycle_nodes_activate_themselves() -> None:
         name = ast.unparse(keyword(call, "name"))
         if name != "RECORDER.name":
             assert "self_managed(node_parameters(" in ast.unparse(keyword(call, "parameters"))
+
+
+def test_launched_nodes_get_the_suite_dds_profile() -> None:
+    """Like ``sea run``'s: every Node gets ``dds_environment``'s variables (none when the
+    user's environment names a profile already)."""
+    tree = launch_tree()
+    assert "env = dds_environment(os.environ)" in ast.unparse(tree)
+    for call in calls_to(tree, "Node"):
+        assert ast.unparse(keyword(call, "additional_env")) == "env", ast.unparse(call)

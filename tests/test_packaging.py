@@ -96,7 +96,9 @@ def bringup_share_sources() -> dict[str, list[str]]:
     """Source files that sea_bringup_scripts installs under share/, by subfolder."""
     source = REPO / "sea_bringup_scripts"
     return {
-        "config": sorted(path.name for path in (source / "config").glob("*.yaml")),
+        "config": sorted(
+            path.name for path in (source / "config").iterdir() if path.suffix in {".yaml", ".xml"}
+        ),
         "launch": sorted(path.name for path in (source / "launch").glob("*.launch.py")),
     }
 
@@ -157,6 +159,15 @@ def test_installed_executable_is_in_ros2_run_folder(
 
 def test_sea_command_is_on_the_venv_path(tmp_path: Path) -> None:
     assert_runs_help(PREFIX / "bin" / "sea", cwd=tmp_path, env=suite_env())
+
+
+def test_sea_finds_its_share_files_without_ament_prefix_path(tmp_path: Path) -> None:
+    """``.venv/bin/sea`` run without the README's ``export AMENT_PREFIX_PATH``: the default
+    config is found in the venv's share folder (and the nodes it starts inherit the prefix)."""
+    env = {k: v for k, v in suite_env().items() if k != "AMENT_PREFIX_PATH"}
+    result = run([str(PREFIX / "bin" / "sea"), "sim", "--duration", "0.01"], cwd=tmp_path, env=env)
+    assert result.returncode == 0, result.stderr
+    assert "DSC-BC" in result.stdout
 
 
 def test_installed_bringup_share_files(tmp_path: Path) -> None:

@@ -6,10 +6,12 @@
 reads ``config`` (default: the installed ``paper.yaml``), then the mode's parameters of
 :func:`sea_bringup_scripts.bringup.node_parameters` on top, with ``autostart`` true (the
 plant and the controller bring themselves to ``active``; ``ros2 lifecycle set`` still drives
-them afterwards). The run goes on until Ctrl-C;
+them afterwards), and with the suite's Fast DDS profile (``config/fastdds.xml``) unless
+``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on until Ctrl-C;
 ``sea analyze BAG`` then computes its metrics.
 """
 
+import os
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
@@ -27,6 +29,7 @@ from sea_bringup_scripts.bringup import (
     default_bag_path,
     node_parameters,
 )
+from sea_bringup_scripts.config import dds_environment
 
 
 def self_managed(params: dict[str, object]) -> dict[str, object]:
@@ -46,12 +49,14 @@ def launch_nodes(context: object) -> list[Node]:
     bag = LaunchConfiguration("bag").perform(context) or default_bag_path(controller, mode)
     Path(bag).parent.mkdir(parents=True, exist_ok=True)
     controller_spec = CONTROLLER_SPECS[controller]
+    env = dds_environment(os.environ)
     return [
         Node(
             package="sea_bringup_scripts",
             executable="recorder_node",
             name=RECORDER.name,
             parameters=[node_parameters(RECORDER, mode, bag)],
+            additional_env=env,
             output="screen",
         ),
         Node(
@@ -59,6 +64,7 @@ def launch_nodes(context: object) -> list[Node]:
             executable=controller_spec.executable,
             name=controller_spec.name,
             parameters=[config, self_managed(node_parameters(controller_spec, mode, bag))],
+            additional_env=env,
             output="screen",
         ),
         Node(
@@ -66,6 +72,7 @@ def launch_nodes(context: object) -> list[Node]:
             executable="trajectory_node",
             name=TRAJECTORY.name,
             parameters=[config, self_managed(node_parameters(TRAJECTORY, mode, bag))],
+            additional_env=env,
             output="screen",
         ),
         Node(
@@ -73,6 +80,7 @@ def launch_nodes(context: object) -> list[Node]:
             executable="plant_node",
             name=PLANT.name,
             parameters=[config, self_managed(node_parameters(PLANT, mode, bag))],
+            additional_env=env,
             output="screen",
         ),
     ]

@@ -46,6 +46,7 @@ from sea_bringup_scripts.analyze import analyze_bag, print_analysis
 from sea_bringup_scripts.config import (
     CONTROLLER_NODES,
     build_experiment,
+    dds_environment,
     load_config,
     resolve_config,
 )
@@ -300,10 +301,12 @@ def run_environment(domain_id: int | None, base: Mapping[str, str] | None = None
     """Environment of the node processes.
 
     Discovery stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``);
-    ``ROS_DOMAIN_ID`` is ``domain_id`` or inherited; Python output is unbuffered so that a
-    dead node's log is complete.
+    ``ROS_DOMAIN_ID`` is ``domain_id`` or inherited; the suite's Fast DDS profile is loaded
+    unless one is set (:func:`~sea_bringup_scripts.config.dds_environment`); Python output is
+    unbuffered so that a dead node's log is complete.
     """
     env = dict(os.environ if base is None else base)
+    env.update(dds_environment(env))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     if domain_id is not None:
@@ -942,6 +945,7 @@ def replay_main(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         check_scalar("domain-id", args.domain_id, 0, 232)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.update(dds_environment(os.environ))  # before the context: Fast DDS reads it once
     stop = threading.Event()
     handled = (signal.SIGINT, signal.SIGTERM)
     previous = {s: signal.signal(s, lambda _signum, _frame: stop.set()) for s in handled}

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
 from sea_plant.validation import ParameterError
@@ -59,7 +61,16 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``sea``; returns the exit code."""
+    """Entry point of ``sea``; returns the exit code.
+
+    Run from a prefix that has an ament index (the ``.venv`` of the README) without
+    ``AMENT_PREFIX_PATH`` set, ``sea`` sets it to that prefix, for itself and the nodes it
+    starts, as sourcing a ROS 2 install would: the packages' share files (configs, message
+    definitions) are found through it.
+    """
+    index = Path(sys.prefix) / "share" / "ament_index"
+    if not os.environ.get("AMENT_PREFIX_PATH") and index.is_dir():
+        os.environ["AMENT_PREFIX_PATH"] = sys.prefix
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

@@ -9,6 +9,7 @@ file, so an offline run and a ROS run of one file are the same experiment.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,11 @@ from sea_trajectory import Profile, make_profile
 
 PACKAGE = "sea_bringup_scripts"
 DEFAULT_CONFIG = "paper.yaml"
+#: The suite's Fast DDS profile in :func:`config_dir` (the writers' heartbeat period: the file
+#: says why).
+DDS_PROFILE = "fastdds.xml"
+#: The variable through which Fast DDS 2.x (rmw_fastrtps_cpp) loads a default profile file.
+DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 CONTROLLER_NODES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 
@@ -36,6 +42,17 @@ def config_dir() -> Path:
     except (ImportError, LookupError, OSError, ValueError):
         pass
     return Path(__file__).resolve().parents[1] / "config"
+
+
+def dds_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """The variables that make the nodes of an environment ``env`` load :data:`DDS_PROFILE`.
+
+    Empty when ``env`` already names a profile file: the user's own profile wins (it should
+    then set the writers' heartbeat period too, as ``fastdds.xml`` explains).
+    """
+    if env.get(DDS_PROFILE_VARIABLE):
+        return {}
+    return {DDS_PROFILE_VARIABLE: str(config_dir() / DDS_PROFILE)}
 
 
 def resolve_config(name: str | Path | None) -> Path:

@@ -37,10 +37,12 @@ from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qo
 from sea_plant.validation import ParameterError
 
 #: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
-#: RELIABLE publishers (KEEP_LAST 100) is lost; depth 1000 (1 s of a 1 kHz topic) absorbs a
-#: stall of the writer; VOLATILE because nothing published before the recorder started is
-#: wanted. A BEST_EFFORT publisher does not match it (rclpy logs "incompatible QoS").
-RECORDER_QOS = reliable_qos(1000)
+#: RELIABLE publishers (KEEP_LAST 1000) is lost; depth 10000 (10 s of a 1 kHz topic) because
+#: a recorder that stalls wakes to a backlog: a KEEP_LAST reader queue replaces its oldest
+#: unread samples without telling anyone (depth 1000 lost hundreds of states after two
+#: 0.6 s stalls, docs/safety.md); VOLATILE because nothing published before the recorder
+#: started is wanted. A BEST_EFFORT publisher does not match it (rclpy logs "incompatible QoS").
+RECORDER_QOS = reliable_qos(10000)
 
 #: Message type of each known topic, by the last component of its name.
 TOPIC_TYPES: dict[str, type] = {
@@ -124,7 +126,7 @@ class RecorderNode(Node):
     """Records the closed-loop topics into an MCAP file readable by rosbag2, rosbags, Foxglove.
 
     Subscribed topics (names relative to the node's namespace, remappable; QoS
-    :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 1000, VOLATILE; raw CDR, no deserialization):
+    :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 10000, VOLATILE; raw CDR, no deserialization):
 
     - ``joint_states`` (sensor_msgs/msg/JointState, 1 kHz)
     - ``reference`` (trajectory_msgs/msg/JointTrajectory, 1 kHz)
