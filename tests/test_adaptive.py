@@ -15,7 +15,7 @@ from sea_controller.adaptive import (
     AdaptiveDscGains,
     LinkRegressor,
 )
-from sea_controller.backstepping import DscController, DscGains
+from sea_controller.backstepping import CHOICE_GAINS, DscController, DscGains
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
 from sea_trajectory import make_profile
 
@@ -163,7 +163,11 @@ def test_prediction_error_vanishes_at_the_true_parameters():
     H[u] = K H[theta - q] + J H[theta''].
     """
     plant = SeaModel(SeaParams())
-    ctrl = make_controller("adaptive", SeaParams().scaled(0.3), {"adapt_gain": 0.0})
+    # The paper's filter start: no torque step at t = 0 (the lagged one steps by a few N m,
+    # whose held-torque discretisation alone is 1e-4 of the signals).
+    ctrl = make_controller(
+        "adaptive", SeaParams().scaled(0.3), {"adapt_gain": 0.0, "filter_start": "input"}
+    )
     p = ctrl.regressor.parameters(plant)
     theta_true = p[None, :] / plant.K[:, None]
     motor_true = np.stack([plant.K, plant.J], axis=-1)
@@ -343,8 +347,8 @@ def test_registry_gains_and_estimate_names():
     assert ctrl.estimate_names[0] == "W11+I1/K1" and ctrl.estimate_names[-1] == "J3"
     lo, hi = ctrl.estimate_bounds
     assert np.all(lo <= ctrl.estimates) and np.all(ctrl.estimates <= hi)
-    # Every gain of the class has a spec, so that a node can declare it.
-    names = set(AdaptiveDscGains().to_dict()) - {"robust"}
+    # Every gain of the class has a spec (or choices), so that a node can declare it.
+    names = set(AdaptiveDscGains().to_dict()) - set(CHOICE_GAINS)
     assert names <= set(AdaptiveDscGains.specs)
     assert set(ADAPTIVE_GAIN_SPECS) <= names
 

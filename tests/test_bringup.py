@@ -8,6 +8,7 @@ the bag read back twice: by ``sea analyze``'s code and directly with rosbags' An
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
@@ -27,7 +29,13 @@ from ros_helpers import rclpy_context, ros_environment, spin_until, wait_until
 from rosbags.highlevel import AnyReader
 
 from sea_bringup_scripts import bringup, cli
-from sea_bringup_scripts.analyze import analyze_bag, format_report, plant_steps, table_rows
+from sea_bringup_scripts.analyze import (
+    PlantSteps,
+    analyze_bag,
+    format_report,
+    plant_steps,
+    table_rows,
+)
 from sea_bringup_scripts.bringup import (
     CONTROLLER_SPECS,
     NodeProcess,
@@ -136,6 +144,35 @@ def paper_config(tmp: Path, **replace: str) -> Path:
     path = tmp / "config.yaml"
     path.write_text(text)
     return path
+
+
+@contextlib.contextmanager
+def background_run(
+    tmp: Path, bag: Path, controller: str, mode: str, duration: float, *extra: str
+) -> Iterator[tuple[subprocess.Popen, Path, Path]]:
+    """``sea run`` of paper.yaml started in the background, in a domain of its own.
+
+    Yields the process and the files of its stdout and stderr; kills it on the way out if it
+    still runs.
+    """
+    out, err = tmp / "stdout", tmp / "stderr"
+    with (
+        domain_id() as domain,
+        open(out, "w") as stdout,
+        open(err, "w") as stderr,
+        subprocess.Popen(
+            run_args(bag, paper_config(tmp), controller, mode, duration, domain, *extra),
+            env=ros_environment(domain),
+            cwd=tmp,
+            stdout=stdout,
+            stderr=stderr,
+        ) as sea,
+    ):
+        try:
+            yield sea, out, err
+        finally:
+            if sea.poll() is None:
+                sea.kill()
 
 
 def started_plant(stdout: Path) -> bool:
@@ -386,74 +423,72 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
     np.testing.assert_allclose(applied, sim.u, rtol=1e-6, atol=1e-6)
 
 
-def test_realtime_run_records_1khz_without_loss(tmp_path, record_property):
-    run = sea_run(tmp_path, "dsc", "realtime", REALTIME_DURATION_S, paper_config(tmp_path))
-    assert run.returncode == 0, run.output()
-    analysis = analyze_bag(run.bag)
-    counts = recorder_counts(run.bag)
+def assert_accounted_realtime_bag(bag: Path, record_property) -> PlantSteps:
+    """A realtime bag's plant steps, after checking that every state is accounted for.
+
+    The recorder wrote what it received, the bag holds what it wrote, the stamps lie on the
+    exact 1 kHz grid without repeats, and every plant step between the first and the last
+    recorded state is either in the bag or reported missing (``sea analyze``'s GAP line).
+    Whether states are missing at all is the machine's doing in real time: the recorder runs
+    last, below the loop (docs/safety.md, "Recorder stalls"), so the count is a figure.
+    """
+    analysis = analyze_bag(bag)
+    counts = recorder_counts(bag)
     assert set(counts) >= {"/joint_states", "/reference", "/torque_command", "/diagnostics"}
     for topic, c in counts.items():
         assert c["written"] == c["received"], topic
         if c["written"]:
             assert analysis.message_counts[topic] == c["written"], topic
     steps = analysis.steps
-    assert steps.gaps == [] and steps.repeated == 0 and steps.off_grid == 0
-    # The stamps say 1 kHz exactly; the receive rate is reported, bounded only loosely.
+    assert steps.repeated == 0 and steps.off_grid == 0
     np.testing.assert_allclose(steps.period, 1e-3, rtol=1e-6)
-    record_property("joint_states_rate_hz", analysis.joint_states_rate)
-    print(f"realtime: {analysis.joint_states_rate:.1f} joint_states/s received")
-    # Every step from the first recorded state to the last one (the recorder may join the
-    # plant's publisher after the trajectory node did: those head steps are reported apart).
-    assert steps.step.size == steps.step[-1] - steps.step[0] + 1 > 1
-    assert 100.0 < analysis.joint_states_rate < 10_000.0
+    assert steps.step.size + steps.missing == steps.step[-1] - steps.step[0] + 1 > 1
+    assert (steps.missing > 0) == ("GAP:" in format_report(analysis))
     assert "/clock" not in analysis.message_counts and analysis.mode == "realtime"
+    record_property("missing_plant_steps", steps.missing)
+    record_property("joint_states_rate_hz", analysis.joint_states_rate)
+    print(
+        f"realtime: {analysis.joint_states_rate:.1f} joint_states/s received, "
+        f"{steps.missing} of {steps.missing + steps.step.size} plant steps missing"
+    )
+    return steps
 
 
-def test_realtime_recording_loses_nothing_when_the_recorder_stalls(tmp_path):
-    """The recorder process frozen for 0.6 s, twice, while the loop runs at 1 kHz: a recorder
-    starved of CPU on a loaded machine. The writers keep 1 s of samples, so what it missed is
-    resent when it wakes; its backlog of ~2000 messages must then fit its own subscription
-    queues (KEEP_LAST 1000 dropped hundreds of states here, unknown to the recorder).
+def test_realtime_run_records_1khz_and_accounts_for_every_step(tmp_path, record_property):
+    run = sea_run(tmp_path, "dsc", "realtime", REALTIME_DURATION_S, paper_config(tmp_path))
+    assert run.returncode == 0, run.output()
+    assert_accounted_realtime_bag(run.bag, record_property)
+    assert 100.0 < analyze_bag(run.bag).joint_states_rate < 10_000.0
+
+
+def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
+    tmp_path, record_property
+):
+    """The recorder process frozen (SIGSTOP) for 0.6 s, twice, while the loop runs at 1 kHz:
+    a recorder starved of CPU. It must come back, record on to the end of the run and account
+    for every plant step. (Normal scheduling, so that it then gets CPU to catch up: with
+    the suite's queues and heartbeat it lost nothing in 7 of 7 runs here, docs/safety.md.)
     """
     bag = tmp_path / "stalls.mcap"
-    out, err = tmp_path / "stdout", tmp_path / "stderr"
-    with (
-        domain_id() as domain,
-        open(out, "w") as stdout,
-        open(err, "w") as stderr,
-        subprocess.Popen(
-            run_args(bag, paper_config(tmp_path), "dsc", "realtime", 4.0, domain),
-            env=ros_environment(domain),
-            cwd=tmp_path,
-            stdout=stdout,
-            stderr=stderr,
-        ) as sea,
-    ):
-        try:
+    run = background_run(tmp_path, bag, "dsc", "realtime", 4.0, "--rt-priority", "0")
+    with run as (sea, out, err):
 
-            def active() -> bool:
-                return out.read_text().count("activate -> active") == 2 or sea.poll() is not None
+        def active() -> bool:
+            return out.read_text().count("activate -> active") == 2 or sea.poll() is not None
 
-            assert wait_until(active, RUN_TIMEOUT_S)
-            recorder = dict(STARTED.findall(out.read_text())).get(bringup.RECORDER.name)
-            assert recorder and sea.poll() is None, out.read_text() + err.read_text()
-            for _ in range(2):
-                time.sleep(0.5)
-                os.killpg(int(recorder), signal.SIGSTOP)
-                time.sleep(0.6)
-                os.killpg(int(recorder), signal.SIGCONT)
-            code = sea.wait(RUN_TIMEOUT_S)
-        finally:
-            if sea.poll() is None:
-                sea.kill()
+        assert wait_until(active, RUN_TIMEOUT_S)
+        recorder = dict(STARTED.findall(out.read_text())).get(bringup.RECORDER.name)
+        assert recorder and sea.poll() is None, out.read_text() + err.read_text()
+        for _ in range(2):
+            time.sleep(0.5)
+            os.killpg(int(recorder), signal.SIGSTOP)
+            time.sleep(0.6)
+            os.killpg(int(recorder), signal.SIGCONT)
+        code = sea.wait(RUN_TIMEOUT_S)
     assert code == 0, out.read_text() + err.read_text()
-    counts = recorder_counts(bag)
-    assert all(c["written"] == c["received"] for c in counts.values()), counts
-    analysis = analyze_bag(bag)
-    steps = analysis.steps
-    assert steps.gaps == [] and steps.repeated == 0, format_report(analysis)
-    # The stalls fell inside the recorded loop (which runs 4 s of plant time).
-    assert steps.step.size == steps.step[-1] - steps.step[0] + 1 > 3000
+    steps = assert_accounted_realtime_bag(bag, record_property)
+    # Recorded to the end of the run (4 s of plant time), well past the stalls.
+    assert steps.step[-1] >= 4000
 
 
 def test_nodes_load_the_suite_dds_profile_unless_one_is_set(tmp_path):
@@ -520,60 +555,27 @@ def test_refused_transition_stops_the_run_naming_node_and_transition(tmp_path):
 
 
 def test_killed_node_stops_the_run_and_no_process_is_left(tmp_path):
-    config = paper_config(tmp_path)
     bag = tmp_path / "killed.mcap"
-    out, err = tmp_path / "stdout", tmp_path / "stderr"
-    with (
-        domain_id() as domain,
-        open(out, "w") as stdout,
-        open(err, "w") as stderr,
-        subprocess.Popen(
-            run_args(bag, config, "bc", "lockstep", 60.0, domain),
-            env=ros_environment(domain),
-            cwd=tmp_path,
-            stdout=stdout,
-            stderr=stderr,
-        ) as sea,
-    ):
-        try:
-            assert wait_until(lambda: started_plant(out) or sea.poll() is not None, RUN_TIMEOUT_S)
-            assert started_plant(out), out.read_text() + err.read_text()
-            pids = {n: int(p) for n, p in STARTED.findall(out.read_text())}
-            time.sleep(1.0)  # let the loop run a little; any moment would do
-            os.kill(pids["bc_node"], signal.SIGKILL)
-            code = sea.wait(RUN_TIMEOUT_S)
-        finally:
-            if sea.poll() is None:
-                sea.kill()
+    with background_run(tmp_path, bag, "bc", "lockstep", 60.0) as (sea, out, err):
+        assert wait_until(lambda: started_plant(out) or sea.poll() is not None, RUN_TIMEOUT_S)
+        assert started_plant(out), out.read_text() + err.read_text()
+        pids = {n: int(p) for n, p in STARTED.findall(out.read_text())}
+        time.sleep(1.0)  # let the loop run a little; any moment would do
+        os.kill(pids["bc_node"], signal.SIGKILL)
+        code = sea.wait(RUN_TIMEOUT_S)
     assert code != 0
     assert "node bc_node died (signal SIGKILL)" in err.read_text(), err.read_text()
     assert processes_left(pids, str(tmp_path)) == []
 
 
 def test_interrupted_sea_run_stops_its_nodes(tmp_path):
-    config = paper_config(tmp_path)
-    out, err = tmp_path / "stdout", tmp_path / "stderr"
-    with (
-        domain_id() as domain,
-        open(out, "w") as stdout,
-        open(err, "w") as stderr,
-        subprocess.Popen(
-            run_args(tmp_path / "int.mcap", config, "dsc", "realtime", 60.0, domain),
-            env=ros_environment(domain),
-            cwd=tmp_path,
-            stdout=stdout,
-            stderr=stderr,
-        ) as sea,
-    ):
-        try:
-            assert wait_until(lambda: started_plant(out) or sea.poll() is not None, RUN_TIMEOUT_S)
-            assert started_plant(out), out.read_text() + err.read_text()
-            time.sleep(1.0)  # let the loop run a little; any moment would do
-            sea.send_signal(signal.SIGTERM)
-            code = sea.wait(RUN_TIMEOUT_S)
-        finally:
-            if sea.poll() is None:
-                sea.kill()
+    bag = tmp_path / "int.mcap"
+    with background_run(tmp_path, bag, "dsc", "realtime", 60.0) as (sea, out, err):
+        assert wait_until(lambda: started_plant(out) or sea.poll() is not None, RUN_TIMEOUT_S)
+        assert started_plant(out), out.read_text() + err.read_text()
+        time.sleep(1.0)  # let the loop run a little; any moment would do
+        sea.send_signal(signal.SIGTERM)
+        code = sea.wait(RUN_TIMEOUT_S)
     assert code == 128 + signal.SIGTERM, err.read_text()
     assert "interrupted by SIGTERM" in err.read_text()
     pids = {n: int(p) for n, p in STARTED.findall(out.read_text())}

@@ -706,11 +706,13 @@ def test_restarted_controller_starts_from_the_measured_state(
     """Bumpless restart: a controller killed mid-motion, a new one takes over the same loop.
 
     The test is the plant (lockstep, exact integration, no limiter: the controllers' limits
-    off too, so nothing masks a spike). The new controller's filters start at their inputs for
-    the measured state (``Fi = Fib``): its torques equal an in-process fresh controller's, and
-    its first step obeys the triangle inequality over the old controller's own next step and
-    the reset's change ``|u_fresh(x_K) - u_old(x_K)|``, and is smaller than a restart with the
-    filters at zero (what a controller that did not start from the measured state would do).
+    off too, so nothing masks a spike). The new controller's filters start one lag behind
+    their inputs for the measured state (the default ``filter_start`` "lagged"): its torques
+    equal an in-process fresh controller's; its first step obeys the triangle inequality over
+    the old controller's own next step and the reset's change ``|u_fresh(x_K) - u_old(x_K)|``;
+    it is smaller than the run's largest step, than a restart at the paper's ``Fi = Fib``
+    ("input", which drops the feedforward) and than one with the filters at zero (a
+    controller that did not start from the measured state).
     """
     loop = ClosedLoop("dsc", rng)
     first = start_controller("dsc", wait_for_reference=True)
@@ -725,6 +727,8 @@ def test_restarted_controller_starts_from_the_measured_state(
     cold.step(stamp * 1e-9, x, loop.reference(stamp))  # starts its filters ...
     cold._F = np.zeros_like(cold._F)  # ... then sets them to zero
     cold_u = cold.step(stamp * 1e-9 + DT, x, loop.reference(stamp))
+    at_input = make_controller("dsc", SeaParams(), {"filter_start": "input"}, DT)
+    input_u = at_input.step(stamp * 1e-9, x, loop.reference(stamp))
     loop.controller = make_controller("dsc", SeaParams(), {}, DT)  # the new node's replica
     second = start_controller("dsc", wait_for_reference=True)
     loop.run(second, range(restart, restart + 50), rng)  # 50 ms after the first new command
@@ -734,14 +738,16 @@ def test_restarted_controller_starts_from_the_measured_state(
     entry = np.abs(new[0] - old[-1]).max()
     after = np.abs(np.diff(new, axis=0)).max()
     reset = np.abs(new[0] - continued).max()
+    entry_input = np.abs(input_u - old[-1]).max()
     assert entry <= np.abs(continued - old[-1]).max() + reset + 1e-9
-    assert entry < np.abs(cold_u - old[-1]).max()
+    assert entry < normal
+    assert entry < entry_input < np.abs(cold_u - old[-1]).max()
     for key, value in (("normal", normal), ("entry", entry), ("after", after), ("reset", reset)):
         record_property(f"restart_step_{key}_nm", float(value))
     print(
         f"restart: largest step normal {normal:.3g} N m, at the restart {entry:.3g} N m "
-        f"(reset term {reset:.3g}), in the 50 ms after {after:.3g} N m; cold start "
-        f"{np.abs(cold_u - old[-1]).max():.3g} N m"
+        f"(reset term {reset:.3g}), in the 50 ms after {after:.3g} N m; at the paper's "
+        f"start {entry_input:.3g} N m, cold start {np.abs(cold_u - old[-1]).max():.3g} N m"
     )
 
 

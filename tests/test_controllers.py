@@ -7,12 +7,13 @@ import pytest
 from arms import THREE_LINK
 from scipy.integrate import solve_ivp
 
+from sea_bringup_scripts.config import build_experiment, config_dir, load_config
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
 from sea_controller.backstepping import BacksteppingController, BacksteppingGains, DscGains
 from sea_controller.taylor import Jet
-from sea_plant import ParameterError, SeaModel, SeaParams
+from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
 from sea_trajectory import make_profile
 
 
@@ -102,7 +103,7 @@ def test_held_arm_stays_held(kind, params):
 
 def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
     model = SeaModel(SeaParams())
-    gains = DscGains(tau1=0.01, tau2=0.004, tau3=0.002)
+    gains = DscGains(tau1=0.01, tau2=0.004, tau3=0.002, filter_start="input")
     ctrl = make_controller("dsc", SeaParams(), gains.to_dict(), 1e-3)
     x = model.held_state([0.1, 0.2])
     ref = np.array([[0.3, 0.1], [0.5, -0.2]])
@@ -117,6 +118,36 @@ def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
     expected = Fb + (F0 - Fb) * np.exp(-0.0025 / tau)
     # The filter state after the advance is what the chain at x2 used (reconstructed).
     np.testing.assert_allclose(ctrl._F, expected, atol=1e-12)
+
+
+def restart_steps(restart_s: float, filter_start: str) -> tuple[float, float]:
+    """The paper's DSC-BC run (paper.yaml, no model error): the largest torque step of the run
+    after its first 10 ms, and the step when a new controller with ``filter_start`` takes over
+    at ``restart_s``."""
+    config = load_config(config_dir() / "paper.yaml")
+    exp = build_experiment(config, "dsc")
+    config["dsc_node"]["filter_start"] = filter_start
+    new = build_experiment(config, "dsc").controller
+    integ = ZohIntegrator(exp.plant.dynamics, exp.dt, exp.substeps)
+    x, us = exp.x0, []
+    for k in range(round(restart_s / exp.dt)):
+        us.append(exp.controller.step(k * exp.dt, x, exp.profile.sample(k * exp.dt, 4)))
+        x = integ.step(x, us[-1])
+    t = len(us) * exp.dt  # the restart: the new controller's first torque against the last
+    restarted = new.step(t, x, exp.profile.sample(t, 4))
+    normal = np.abs(np.diff(us[10:], axis=0)).max()
+    return float(normal), float(np.abs(restarted - us[-1]).max())
+
+
+@pytest.mark.parametrize("restart_s", [0.5, 1.0, 2.5])
+def test_lagged_filter_start_makes_a_restart_bumpless(restart_s):
+    """A DSC-BC started mid-motion with filter_start "lagged" steps the torque by less than
+    the run's own largest step; the paper's Fi(0) = Fib(0) ("input") steps it several times
+    more (it drops the feedforward Fi')."""
+    normal, lagged = restart_steps(restart_s, "lagged")
+    _, at_input = restart_steps(restart_s, "input")
+    assert lagged < normal
+    assert lagged < at_input / 4
 
 
 @pytest.mark.parametrize("tau", [0.001, 0.0005])

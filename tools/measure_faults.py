@@ -31,6 +31,7 @@ from domain_coordinator import domain_id  # noqa: E402
 from ros_helpers import ros_environment  # noqa: E402
 
 from sea_bringup_scripts.analyze import analyze_bag  # noqa: E402
+from sea_controller.backstepping import FILTER_STARTS  # noqa: E402
 
 #: Plant fault cases: label, plant parameters.
 PLANT_FAULTS = [
@@ -75,7 +76,10 @@ def lockstep() -> None:
 
 
 def restart() -> None:
-    """The torque step of a controller restarted mid-run, offline (exact, as lockstep)."""
+    """The torque step of a controller restarted mid-run, offline (exact, as lockstep).
+
+    For each ``filter_start`` of the new controller.
+    """
     import copy
 
     import numpy as np
@@ -84,11 +88,15 @@ def restart() -> None:
     from sea_plant import ZohIntegrator
 
     config = load_config(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
-    print("| restart at t s | step at the restart N m (motor 1, 2) | largest in the 50 ms after |")
-    print("|---|---|---|")
-    for restart_s in (None, 0.5, 1.0, 2.5, 4.5):  # None: no restart, the normal run
+    print("| restart at t s | filter_start | step at the restart N m (motor 1, 2) |", end="")
+    print(" largest in the 50 ms after |")
+    print("|---|---|---|---|")
+    runs = [(None, "input")] + [(t, s) for t in (0.5, 1.0, 2.5, 4.5) for s in FILTER_STARTS]
+    for restart_s, start in runs:  # None: no restart, the normal run
         exp = build_experiment(config, "dsc")
-        fresh, controller = copy.deepcopy(exp.controller), exp.controller
+        restarted = copy.deepcopy(config)
+        restarted["dsc_node"]["filter_start"] = start
+        fresh, controller = build_experiment(restarted, "dsc").controller, exp.controller
         integrator = ZohIntegrator(exp.plant.dynamics, exp.dt, exp.substeps)
         k_restart = -1 if restart_s is None else round(restart_s / exp.dt)
         x, us = exp.x0.copy(), []
@@ -101,12 +109,13 @@ def restart() -> None:
         steps = np.abs(np.diff(np.array(us), axis=0))
         if restart_s is None:
             top = steps.max(axis=0)
-            print(f"| none (largest step of the run) | {top[0]:.3g}, {top[1]:.3g} | |")
+            print(f"| none (largest step of the run) | | {top[0]:.3g}, {top[1]:.3g} | |")
             continue
         entry = steps[k_restart - 1]
         after = steps[k_restart : k_restart + 50].max(axis=0)
         print(
-            f"| {restart_s:g} | {entry[0]:.3g}, {entry[1]:.3g} | {after[0]:.3g}, {after[1]:.3g} |"
+            f"| {restart_s:g} | {start} | {entry[0]:.3g}, {entry[1]:.3g} | "
+            f"{after[0]:.3g}, {after[1]:.3g} |"
         )
 
 

@@ -55,6 +55,9 @@ dsc_node:
     tau1: 0.015
     tau2: 0.003
     tau3: 0.0017
+    # The paper's start Fi(0) = Fib(0) (eq. 11): its figures are this file's. The nodes'
+    # default, lagged, makes a restart mid-motion bumpless (docs/safety.md).
+    filter_start: input
     delta_q: 0.2
     delta_theta: 0.1
     robust: tanh
@@ -108,6 +111,9 @@ adaptive_dsc_node:
     tau1: 0.015
     tau2: 0.003
     tau3: 0.0017
+    # The paper's start Fi(0) = Fib(0) (eq. 11): its figures are this file's. The nodes'
+    # default, lagged, makes a restart mid-motion bumpless (docs/safety.md).
+    filter_start: input
     delta_q: 0.2
     delta_theta: 0.1
     robust: tanh

@@ -360,7 +360,7 @@ class AdaptiveDscController(DscController):
         return lo, hi
 
     def reset(self, x, reference) -> None:
-        """Estimates and gains back to nominal, identifier at zero, ``Fi(0) = Fib(0)``."""
+        """Estimates and gains back to nominal, identifier at zero, filters started as DSC-BC's."""
         x = np.asarray(x, dtype=float)
         self._start_adaptation(x.shape[:-1])
         super().reset(x, reference)

@@ -17,8 +17,9 @@ parameters, never the plant's::
 ``tanh(e / width)``.
 
 * DSC-BC passes each virtual control ``Fib`` through a first-order filter
-  ``tau_i Fi' + Fi = Fib`` with ``Fi(0) = Fib(0)`` (eq. 11, 21, 31 as corrected in
-  ``docs/model.md``), so ``Fi' = (Fib - Fi) / tau_i`` is known without differentiation.
+  ``tau_i Fi' + Fi = Fib`` (eq. 11, 21, 31 as corrected in ``docs/model.md``), so
+  ``Fi' = (Fib - Fi) / tau_i`` is known without differentiation. The filters start at
+  ``Fi(0) = Fib(0)`` as in the paper, or one lag behind (``filter_start``, bumpless).
 * BC uses ``Fi = Fib`` and needs ``F1b'``, ``F2b'``, ``F2b''`` exactly: they are computed by
   Taylor-mode differentiation (:mod:`sea_controller.taylor`) of the very same formulas along
   the motion that the nominal model predicts from the measured state (``q''`` and ``q'''`` from
@@ -41,6 +42,24 @@ from sea_plant.params import ParamSpec
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
 ROBUST_KINDS = ("sign", "tanh")
+#: How DSC-BC starts its filters (:func:`start_filters`): at their inputs, ``Fi(0) = Fib(0)``
+#: (the paper's eq. 11), or one lag behind them (bumpless when started mid-motion).
+FILTER_STARTS = ("input", "lagged")
+
+#: The gains that take one of a few words: their choices and description.
+CHOICE_GAINS: dict[str, tuple[tuple[str, ...], str]] = {
+    "robust": (
+        ROBUST_KINDS,
+        "robust switching term s(e) of eq. (19), (38), 'sign' (the paper's sgn) or 'tanh' "
+        "(boundary layer of width boundary_width)",
+    ),
+    "filter_start": (
+        FILTER_STARTS,
+        "start of the DSC filters: 'input' (Fi(0) = Fib(0), the paper's eq. 11) or 'lagged' "
+        "(Fi = Fib - tau_i Fib': a controller started mid-motion commands what a running one "
+        "would, docs/safety.md); DSC-BC only",
+    ),
+}
 
 
 #: Every gain with its description (paper symbol), unit and range (``ParamSpec`` as for physics).
@@ -125,8 +144,10 @@ class BacksteppingGains:
     specs: ClassVar[dict[str, ParamSpec]] = GAIN_SPECS
 
     def __post_init__(self) -> None:
-        if self.robust not in ROBUST_KINDS:
-            raise ParameterError("robust", self.robust, f"one of {list(ROBUST_KINDS)}")
+        for name, (choices, _) in CHOICE_GAINS.items():
+            value = getattr(self, name, None)
+            if value is not None and value not in choices:
+                raise ParameterError(name, value, f"one of {list(choices)}")
         for f in fields(self):
             spec = self.specs.get(f.name)
             value = getattr(self, f.name)
@@ -168,11 +189,13 @@ class DscGains(BacksteppingGains):
     """Backstepping gains plus the time constants ``tau1..tau3`` (s) of the DSC filters.
 
     Each ``tau_i`` must exceed the control period (checked by :class:`DscController`).
+    ``filter_start`` is how the filters start (:data:`FILTER_STARTS`, :func:`start_filters`).
     """
 
     tau1: list[float] | float = 0.015
     tau2: list[float] | float = 0.003
     tau3: list[float] | float = 0.0017
+    filter_start: str = "lagged"
 
 
 # -- the formulas of the chain, shared by both controllers (they accept floats or jets) ------------
@@ -212,6 +235,49 @@ def reference_rows(reference, rows: int, n: int) -> np.ndarray:
     k = min(rows, ref.shape[0])
     out[:k] = ref[:k]
     return out
+
+
+def start_filters(model: SeaModel, g: dict[str, np.ndarray], gains, x, reference) -> np.ndarray:
+    """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, shape (3, ..., N).
+
+    ``gains.filter_start``:
+
+    - ``"input"``: each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)``
+      (eq. 11, 21, 31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a
+      controller started mid-motion drops the feedforward ``Fi'`` (a torque step).
+    - ``"lagged"``: one lag behind its input, ``Fi = Fib - tau_i Fib'`` (the first-order
+      steady state of ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once
+      and a restarted controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d'
+      - q')`` is exact. ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 =
+      e2 = 0`` and ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact
+      derivatives from the reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b'
+      - theta')``. Not along the motion the nominal model predicts from ``x``, as BC does: with
+      a model error that prediction is far off (a 98.5 N m peak torque in the paper's +20 %
+      run, against 16 N m).
+
+    ``g`` holds the per-joint gains with ``tau1..tau3``.
+    """
+    m, kind, width = model, gains.robust, gains.boundary_width
+    q, qd, th, thd = m.split(np.asarray(x, dtype=float))
+    ref = reference_rows(reference, 5, m.n)
+    lagged = gains.filter_start == "lagged"
+    dFb1 = ref[2] + g["c1"] * (ref[1] - qd) if lagged else np.zeros_like(q)
+    dFb2 = ddFb2 = np.zeros_like(q)
+    if lagged:
+        pos = Jet.from_derivatives(ref)  # order 4
+        vel, acc = pos.derivative(), pos.derivative().derivative()
+        zero = _truncate(vel, 2) * 0.0
+        desired = virtual_motor_angle(
+            m, _truncate(pos, 2), _truncate(vel, 2), acc, zero, g["c2"], g["delta_q"], kind, width
+        )
+        _, dFb2, ddFb2 = desired.derivatives()
+    F = np.zeros((3,) + q.shape)
+    F[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"]) - g["tau1"] * dFb1
+    Fb2 = virtual_motor_angle(m, q, qd, dFb1, F[0] - qd, g["c2"], g["delta_q"], kind, width)
+    F[1] = Fb2 - g["tau2"] * dFb2
+    dFb3 = ddFb2 + g["c3"] * (dFb2 - thd) if lagged else np.zeros_like(q)
+    F[2] = dFb2 + g["c3"] * (F[1] - th) - g["tau3"] * dFb3
+    return F
 
 
 class BacksteppingController:
@@ -330,50 +396,47 @@ class DscController:
         return None if self._F is None else self._F.copy()
 
     def reset(self, x, reference) -> None:
-        """Start the filters at their inputs for this state and reference: ``Fi(0) = Fib(0)``."""
-        self._F = None
+        """Start the filters for this state and reference (:meth:`_start_filters`)."""
+        x = np.asarray(x, dtype=float)
+        self._start_filters(x, reference)
         self._t = None
-        self._chain(np.asarray(x, dtype=float), reference_rows(reference, 2, self.model.n))
+        self._chain(x, reference_rows(reference, 2, self.model.n))
 
     def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (N,), at time ``t`` (s); resets on the first call."""
+        """Motor torque (N m), shape (N,), at time ``t`` (s); starts the filters at the first."""
         x = np.asarray(x, dtype=float)
+        if self._F is None:
+            self._start_filters(x, reference)
         ref = reference_rows(reference, 2, self.model.n)
-        if self._F is not None and self._t is not None and t > self._t:
+        if self._t is not None and t > self._t:
             tau = self._tau.reshape((3,) + (1,) * (self._F.ndim - 2) + (self.model.n,))
             decay = np.exp(-(t - self._t) / tau)
             self._F = self._Fb + (self._F - self._Fb) * decay
         self._t = t if self._t is None else max(t, self._t)
         return self._chain(x, ref)
 
+    def _start_filters(self, x: np.ndarray, reference) -> None:
+        """Filters started by :func:`start_filters` on the nominal model; their inputs to come."""
+        self._F = start_filters(self.model, self._g, self.gains, x, reference)
+        self._Fb = np.zeros_like(self._F)
+
     def _chain_model(self):
         """The model the chain evaluates: the nominal one (an adaptive subclass: its estimates)."""
         return self.model
 
     def _chain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Evaluate the chain with the current filter states (or start them at their inputs)."""
+        """Evaluate the chain with the current filter outputs; store the filter inputs."""
         m, g, gn = self._chain_model(), self._g, self.gains
         q, qd, th, thd = m.split(x)
-        init = self._F is None
-        if init:  # states may carry batch dimensions: (..., 4N) -> filters (3, ..., N)
-            self._Fb = np.zeros((3,) + q.shape)
-        Fb = self._Fb
-        F = Fb.copy() if init else self._F
+        F, Fb = self._F, self._Fb  # states may carry batch dimensions: filters (3, ..., N)
         Fb[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"])
-        if init:
-            F[0] = Fb[0]
         dF1 = (Fb[0] - F[0]) / self._tau[0]
         Fb[1] = virtual_motor_angle(
             m, q, qd, dF1, F[0] - qd, g["c2"], g["delta_q"], gn.robust, gn.boundary_width
         )
-        if init:
-            F[1] = Fb[1]
         dF2 = (Fb[1] - F[1]) / self._tau[1]
         Fb[2] = dF2 + g["c3"] * (F[1] - th)
-        if init:
-            F[2] = Fb[2]
         dF3 = (Fb[2] - F[2]) / self._tau[2]
-        self._F = F
         return motor_torque(
             m, q, th, dF3, F[2] - thd, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
         )

@@ -50,7 +50,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from sea_controller import CONTROLLERS, make_controller
 from sea_controller.adaptive import AdaptiveDscController
-from sea_controller.backstepping import ROBUST_KINDS, DscController
+from sea_controller.backstepping import CHOICE_GAINS, DscController
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
@@ -153,15 +153,11 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
     gains_cls = CONTROLLERS[kind][1]
     for f in fields(gains_cls):
         spec = gains_cls.specs.get(f.name)
-        if spec is None:  # the one non-numeric gain
+        if spec is None:  # a gain that is one of a few words
+            choices, description = CHOICE_GAINS[f.name]
             decls.append(
                 ParamDecl(
-                    f.name,
-                    f.default,
-                    "gain: robust switching term s(e) of eq. (19), (38), 'sign' (the paper's "
-                    "sgn) or 'tanh' (boundary layer of width boundary_width)",
-                    choices=ROBUST_KINDS,
-                    read_only=False,
+                    f.name, f.default, f"gain: {description}", choices=choices, read_only=False
                 )
             )
         else:
@@ -442,6 +438,9 @@ class ControllerNode(LifecycleNode):
         Robust switching term.
     tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node``, ``adaptive_dsc_node``
         DSC filter time constants.
+    filter_start : string, ``input`` or ``lagged`` (default); ``dsc_node``, ``adaptive_dsc_node``
+        How the DSC filters start at each (re)start: ``Fi(0) = Fib(0)`` (the paper's) or one
+        lag behind their inputs (bumpless mid-motion, ``docs/safety.md``).
     adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound : ``adaptive_dsc_node``
         Adaptation gains and projection bound, :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS`.
     control_period : float, s, read-only, default 0.001

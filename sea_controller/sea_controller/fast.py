@@ -185,9 +185,9 @@ def motor_torque(
 
 
 def dsc_chain(
-    c: ModelConstants, g: dict[str, list], kind: str, width: float, x: list, ref: list, F=None
+    c: ModelConstants, g: dict[str, list], kind: str, width: float, x: list, ref: list, F: list
 ) -> tuple[list, list, list]:
-    """The DSC-BC chain at state ``x`` with filter outputs ``F`` (None: start them at inputs).
+    """The DSC-BC chain at state ``x`` with filter outputs ``F``.
 
     As ``DscController._chain``: ``ref`` is ``[x1d, x1d']`` (2N), ``F`` three lists of N
     (``F1, F2, F3``). Returns the torque ``u`` (N m), the filter outputs used and the filter
@@ -200,15 +200,13 @@ def dsc_chain(
         return [(b - f) / t for b, f, t in zip(Fb, Fi, tau, strict=True)]
 
     Fb1 = virtual_link_velocity(ref[:n], ref[n : 2 * n], q, g["c1"])
-    F1 = Fb1 if F is None else F[0]
+    F1, F2, F3 = F
     e2 = [f - v for f, v in zip(F1, qd, strict=True)]
     Fb2 = virtual_motor_angle(
         c, q, qd, rate(Fb1, F1, g["tau1"]), e2, g["c2"], g["delta_q"], kind, width
     )
-    F2 = Fb2 if F is None else F[1]
     dF2 = rate(Fb2, F2, g["tau2"])
     Fb3 = [d + k * (f - t) for d, k, f, t in zip(dF2, g["c3"], F2, th, strict=True)]
-    F3 = Fb3 if F is None else F[2]
     e4 = [f - v for f, v in zip(F3, thd, strict=True)]
     u = motor_torque(c, q, th, rate(Fb3, F3, g["tau3"]), e4, g["c4"], g["delta_theta"], kind, width)
     return u, [F1, F2, F3], [Fb1, Fb2, Fb3]
@@ -302,9 +300,6 @@ class FastDscController(DscController):
         def packed(u, F, Fb):
             return u + [v for row in F for v in row] + [v for row in Fb for v in row]
 
-        def start(c, x, r):
-            return packed(*dsc_chain(c, g, kind, width, x, r))
-
         def hold(c, x, r, F):
             return packed(*dsc_chain(c, g, kind, width, x, r, rows(F)))
 
@@ -316,7 +311,6 @@ class FastDscController(DscController):
         self._advance = advance
         x, r, f = 4 * n, 2 * n, 3 * n
         self._kernels = {
-            "start": ModelKernel(model, "dsc_start", start, {"x": x, "r": r}),
             "hold": ModelKernel(model, "dsc_hold", hold, {"x": x, "r": r, "F": f}),
             "advance": ModelKernel(
                 model, "dsc_advance", advance, {"x": x, "r": r, "F": f, "B": f, "h": None}
@@ -337,9 +331,10 @@ class FastDscController(DscController):
     def _F(self):  # noqa: N802 - the reference's attribute
         return self._filter_arrays()[0]
 
+    # The setters build a new list: a shallow copy of the controller (warmed_up's) keeps its own.
     @_F.setter
     def _F(self, value):  # noqa: N802
-        self._filter_arrays()[0] = value
+        self._arrays = [value, self._filter_arrays()[1]]
 
     @property
     def _Fb(self):  # noqa: N802 - the reference's attribute
@@ -347,23 +342,25 @@ class FastDscController(DscController):
 
     @_Fb.setter
     def _Fb(self, value):  # noqa: N802
-        self._filter_arrays()[1] = value
+        self._arrays = [self._filter_arrays()[0], value]
 
     # -- control ---------------------------------------------------------------------------------
     def reset(self, x, reference) -> None:
-        """Start the filters at their inputs for this state and reference: ``Fi(0) = Fib(0)``."""
-        self._flat = self._arrays = None
+        """Start the filters for this state and reference, as the reference."""
+        self._flat = None
         self._t = None
         x = np.asarray(x, dtype=float)
+        self._start_filters(x, reference)
         if self._run(x, reference, None) is None:
             super().reset(x, reference)
 
     def step(self, t: float, x, reference) -> np.ndarray:
         """Motor torque (N m), shape (N,) or (M, N), at time ``t`` (s); as the reference."""
         x = np.asarray(x, dtype=float)
+        if self._flat is None and self._filter_arrays()[0] is None:
+            self._start_filters(x, reference)
         h = None
-        started = self._flat is not None or self._filter_arrays()[0] is not None
-        if started and self._t is not None and t > self._t:
+        if self._t is not None and t > self._t:
             h = float(t - self._t)
         u = self._run(x, reference, h)
         if u is None:  # a shape the compiled code does not cover
@@ -377,7 +374,7 @@ class FastDscController(DscController):
         Returns the torque, or None (and changes nothing) for a shape it does not cover.
         """
         n = self.model.n
-        prepared = self._kernels["start"].prepare(x)
+        prepared = self._kernels["hold"].prepare(x)
         if prepared is None:
             return None
         _, lead, (xs,) = prepared
@@ -390,9 +387,7 @@ class FastDscController(DscController):
             F, Fb = (
                 None if a is None else self._components(a, lead) for a in self._filter_arrays()
             )
-        if F is None:
-            out = self._kernels["start"].function(backend)(xs, r)
-        elif h is None:
+        if h is None:
             out = self._kernels["hold"].function(backend)(xs, r, F)
         else:
             out = self._kernels["advance"].function(backend)(xs, r, F, Fb, h)
