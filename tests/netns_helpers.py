@@ -32,6 +32,7 @@ from ros_helpers import REPO, NodeProcess, NodeProcesses, ros_environment, wait_
 
 from sea_bringup_scripts import bringup
 from sea_bringup_scripts.analyze import BagAnalysis, analyze_bag
+from sea_bringup_scripts.config import dds_environment
 
 #: Subnet of the veth pair (a private range unused on these machines).
 SUBNET = "10.251.{}.{}/24"
@@ -126,10 +127,18 @@ def host_pair(tag: str) -> Iterator[tuple[Host, Host]]:
 
 
 def peer_environment(domain: int, peer: Host) -> dict[str, str]:
-    """The ROS environment of a process whose DDS discovers ``peer`` (see the module notes)."""
+    """The ROS environment of a process whose DDS discovers ``peer`` (see the module notes).
+
+    With the suite's Fast DDS profile, as ``sea run`` deploys its nodes (its 50 ms heartbeat
+    resends what the lossy link dropped sooner).
+    """
     return ros_environment(
         domain,
-        {"ROS_STATIC_PEERS": peer.address.split("/")[0], "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"},
+        {
+            "ROS_STATIC_PEERS": peer.address.split("/")[0],
+            "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+            **dds_environment(os.environ),
+        },
     )
 
 
