@@ -393,15 +393,14 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
                 references[stamp_ns(msg.header.stamp)] = msg.points[0]
             elif conn.topic == "/clock":
                 clock.append(stamp_ns(msg.clock))
-    # Each managed node went configure, activate, deactivate, cleanup, shutdown. The plant's
-    # first events can be missed when the recorder matches its publisher late (README).
+    # Each managed node went configure, activate, deactivate, cleanup, shutdown, every event
+    # recorded (sea run waits for the recorder's match before the first transition).
     lifecycle = [
         "configuring", "inactive", "activating", "active", "deactivating", "inactive",
         "cleaningup", "unconfigured", "shuttingdown", "finalized",
     ]  # fmt: skip
     assert transitions[managed[1]] == lifecycle
-    assert lifecycle[-len(transitions["plant_node"]) :] == transitions["plant_node"]
-    assert len(transitions["plant_node"]) >= 6
+    assert transitions["plant_node"] == lifecycle
     # Lockstep: the plant's sim time runs from 0 in steps of dt, none missing; /clock too.
     stamps = np.array(sorted(states))
     np.testing.assert_array_equal(stamps, np.arange(stamps.size) * dt_ns)

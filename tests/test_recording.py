@@ -713,6 +713,43 @@ def test_recorder_killed_leaves_a_readable_file(
     assert got == [plain(TORQUE_COMMAND_TYPE, m) for m in messages["/torque_command"]]
 
 
+def test_recorder_reports_the_publishers_it_matched(
+    node_processes: NodeProcesses, tmp_path: Path
+) -> None:
+    """``~/matched``: per topic, the publishers the recorder's subscription has matched."""
+    from std_srvs.srv import Trigger
+
+    node_processes.start(RECORDER, ["-p", f"output:={tmp_path / 'matched.mcap'}"])
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        client = node.create_client(Trigger, "/sea_recorder/matched")
+
+        def counts() -> dict[str, int]:
+            if not client.wait_for_service(timeout_sec=0.1):
+                return {}
+            future = client.call_async(Trigger.Request())
+            executor.spin_until_future_complete(future, timeout_sec=1.0)
+            return json.loads(future.result().message) if future.done() else {}
+
+        answer: dict[str, int] = {}
+
+        def answered(want: int) -> bool:
+            answer.update(counts())
+            return answer.get("/torque_command") == want
+
+        assert wait_until(lambda: answered(0), DISCOVERY_TIMEOUT_S), answer
+        assert set(answer) >= {"/joint_states", "/reference", "/torque_command", "/diagnostics"}
+        pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
+        assert wait_until(lambda: answered(1), DISCOVERY_TIMEOUT_S), answer
+        assert answer["/joint_states"] == answer["/reference"] == 0
+        node.destroy_publisher(pub)
+        assert wait_until(lambda: answered(0), DISCOVERY_TIMEOUT_S), answer
+        executor.shutdown()
+        node.destroy_node()
+
+
 def test_recorder_on_a_full_disk_keeps_running_and_counts_what_it_lost(
     node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
 ) -> None:

@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sea_bringup_scripts.analyze import analyze_bag, print_analysis
 from sea_bringup_scripts.config import (
@@ -51,6 +52,9 @@ from sea_bringup_scripts.config import (
     resolve_config,
 )
 from sea_plant.validation import ParameterError, check_scalar
+
+if TYPE_CHECKING:  # imports rclpy, which only the commands that run nodes load
+    from sea_bringup_scripts.lifecycle_client import LifecycleClient
 
 MODES = ("lockstep", "realtime")
 #: Plant time recorded past the requested duration, s: the state after the last sample holds
@@ -141,6 +145,8 @@ def run_nodes(controller: str, composed: bool = False) -> tuple[NodeSpec, ...]:
 
 #: joint_states subscriptions of a run: recorder, controller, trajectory, the run's watcher.
 RUN_SUBSCRIBERS = 4
+#: The loop's 1 kHz topics, recorded from their first message on.
+LOOP_TOPICS = ("/joint_states", "/reference", "/torque_command")
 
 #: Real time: SCHED_FIFO priority of the run's processes, relative to ``--rt-priority`` (the
 #: plant's): the plant's clock first, then the controller, then the trajectory node, which has
@@ -457,12 +463,9 @@ def ros_context(domain_id: int | None) -> object:
 #: Node name of ``sea run``'s :class:`LoopWatcher`, and of its lifecycle client.
 WATCHER = "sea_run_watcher"
 LIFECYCLE_CLIENT = "sea_run_lifecycle"
-#: Wall time waited after a managed node's transition events show in the graph with the
-#: recorder's subscription, s: the graph is this process's view, the recorder's side of the
-#: match comes later. Not a guarantee: on a loaded machine the plant's first two transitions
-#: (configure, activate) were missing from 2 of 7 bags, with 0.25 s and with 1 s alike; the
-#: later ones were always recorded.
-TRANSITION_SETTLE_S = 0.25
+#: Bound on one call of the recorder's ``~/matched`` service, s; the call is repeated until
+#: the start-up time-out (a server drops the response to a client it has not matched yet).
+RECORDER_CALL_S = 1.0
 
 
 class LoopWatcher:
@@ -691,40 +694,70 @@ class Supervisor:
             self.watcher.spin_once(_POLL_S)
         self.check()
 
-    def transition(self, spec: NodeSpec, transition: str, timeout_s: float) -> None:
-        """Drive one lifecycle transition; RunError naming the node and the transition."""
-        from sea_bringup_scripts.lifecycle_client import LifecycleClient, LifecycleError
+    def lifecycle_client(self) -> LifecycleClient:
+        """The run's client of the nodes' services (made at the first use)."""
+        from sea_bringup_scripts.lifecycle_client import LifecycleClient
 
         if self.lifecycle is None:
             self.lifecycle = LifecycleClient(
                 self.watcher.context, LIFECYCLE_CLIENT, on_wait=self.check
             )
+        return self.lifecycle
+
+    def transition(self, spec: NodeSpec, transition: str, timeout_s: float) -> None:
+        """Drive one lifecycle transition; RunError naming the node and the transition."""
+        from sea_bringup_scripts.lifecycle_client import LifecycleError
+
         try:
-            state = self.lifecycle.change_state(f"/{spec.name}", transition, timeout_s)
+            state = self.lifecycle_client().change_state(f"/{spec.name}", transition, timeout_s)
         except LifecycleError as exc:
             raise RunError(f"lifecycle transition failed: {exc}") from None
         if transition == "shutdown":
             self.shut_down.add(spec.name)
         print(f"{spec.name}: {transition} -> {state}", flush=True)
 
-    def wait_managed(self, spec: NodeSpec, timeout_s: float) -> None:
-        """Until a managed node's lifecycle services and transition events show in the graph.
+    def wait_recorded(self, topics: Sequence[str], timeout_s: float) -> None:
+        """Until the recorder has matched every publisher of ``topics`` that the graph shows.
 
-        The recorder's subscription to the events too, then :data:`TRANSITION_SETTLE_S` more
-        for the recorder's side of the match.
+        Asked of the recorder itself (its ``~/matched`` service): this process's graph shows
+        endpoints before the recorder's side of a match is made, and a state or transition
+        published in between would be missing from the bag.
         """
-        topic = transition_event_topic(spec)[1:]
-        ends = {(spec.name, "publisher"), (RECORDER.name, "subscription")}
+        from std_srvs.srv import Trigger
+
+        from sea_bringup_scripts.lifecycle_client import LifecycleError
+
+        def matched() -> bool:
+            wanted = {
+                t: sum(k == "publisher" for _, k in self.watcher.endpoints(t[1:])) for t in topics
+            }
+            try:
+                response = self.lifecycle_client().call(
+                    f"/{RECORDER.name}",
+                    "matched",
+                    "matched",
+                    Trigger,
+                    Trigger.Request(),
+                    RECORDER_CALL_S,
+                )
+            except LifecycleError:
+                return False
+            counts = json.loads(response.message)
+            return all(0 < n <= counts.get(t, 0) for t, n in wanted.items())
+
+        self.wait_until(matched, timeout_s, "the recorder to match " + ", ".join(topics))
+
+    def wait_managed(self, spec: NodeSpec, timeout_s: float) -> None:
+        """Until a managed node's lifecycle services show and its transition events are matched.
+
+        Matched by the recorder (:meth:`wait_recorded`), so that every transition is in the bag.
+        """
         self.wait_until(
-            lambda: (
-                ends <= self.watcher.endpoints(topic)
-                and self.watcher.has_service(f"/{spec.name}/change_state")
-            ),
+            lambda: self.watcher.has_service(f"/{spec.name}/change_state"),
             timeout_s,
-            f"the lifecycle services and transition events of {spec.name}",
+            f"the lifecycle services of {spec.name}",
         )
-        settle = time.monotonic() + TRANSITION_SETTLE_S
-        self.wait_until(lambda: time.monotonic() > settle, timeout_s, "the discovery to settle")
+        self.wait_recorded([transition_event_topic(spec)], timeout_s)
 
     def run(self, duration: float, startup_timeout_s: float, stall_timeout_s: float) -> None:
         """Start the nodes, activate them, run ``duration`` (s), then shut the managed down.
@@ -751,6 +784,8 @@ class Supervisor:
         )
         self.wait_managed(plant, startup_timeout_s)
         self.transition(plant, "configure", startup_timeout_s)
+        # Every state, reference and command recorded from the first on.
+        self.wait_recorded(LOOP_TOPICS, startup_timeout_s)
         # The controller first: active before the plant's clock starts, it answers the first
         # state at once, so the (real-time) plant does not run braked while the controller's
         # activation is still on its way (a run is timed from the trajectory's first sample).

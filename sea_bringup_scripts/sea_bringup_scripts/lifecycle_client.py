@@ -90,10 +90,14 @@ class LifecycleClient:
             self._clients[key] = self.node.create_client(srv_type, f"{node}/{service}")
         return self._clients[key]
 
-    def _call(
+    def call(
         self, node: str, what: str, service: str, srv_type: type, request: object, timeout_s: float
     ) -> object:
-        """Wait for the service, call it, spin until the response; LifecycleError on time-out."""
+        """Wait for ``node``'s ``service``, call it, spin until the response.
+
+        Any service of the node (``sea run`` asks the recorder's ``~/matched`` too). A
+        time-out is a LifecycleError naming the node and ``what`` was asked.
+        """
         client = self._client(node, service, srv_type)
         deadline = time.monotonic() + timeout_s
         while not client.service_is_ready():
@@ -129,7 +133,7 @@ class LifecycleClient:
 
     def get_state(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> str:
         """Label of ``node``'s current lifecycle state (e.g. ``unconfigured``, ``active``)."""
-        response = self._call(
+        response = self.call(
             node, "get_state", "get_state", GetState, GetState.Request(), timeout_s
         )
         return response.current_state.label
@@ -152,7 +156,7 @@ class LifecycleClient:
             raise ValueError(f"unknown transition {transition!r}: one of {list(TRANSITION_GOALS)}")
         deadline = time.monotonic() + timeout_s
         request = ChangeState.Request(transition=Transition(label=transition))
-        response = self._call(node, transition, "change_state", ChangeState, request, timeout_s)
+        response = self.call(node, transition, "change_state", ChangeState, request, timeout_s)
         if not response.success:
             try:
                 state = self.get_state(node, max(0.0, deadline - time.monotonic()))

@@ -27,9 +27,11 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
@@ -139,6 +141,10 @@ class RecorderNode(Node):
     lifecycle events ``/plant_node/transition_event`` (lifecycle_msgs/msg/TransitionEvent)
     that ``sea run`` adds.
 
+    Service ``~/matched`` (std_srvs/srv/Trigger): ``message`` is the JSON ``{topic: n}`` of
+    the publishers each subscription has matched, so that a launcher can wait until the
+    recorder is connected before it starts the loop (``sea run`` does).
+
     A topic's channel is created in the file on its first message, with the QoS offered by the
     publishers the ROS graph lists at that moment as channel metadata (none if they are gone by
     then); a topic that never publishes (``/clock`` outside lockstep mode) is not in the file.
@@ -182,11 +188,15 @@ class RecorderNode(Node):
         self._writer = McapRecordWriter(output, chunk_duration=chunk_duration)
         self.output = Path(output)
         self._types: dict[str, str] = {}  # resolved topic -> pkg/msg/Type
+        self._subscriptions_by_topic: dict[str, Subscription] = {}
         for name, msg_type in types.items():
             resolved = self.resolve_topic_name(name)  # namespace and remappings applied
             self._types[resolved] = _type_name(msg_type)
             callback = partial(self._on_message, resolved)
-            self.create_subscription(msg_type, name, callback, RECORDER_QOS, raw=True)
+            self._subscriptions_by_topic[resolved] = self.create_subscription(
+                msg_type, name, callback, RECORDER_QOS, raw=True
+            )
+        self.create_service(Trigger, "~/matched", self._on_matched)
         # Closes the chunk of a topic gone quiet: a chunk stays open 1.5 chunk_duration at most.
         self._timer = self.create_timer(chunk_duration / 2, self._on_timer)
         self.received = 0
@@ -212,6 +222,15 @@ class RecorderNode(Node):
                     f"{topic}: dropped a message that is not a CDR {self._types[topic]}",
                     throttle_duration_sec=1.0,
                 )
+
+    def matched_publishers(self) -> dict[str, int]:
+        """Publishers each subscription has matched, by resolved topic name."""
+        return {t: s.get_publisher_count() for t, s in self._subscriptions_by_topic.items()}
+
+    def _on_matched(self, _request: Trigger.Request, response: Trigger.Response) -> object:
+        response.success = True
+        response.message = json.dumps(self.matched_publishers())
+        return response
 
     def _on_timer(self) -> None:
         self._writer.flush_if_due(self._now_ns())
