@@ -520,10 +520,16 @@ def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, 
         client = PlantClient(context)
         plant = node_processes.start(realtime_module, ["-p", f"stats_output:={stats_file}"])
         client.wait_ready(plant)
-        for _ in range(sent):
-            count = len(client.states)
-            client.send(u)
-            client.wait(lambda count=count: len(client.states) > count, plant)
+        n = model.n
+        for k in range(sent):
+            # A new torque each time, sent once the plant applies the previous one: none waits
+            # in the plant's command queue (KEEP_LAST 10 keeps only the newest, by design).
+            u_k = u + 1e-3 * k
+            client.send(u_k)
+            client.wait(
+                lambda u_k=u_k: np.allclose(client.states[max(client.states)].effort[n:], u_k),
+                plant,
+            )
         client.wait(lambda: client.last_diagnostics("commands") == str(sent), plant)
         assert plant.stop() == 0, plant.output()
         client.close()

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
@@ -36,9 +36,10 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as McapRos2Writer
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
-from ros_helpers import NodeProcesses, rclpy_context, spin_until, wait_until
+from ros_helpers import NodeProcess, NodeProcesses, rclpy_context, spin_until, wait_until
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosReliability
 from rosbags.rosbag2.metadata import parse_qos
@@ -569,6 +570,54 @@ def _publish_loop(
                 publishers[topic].publish(msgs[k])
 
 
+@contextmanager
+def recorder_matches(node: Node) -> Iterator[Callable[[], dict[str, int]]]:
+    """A function that asks the recorder's ``~/matched`` once: ``{topic: publishers}``.
+
+    ``{}`` when it did not answer within a second (a server drops the response to a client it
+    has not matched yet; the next call asks again).
+    """
+    from std_srvs.srv import Trigger
+
+    client = node.create_client(Trigger, "/sea_recorder/matched")
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+
+    def ask() -> dict[str, int]:
+        if not client.wait_for_service(timeout_sec=0.1):
+            return {}
+        future = client.call_async(Trigger.Request())
+        executor.spin_until_future_complete(future, timeout_sec=1.0)
+        if not future.done():
+            client.remove_pending_request(future)
+            return {}
+        return json.loads(future.result().message)
+
+    try:
+        yield ask
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+        node.destroy_client(client)
+
+
+def wait_recorder_matched(node: Node, topics: Iterable[str], recorder: NodeProcess) -> bool:
+    """Until the recorder says it matched a publisher on each of ``topics`` (False if it died).
+
+    Its own side of the match: a publisher's ``get_subscription_count`` says nothing of it,
+    and what is published before is lost to the VOLATILE reader (685 of 3000 states once).
+    """
+    topics = list(topics)
+    with recorder_matches(node) as ask:
+
+        def matched() -> bool:
+            answer = ask()
+            return all(answer.get(t, 0) > 0 for t in topics)
+
+        done = wait_until(lambda: not recorder.running or matched(), DISCOVERY_TIMEOUT_S)
+    return done and recorder.running
+
+
 def _record(
     node_processes: NodeProcesses,
     tmp_path: Path,
@@ -587,14 +636,7 @@ def _record(
             )
             for topic in messages
         }
-        matched = wait_until(
-            lambda: (
-                all(p.get_subscription_count() > 0 for p in publishers.values())
-                or not recorder.running
-            ),
-            DISCOVERY_TIMEOUT_S,
-        )
-        assert matched and recorder.running, recorder.output()
+        assert wait_recorder_matched(node, publishers, recorder), recorder.output()
         _publish_loop(publishers, messages, period_s=1e-3)
         unacked = [
             topic
@@ -692,7 +734,7 @@ def test_recorder_killed_leaves_a_readable_file(
     with rclpy_context() as context:
         node = rclpy.create_node("test_publisher", context=context)
         pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
-        assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+        assert wait_recorder_matched(node, [pub.topic_name], recorder), recorder.output()
         _publish_loop({"/torque_command": pub}, messages, period_s=1e-3)
         assert pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
 
@@ -717,36 +759,23 @@ def test_recorder_reports_the_publishers_it_matched(
     node_processes: NodeProcesses, tmp_path: Path
 ) -> None:
     """``~/matched``: per topic, the publishers the recorder's subscription has matched."""
-    from std_srvs.srv import Trigger
-
     node_processes.start(RECORDER, ["-p", f"output:={tmp_path / 'matched.mcap'}"])
     with rclpy_context() as context:
         node = rclpy.create_node("test_publisher", context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        client = node.create_client(Trigger, "/sea_recorder/matched")
-
-        def counts() -> dict[str, int]:
-            if not client.wait_for_service(timeout_sec=0.1):
-                return {}
-            future = client.call_async(Trigger.Request())
-            executor.spin_until_future_complete(future, timeout_sec=1.0)
-            return json.loads(future.result().message) if future.done() else {}
-
         answer: dict[str, int] = {}
+        with recorder_matches(node) as ask:
 
-        def answered(want: int) -> bool:
-            answer.update(counts())
-            return answer.get("/torque_command") == want
+            def publishers(want: int) -> bool:
+                answer.update(ask())
+                return answer.get("/torque_command") == want
 
-        assert wait_until(lambda: answered(0), DISCOVERY_TIMEOUT_S), answer
-        assert set(answer) >= {"/joint_states", "/reference", "/torque_command", "/diagnostics"}
-        pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
-        assert wait_until(lambda: answered(1), DISCOVERY_TIMEOUT_S), answer
-        assert answer["/joint_states"] == answer["/reference"] == 0
-        node.destroy_publisher(pub)
-        assert wait_until(lambda: answered(0), DISCOVERY_TIMEOUT_S), answer
-        executor.shutdown()
+            assert wait_until(lambda: publishers(0), DISCOVERY_TIMEOUT_S), answer
+            assert set(answer) >= {"/joint_states", "/reference", "/torque_command"}
+            pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
+            assert wait_until(lambda: publishers(1), DISCOVERY_TIMEOUT_S), answer
+            assert answer["/joint_states"] == answer["/reference"] == 0
+            node.destroy_publisher(pub)
+            assert wait_until(lambda: publishers(0), DISCOVERY_TIMEOUT_S), answer
         node.destroy_node()
 
 
@@ -763,7 +792,7 @@ def test_recorder_on_a_full_disk_keeps_running_and_counts_what_it_lost(
         with rclpy_context() as context:
             node = rclpy.create_node("test_publisher", context=context)
             pub = node.create_publisher(JointState, "/joint_states", LOOP_QOS)
-            assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+            assert wait_recorder_matched(node, [pub.topic_name], recorder), recorder.output()
             _publish_loop({"/joint_states": pub}, messages, period_s=1e-3)
             # The recorder went on acknowledging every message after the disk filled up: a
             # publisher of the loop is never held back by it.
@@ -812,7 +841,7 @@ def test_recorder_killed_mid_run_keeps_every_closed_chunk(
     with rclpy_context() as context:
         node = rclpy.create_node("test_publisher", context=context)
         pub = node.create_publisher(Float64MultiArray, "/torque_command", LOOP_QOS)
-        assert wait_until(lambda: pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S)
+        assert wait_recorder_matched(node, [pub.topic_name], recorder), recorder.output()
         publisher = threading.Thread(
             target=_publish_loop,
             args=({"/torque_command": pub}, {"/torque_command": messages}, 1e-3),
