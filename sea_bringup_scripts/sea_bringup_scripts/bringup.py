@@ -463,8 +463,9 @@ def ros_context(domain_id: int | None) -> object:
 #: Node name of ``sea run``'s :class:`LoopWatcher`, and of its lifecycle client.
 WATCHER = "sea_run_watcher"
 LIFECYCLE_CLIENT = "sea_run_lifecycle"
-#: Bound on one call of the recorder's ``~/matched`` service, s; the call is repeated until
-#: the start-up time-out (a server drops the response to a client it has not matched yet).
+#: Bound on one call of the recorder's ``~/matched`` service, s (its request is repeated
+#: within it: a server drops the response to a client it has not matched yet); the call is
+#: made again until the start-up time-out.
 RECORDER_CALL_S = 1.0
 
 
@@ -739,6 +740,7 @@ class Supervisor:
                     Trigger,
                     Trigger.Request(),
                     RECORDER_CALL_S,
+                    repeat=True,
                 )
             except LifecycleError:
                 return False

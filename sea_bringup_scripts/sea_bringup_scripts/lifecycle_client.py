@@ -12,6 +12,7 @@ share a context with other nodes without running their callbacks), or the caller
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -32,6 +33,8 @@ TRANSITION_GOALS = {
 }
 #: Default bound on one service call, s.
 DEFAULT_TIMEOUT_S = 10.0
+#: Period of the repeated requests of a call that changes nothing, s.
+RETRY_S = 0.5
 # Longest single wait of the client's executor, s.
 _POLL_S = 0.01
 
@@ -91,12 +94,22 @@ class LifecycleClient:
         return self._clients[key]
 
     def call(
-        self, node: str, what: str, service: str, srv_type: type, request: object, timeout_s: float
+        self,
+        node: str,
+        what: str,
+        service: str,
+        srv_type: type,
+        request: object,
+        timeout_s: float,
+        *,
+        repeat: bool = False,
     ) -> object:
         """Wait for ``node``'s ``service``, call it, spin until the response.
 
-        Any service of the node (``sea run`` asks the recorder's ``~/matched`` too). A
-        time-out is a LifecycleError naming the node and ``what`` was asked.
+        Any service of the node (``sea run`` asks the recorder's ``~/matched`` too). With
+        ``repeat`` (only for a request that changes nothing) the request is sent again every
+        :data:`RETRY_S` until one is answered. A time-out is a LifecycleError naming the node
+        and ``what`` was asked.
         """
         client = self._client(node, service, srv_type)
         deadline = time.monotonic() + timeout_s
@@ -106,13 +119,45 @@ class LifecycleClient:
                     node, what, f"no {node}/{service} service after {timeout_s:g} s"
                 )
             self._poll()
-        future = client.call_async(request)
-        while not future.done():
-            if time.monotonic() > deadline:
-                client.remove_pending_request(future)
-                raise LifecycleError(node, what, f"no response within {timeout_s:g} s")
+        return self._round_trip(client, request, deadline, repeat, node, what)
+
+    def _round_trip(
+        self, client: Client, request: object, deadline: float, repeat: bool, node: str, what: str
+    ) -> object:
+        """The response to ``request`` (sent again every RETRY_S if ``repeat``)."""
+        futures, sent = [], -math.inf
+        while not any(f.done() for f in futures):
+            now = time.monotonic()
+            if now > deadline:
+                for future in futures:
+                    client.remove_pending_request(future)
+                raise LifecycleError(node, what, "no response in time")
+            if not futures or (repeat and now - sent > RETRY_S):
+                futures.append(client.call_async(request))
+                sent = now
             self._poll()
-        return future.result()
+        answered = next(f for f in futures if f.done())
+        for future in futures:
+            if future is not answered and not future.done():
+                client.remove_pending_request(future)
+        return answered.result()
+
+    def _wait_matched(self, node: str, deadline: float, what: str) -> None:
+        """Until ``node`` has matched every client made so far (so a request is not dropped).
+
+        A server drops the response to a client it has not matched yet, and a transition must
+        not be requested twice. One participant's endpoints are matched in the order they were
+        made, so an answered round trip of a probe client made after them proves the rest.
+        """
+        probe = self.node.create_client(GetState, f"{node}/get_state")
+        try:
+            while not probe.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise LifecycleError(node, what, f"no {node}/get_state service in time")
+                self._poll()
+            self._round_trip(probe, GetState.Request(), deadline, True, node, what)
+        finally:
+            self.node.destroy_client(probe)
 
     def _poll(self) -> None:
         self._on_wait()
@@ -134,7 +179,7 @@ class LifecycleClient:
     def get_state(self, node: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> str:
         """Label of ``node``'s current lifecycle state (e.g. ``unconfigured``, ``active``)."""
         response = self.call(
-            node, "get_state", "get_state", GetState, GetState.Request(), timeout_s
+            node, "get_state", "get_state", GetState, GetState.Request(), timeout_s, repeat=True
         )
         return response.current_state.label
 
@@ -156,7 +201,10 @@ class LifecycleClient:
             raise ValueError(f"unknown transition {transition!r}: one of {list(TRANSITION_GOALS)}")
         deadline = time.monotonic() + timeout_s
         request = ChangeState.Request(transition=Transition(label=transition))
-        response = self.call(node, transition, "change_state", ChangeState, request, timeout_s)
+        self._client(node, "change_state", ChangeState)
+        self._wait_matched(node, deadline, transition)
+        remaining = max(0.0, deadline - time.monotonic())
+        response = self.call(node, transition, "change_state", ChangeState, request, remaining)
         if not response.success:
             try:
                 state = self.get_state(node, max(0.0, deadline - time.monotonic()))
