@@ -146,3 +146,21 @@ def test_refused_transition_names_the_node_and_the_transition(managed):
     assert "now unconfigured" in str(raised.value)
     assert node.change("shutdown") == "finalized"
     assert node.process.popen.wait(timeout=EXIT_TIMEOUT_S) == 0, node.process.output()
+
+
+def test_diagnostics_timer_event_queued_before_a_cleanup_does_nothing_after_it():
+    """As the plant's: rclpy's EventsExecutor may run the diagnostics timer's event after the
+    cleanup that destroyed the timer and the publisher; it must then be a no-op."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from sea_controller.controller_node import ControllerNode
+
+    with rclpy_context() as context:
+        node = ControllerNode(
+            "dsc", context=context, parameter_overrides=[Parameter("autostart", value=False)]
+        )
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        node.publish_diagnostics()  # the late event: nothing raised
+        node.destroy_node()

@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.lifecycle import TransitionCallbackReturn
 from ros_helpers import (
     NodeProcess,
     assert_exits_naming_parameter,
@@ -306,3 +307,29 @@ def test_bad_parameter_exits_2_in_both_autostart_modes(node_processes, module, p
     for autostart in modes:
         node = node_processes.start(module, [*autostart, "-p", param])
         assert_exits_naming_parameter(node, name, RUN_TIMEOUT_S)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_timer_events_queued_before_a_cleanup_do_nothing_after_it(mode):
+    """rclpy's EventsExecutor runs a timer event queued before the transition that destroyed
+    the timer: after a cleanup, the plant's hold and diagnostics callbacks must be no-ops (a
+    lockstep ``sea run`` lost its plant to "'NoneType' object has no attribute 'publish'")."""
+    from rclpy.parameter import Parameter
+
+    from sea_plant.plant_node import PlantNode
+
+    with rclpy_context() as context:
+        node = PlantNode(
+            context=context,
+            parameter_overrides=[
+                Parameter("mode", value=mode),
+                Parameter("autostart", value=False),
+            ],
+        )
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        node._hold()  # the late events: nothing to publish on, nothing raised
+        node._publish_diagnostics()
+        node.destroy_node()

@@ -886,6 +886,8 @@ class ControllerNode(LifecycleNode):
 
     def publish_diagnostics(self) -> None:
         """Publish the diagnostics of the window since the previous report."""
+        if not self._entities:  # a timer event queued before the cleanup that destroyed them
+            return
         msg = DiagnosticArray(status=[self.diagnostic_status()])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)

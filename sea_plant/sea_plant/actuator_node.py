@@ -521,6 +521,8 @@ class ActuatorNode(LifecycleNode):
             self._published_ns = time.perf_counter_ns()
 
     def _publish_diagnostics(self) -> None:
+        if self._diag_pub is None:  # a timer event queued before the cleanup that destroyed it
+            return
         now, steps = time.monotonic(), self.steps
         last_time, last_steps = self._diag_last
         self._diag_last = (now, steps)

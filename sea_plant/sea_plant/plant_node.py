@@ -362,6 +362,8 @@ class PlantNode(ActuatorNode):
         it would lose it, and the run would stall (the plant re-sends ``t_k``, a controller
         answers each stamp once).
         """
+        if self._hold_timer is None:  # an event queued before the cleanup that destroyed it
+            return
         now = time.monotonic()
         if self._held_published is None:
             matched = self._state_pub.get_subscription_count()
