@@ -30,7 +30,7 @@ from rosbags.highlevel import AnyReader
 
 from sea_bringup_scripts import bringup, cli
 from sea_bringup_scripts.analyze import (
-    PlantSteps,
+    BagAnalysis,
     analyze_bag,
     format_report,
     plant_steps,
@@ -422,8 +422,8 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
     np.testing.assert_allclose(applied, sim.u, rtol=1e-6, atol=1e-6)
 
 
-def assert_accounted_realtime_bag(bag: Path, record_property) -> PlantSteps:
-    """A realtime bag's plant steps, after checking that every state is accounted for.
+def assert_accounted_realtime_bag(bag: Path, record_property) -> BagAnalysis:
+    """A realtime bag's analysis, after checking that every state is accounted for.
 
     The recorder wrote what it received, the bag holds what it wrote, the stamps lie on the
     exact 1 kHz grid without repeats, and every plant step between the first and the last
@@ -450,14 +450,14 @@ def assert_accounted_realtime_bag(bag: Path, record_property) -> PlantSteps:
         f"realtime: {analysis.joint_states_rate:.1f} joint_states/s received, "
         f"{steps.missing} of {steps.missing + steps.step.size} plant steps missing"
     )
-    return steps
+    return analysis
 
 
 def test_realtime_run_records_1khz_and_accounts_for_every_step(tmp_path, record_property):
     run = sea_run(tmp_path, "dsc", "realtime", REALTIME_DURATION_S, paper_config(tmp_path))
     assert run.returncode == 0, run.output()
-    assert_accounted_realtime_bag(run.bag, record_property)
-    assert 100.0 < analyze_bag(run.bag).joint_states_rate < 10_000.0
+    analysis = assert_accounted_realtime_bag(run.bag, record_property)
+    assert 100.0 < analysis.joint_states_rate < 10_000.0
 
 
 def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
@@ -485,7 +485,7 @@ def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
             os.killpg(int(recorder), signal.SIGCONT)
         code = sea.wait(RUN_TIMEOUT_S)
     assert code == 0, out.read_text() + err.read_text()
-    steps = assert_accounted_realtime_bag(bag, record_property)
+    steps = assert_accounted_realtime_bag(bag, record_property).steps
     # Recorded to the end of the run (4 s of plant time), well past the stalls.
     assert steps.step[-1] >= 4000
 

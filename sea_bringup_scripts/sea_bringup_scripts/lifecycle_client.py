@@ -113,18 +113,19 @@ class LifecycleClient:
         """
         client = self._client(node, service, srv_type)
         deadline = time.monotonic() + timeout_s
-        while not client.service_is_ready():
-            if time.monotonic() > deadline:
-                raise LifecycleError(
-                    node, what, f"no {node}/{service} service after {timeout_s:g} s"
-                )
-            self._poll()
         return self._round_trip(client, request, deadline, repeat, node, what)
 
     def _round_trip(
         self, client: Client, request: object, deadline: float, repeat: bool, node: str, what: str
     ) -> object:
-        """The response to ``request`` (sent again every RETRY_S if ``repeat``)."""
+        """The response to ``request``, once the service shows, by the monotonic ``deadline``.
+
+        Sent again every :data:`RETRY_S` if ``repeat``.
+        """
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise LifecycleError(node, what, f"no {client.srv_name} service in time")
+            self._poll()
         futures, sent = [], -math.inf
         while not any(f.done() for f in futures):
             now = time.monotonic()
@@ -151,10 +152,6 @@ class LifecycleClient:
         """
         probe = self.node.create_client(GetState, f"{node}/get_state")
         try:
-            while not probe.service_is_ready():
-                if time.monotonic() > deadline:
-                    raise LifecycleError(node, what, f"no {node}/get_state service in time")
-                self._poll()
             self._round_trip(probe, GetState.Request(), deadline, True, node, what)
         finally:
             self.node.destroy_client(probe)
