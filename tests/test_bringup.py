@@ -389,8 +389,10 @@ def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
             elif conn.topic == "/joint_states":
                 assert list(msg.name) == ["joint1", "joint2", "motor1", "motor2"]
                 states[stamp_ns(msg.header.stamp)] = msg
-            elif conn.topic == "/reference":
-                references[stamp_ns(msg.header.stamp)] = msg.points[0]
+            elif conn.topic == "/reference":  # a window: point k for stamp + time_from_start
+                for point in msg.points:
+                    t = stamp_ns(msg.header.stamp) + stamp_ns(point.time_from_start)
+                    references.setdefault(t, point)
             elif conn.topic == "/clock":
                 clock.append(stamp_ns(msg.clock))
     # Each managed node went configure, activate, deactivate, cleanup, shutdown, every event

@@ -18,6 +18,7 @@ from contextlib import ExitStack
 import numpy as np
 import pytest
 import rclpy
+from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
@@ -44,8 +45,12 @@ from sea_controller.controller_node import (
     KEY_CLIPPED_RATE,
     KEY_COMMANDS,
     KEY_COMPUTE,
+    KEY_EXTRAPOLATED,
+    KEY_FUTURE,
     KEY_GAPS,
+    KEY_INTERPOLATED,
     KEY_MISSED,
+    KEY_NO_REFERENCE,
     KEY_RATE,
     KEY_REFERENCES,
     KEY_REJECTED,
@@ -58,7 +63,6 @@ from sea_controller.controller_node import (
     NODE_NAMES,
     InputError,
     NameIndex,
-    ReferenceBuffer,
     carry_over_state,
     gain_names,
     parameter_decls,
@@ -68,6 +72,7 @@ from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.ros_params import stamp_msg
 from sea_plant.safety import TorqueLimiter
 from sea_trajectory import make_profile
+from sea_trajectory.window import EXACT, EXTRAPOLATED, INTERPOLATED, ReferenceTrack
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -163,15 +168,23 @@ class LoopDriver:
         self.state_pub.publish(msg)
 
     def send_reference(self, stamp: int, reference: np.ndarray, **fields) -> None:
-        """Publish rows pos, vel, acc of ``reference`` for ``stamp`` (ns)."""
-        point = JointTrajectoryPoint(
-            positions=reference[0].tolist(),
-            velocities=reference[1].tolist(),
-            accelerations=reference[2].tolist(),
-        )
-        msg = JointTrajectory(joint_names=[f"joint{i + 1}" for i in range(self.n)], points=[point])
+        """Publish rows pos, vel, acc of ``reference`` for ``stamp`` (ns), a one-point window."""
+        self.send_window(stamp, [0], [reference], **fields)
+
+    def send_window(self, stamp: int, offsets: list[int], references: list, **fields) -> None:
+        """Publish a window: ``references[k]`` (rows pos, vel, acc) for ``stamp + offsets[k]``."""
+        points = [
+            JointTrajectoryPoint(
+                positions=reference[0].tolist(),
+                velocities=reference[1].tolist(),
+                accelerations=reference[2].tolist(),
+                time_from_start=DurationMsg(sec=offset // 10**9, nanosec=offset % 10**9),
+            )
+            for offset, reference in zip(offsets, references, strict=True)
+        ]
+        msg = JointTrajectory(joint_names=[f"joint{i + 1}" for i in range(self.n)], points=points)
         for key, value in fields.items():
-            setattr(msg.points[0] if hasattr(point, key) else msg, key, value)
+            setattr(msg.points[0] if hasattr(points[0], key) else msg, key, value)
         msg.header.stamp = stamp_msg(stamp)
         self.reference_pub.publish(msg)
 
@@ -360,6 +373,10 @@ def test_bad_inputs_publish_nothing_and_the_node_goes_on(start_controller, rng):
         driver.send_reference(stamp, loop.reference(stamp), **fields)
         rejected += 1
         wait_rejected()
+    # A window whose point times do not increase.
+    driver.send_window(stamp, [0, 0], [loop.reference(stamp)] * 2)
+    rejected += 1
+    wait_rejected()
     assert len(driver.commands) == count
     # The good sample answers the waiting state, then the loop goes on.
     driver.send_reference(stamp, loop.reference(stamp))
@@ -368,7 +385,7 @@ def test_bad_inputs_publish_nothing_and_the_node_goes_on(start_controller, rng):
     loop.x = loop.integrator.step(loop.x, u)
     loop.run(driver, range(16, 26), rng)
     driver.wait(lambda: driver.last_diagnostic(KEY_COMMANDS) == str(count + 11))
-    assert driver.last_diagnostic(KEY_REJECTED) == str(len(bad_states) + len(bad_references))
+    assert driver.last_diagnostic(KEY_REJECTED) == str(len(bad_states) + len(bad_references) + 1)
     assert driver.last_diagnostic(KEY_STATES) == "26"
     output = driver.process.output()
     assert "rejected joint_states" in output and "rejected reference" in output
@@ -412,8 +429,9 @@ def test_references_outside_the_joint_range_are_rejected(start_controller, rng):
     )
 
 
-def test_realtime_mode_uses_the_newest_older_reference(start_controller, rng):
-    driver = start_controller("dsc", diagnostics_period=0.05)  # wait_for_reference false
+def test_realtime_mode_samples_the_held_window_at_the_state_stamp(start_controller, rng):
+    """Never a sample for another instant: the window's own, interpolated, else extrapolated."""
+    driver = start_controller("dsc", diagnostics_period=0.05, max_extrapolation=0.0025)
     loop = ClosedLoop("dsc", rng)
 
     def wait_count(key: str, value: int) -> None:
@@ -421,20 +439,51 @@ def test_realtime_mode_uses_the_newest_older_reference(start_controller, rng):
 
     driver.send_state(0, loop.x)  # no reference yet: no command
     wait_count(KEY_STATES, 1)
-    assert driver.last_diagnostic(KEY_UNANSWERED) == "1"
-    held = {}  # the samples the node holds, by stamp
-    for k, new_references in [(1, [0]), (2, []), (3, [3, 5]), (4, [])]:
-        for r in new_references:
-            held[r] = loop.reference(r * DT_NS)
-            driver.send_reference(r * DT_NS, held[r])
-        wait_count(KEY_REFERENCES, len(held))
+    assert driver.last_diagnostic(KEY_NO_REFERENCE) == "1"
+    # One window for 1..3 ms and a point at 5 ms; then no more windows: state 4 lies between
+    # held samples (interpolated), 6 and 7 past the last (extrapolated up to 2.5 ms), 8 beyond.
+    offsets = [0, DT_NS, 2 * DT_NS, 4 * DT_NS]
+    window = [loop.reference((1 + k) * DT_NS) for k in (0, 1, 2, 4)]
+    driver.send_window(DT_NS, offsets, window)
+    wait_count(KEY_REFERENCES, 1)
+    track = ReferenceTrack(2, max_extrapolation=0.0025)
+    track.add(DT_NS + np.array(offsets), np.array([r[:3] for r in window]))
+    hows = []
+    for k in range(1, 8):
         count = len(driver.commands)
         driver.send_state(k * DT_NS, loop.x)
-        used = held[max(r for r in held if r <= k)]
-        expected = loop.controller.step(k * DT_NS * 1e-9, loop.x, used)
+        sample = track.sample(k * DT_NS)
+        hows.append(sample.how)
+        expected = loop.controller.step(k * DT_NS * 1e-9, loop.x, sample.rows)
         np.testing.assert_allclose(driver.next_command(count), expected, rtol=0, atol=1e-9)
         loop.x = loop.integrator.step(loop.x, expected)
-    assert len(driver.commands) == 4
+    assert hows == [EXACT, EXACT, EXACT, INTERPOLATED, EXACT, EXTRAPOLATED, EXTRAPOLATED]
+    driver.send_state(8 * DT_NS, loop.x)  # 3 ms past the last sample: no command
+    wait_count(KEY_NO_REFERENCE, 2)
+    assert driver.last_diagnostic(KEY_INTERPOLATED) == "1"
+    assert driver.last_diagnostic(KEY_EXTRAPOLATED) == "2"
+    assert len(driver.commands) == 7
+
+
+def test_a_future_stamped_state_is_rejected_and_blocks_nothing(start_controller, rng):
+    """A state an hour ahead, valid or not, is ignored; normal states go on being answered."""
+    # ROS clock: stamps are wall time; 1 s either way of the arrival is accepted.
+    driver = start_controller("dsc", diagnostics_period=0.05, state_timeout=1.0)
+    loop = ClosedLoop("dsc", rng)
+    now = time.time_ns()
+    driver.send_window(now, [k * DT_NS for k in range(100)], [loop.reference(0)] * 100)
+    driver.wait(lambda: driver.last_diagnostic(KEY_REFERENCES) == "1")
+    hour = 3600 * 10**9
+    driver.send_state(now + hour, loop.x)  # valid, but from the future
+    driver.wait(lambda: driver.last_diagnostic(KEY_FUTURE) == "1")  # states: KEEP_LAST 1
+    bad = loop.x.copy()
+    bad[0] = np.nan
+    driver.send_state(now + 3 * 10**9, bad)  # rejected, and from the future
+    driver.wait(lambda: driver.last_diagnostic(KEY_FUTURE) == "2")
+    count = len(driver.commands)
+    driver.send_state(now + DT_NS, loop.x)
+    driver.next_command(count)
+    driver.wait(lambda: driver.last_diagnostic(KEY_STATES) == "1")
 
 
 @pytest.mark.parametrize("use_sim_time", [False, True])
@@ -562,27 +611,6 @@ def test_name_index_maps_any_order_and_names_what_is_missing(rng):
         index(["joint1", "joint2", "motor1"])
     with pytest.raises(InputError, match="duplicate"):
         index(wanted + ["joint1"])
-
-
-def test_reference_buffer_matches_the_stamp_else_the_newest_older():
-    buffer = ReferenceBuffer(capacity=4)
-    samples = {k * DT_NS: np.full((5, 2), float(k)) for k in (1, 2, 4)}
-    for stamp, sample in samples.items():
-        buffer.add(stamp, sample)
-    assert buffer.find(2 * DT_NS, exact=True) is samples[2 * DT_NS]
-    assert buffer.find(3 * DT_NS, exact=True) is None
-    assert buffer.find(3 * DT_NS, exact=False) is samples[2 * DT_NS]
-    assert buffer.find(0, exact=False) is None
-    buffer.drop_before(3 * DT_NS)  # keeps the newest sample before: a later state may need it
-    assert buffer.find(3 * DT_NS, exact=False) is samples[2 * DT_NS]
-    assert buffer.find(2 * DT_NS - 1, exact=True) is samples[2 * DT_NS]  # within the tolerance
-    assert buffer.find(2 * DT_NS - DT_NS // 10, exact=False) is None
-    assert len(buffer) == 2
-    buffer.drop_before(4 * DT_NS)
-    assert len(buffer) == 1
-    for k in range(5, 9):
-        buffer.add(k * DT_NS, np.zeros((5, 2)))
-    assert len(buffer) == 4 and buffer.find(4 * DT_NS, exact=True) is None  # the oldest went
 
 
 @pytest.mark.parametrize("kind", ["dsc", "adaptive"])

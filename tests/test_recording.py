@@ -113,7 +113,7 @@ def make_message(type_name: str, rng: np.random.Generator, i: int) -> object:
             positions=rng.normal(size=N_JOINTS),
             velocities=rng.normal(size=N_JOINTS),
             accelerations=rng.normal(size=N_JOINTS),
-            time_from_start=DurationMsg(sec=sec, nanosec=nanosec),
+            time_from_start=DurationMsg(sec=0, nanosec=0),  # the sample for the stamp
         )
         msg = JointTrajectory(joint_names=JOINT_NAMES[:N_JOINTS], points=[point])
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec

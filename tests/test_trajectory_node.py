@@ -1,8 +1,9 @@
 """The trajectory node as a real process, fed fake joint_states from an in-process test node.
 
-The node's samples must be the profile's at ``stamp - t0``, one sample period ahead of each
-state; ``repeat`` alternates the motion; ``start_on:=trigger`` starts on the ``start``
-service. The schedule behind ``repeat`` is also checked directly, without ROS.
+On each state the node publishes a window: the profile's samples at ``s - t0`` for ``s`` the
+state's stamp and the ``window_samples`` periods after it; a sample, once published, is
+never revised; ``repeat`` alternates the motion; ``start_on:=trigger`` starts on the
+``start`` service. The schedule behind ``repeat`` is also checked directly, without ROS.
 """
 
 from __future__ import annotations
@@ -32,7 +33,11 @@ from trajectory_msgs.msg import JointTrajectory
 from sea_plant.plant_node import LOOP_QOS
 from sea_plant.ros_params import stamp_msg, stamp_ns
 from sea_trajectory import make_profile
-from sea_trajectory.trajectory_node import ReferenceSchedule, trajectory_decls
+from sea_trajectory.trajectory_node import (
+    DEFAULT_WINDOW_SAMPLES,
+    ReferenceSchedule,
+    trajectory_decls,
+)
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -75,20 +80,15 @@ class FakePlant:
         assert done, f"timed out after {TIMEOUT_S} s\n{self.process.output()}"
 
     def feed(self, stamp: int) -> None:
-        """Publish a state stamped ``stamp`` (ns), wait for the sample one period ahead.
-
-        The first state, and a state with the previous one's stamp, get two samples: for the
-        stamp itself, then one period ahead.
-        """
-        first_or_repeated = not self.fed or stamp == self.fed[-1]
-        expected = len(self.references) + (2 if first_or_repeated else 1)
+        """Publish a state stamped ``stamp`` (ns), wait for its window (stamped ``stamp``)."""
+        expected = len(self.references) + 1
         self.fed.append(stamp)
         msg = JointState(name=["joint1", "joint2", "motor1", "motor2"])
         msg.header.stamp = stamp_msg(stamp)
         msg.position = msg.velocity = msg.effort = [0.0] * 4
         self.pub.publish(msg)
         self.wait(lambda: len(self.references) >= expected)
-        assert stamp_ns(self.references[-1].header.stamp) == stamp + DT_NS
+        assert stamp_ns(self.references[-1].header.stamp) == stamp
 
     def trigger(self) -> Trigger.Response:
         assert self.start_client.wait_for_service(timeout_sec=TIMEOUT_S)
@@ -106,17 +106,25 @@ def start_node(node_processes, params: dict[str, object]) -> NodeProcess:
     return node_processes.start(MODULE, args)
 
 
-def samples(references: list[JointTrajectory]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stamps (ns), time_from_start (ns) and rows pos/vel/acc (M, 3, N) of the samples."""
-    stamps = np.array([stamp_ns(r.header.stamp) for r in references])
-    since = np.array([stamp_ns(r.points[0].time_from_start) for r in references])
-    rows = np.array(
-        [
-            [r.points[0].positions, r.points[0].velocities, r.points[0].accelerations]
-            for r in references
-        ]
-    )
-    return stamps, since, rows
+def samples(references: list[JointTrajectory], window: int) -> dict[int, np.ndarray]:
+    """The rows pos/vel/acc (3, N) of every sample published, by the time it is for (ns).
+
+    Checks the form of every window: ``window + 1`` points, point k for ``header.stamp + k
+    dt``, and that a sample published twice (in overlapping windows) never changed.
+    """
+    by_time: dict[int, np.ndarray] = {}
+    for r in references:
+        assert list(r.joint_names) == ["joint1", "joint2"]
+        assert len(r.points) == window + 1
+        stamp = stamp_ns(r.header.stamp)
+        for k, p in enumerate(r.points):
+            assert stamp_ns(p.time_from_start) == k * DT_NS
+            rows = np.array([p.positions, p.velocities, p.accelerations])
+            time_ns = stamp + k * DT_NS
+            if time_ns in by_time:
+                np.testing.assert_array_equal(rows, by_time[time_ns])
+            by_time[time_ns] = rows
+    return by_time
 
 
 def random_stamps(rng, first: int, span_s: float, max_step: int) -> list[int]:
@@ -134,7 +142,7 @@ def random_stamps(rng, first: int, span_s: float, max_step: int) -> list[int]:
     ],
     ids=["lspb", "nonic"],
 )
-def test_samples_are_the_profile_one_period_ahead(node_processes, rng, timing):
+def test_windows_hold_the_profile_ahead_of_each_state(node_processes, rng, timing):
     q0, qf = rng.uniform(-1.0, 1.0, 2), rng.uniform(-3.0, 3.0, 2)
     kind = timing["profile"]
     profile = make_profile(kind, q0, qf, **{k: v for k, v in timing.items() if k != "profile"})
@@ -149,13 +157,12 @@ def test_samples_are_the_profile_one_period_ahead(node_processes, rng, timing):
         plant.close()
     assert process.stop(signal.SIGTERM) == 0, process.output()
 
-    stamps, since, rows = samples(plant.references)
-    assert stamps.tolist() == [first] + [s + DT_NS for s in fed]
-    np.testing.assert_array_equal(since, stamps - first)
-    expected = np.array([profile.sample((s - first) / 1e9, order=2) for s in stamps])
+    assert [stamp_ns(r.header.stamp) for r in plant.references] == fed
+    by_time = samples(plant.references, DEFAULT_WINDOW_SAMPLES)
+    times = np.array(sorted(by_time))
+    rows = np.array([by_time[t] for t in times])
+    expected = np.array([profile.sample((s - first) / 1e9, order=2) for s in times])
     np.testing.assert_allclose(rows, expected, rtol=0, atol=1e-12)
-    assert all(list(r.joint_names) == ["joint1", "joint2"] for r in plant.references)
-    assert all(len(r.points) == 1 for r in plant.references)
     # The feed covered the hold before, the motion and the hold after.
     assert np.any(np.abs(rows[:, 1]).max(axis=1) > 0)
     np.testing.assert_allclose(rows[-1, 0], qf, rtol=0, atol=1e-12)
@@ -175,6 +182,7 @@ def test_repeat_goes_back_and_forth(node_processes, rng):
         "goal_position": qf.tolist(),
         "repeat": True,
         "hold_time": hold,
+        "window_samples": 3,
     }
     process = start_node(node_processes, params)
     first = 3 * 10**9
@@ -186,14 +194,16 @@ def test_repeat_goes_back_and_forth(node_processes, rng):
         plant.close()
     assert process.stop(signal.SIGINT) == 0, process.output()
 
-    stamps, since, rows = samples(plant.references)
-    tau = (stamps - first) / 1e9
+    by_time = samples(plant.references, 3)
+    times = np.array(sorted(by_time))
+    tau = (times - first) / 1e9
     cycles = np.floor(tau / period).astype(int)
     assert set(cycles) == {0, 1, 2, 3}
-    for t, cycle, row in zip(tau, cycles, rows, strict=True):
+    for t, cycle, time_ns in zip(tau, cycles, times, strict=True):
         profile = forward if cycle % 2 == 0 else backward
-        np.testing.assert_allclose(row, profile.sample(t - cycle * period, 2), rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(since, stamps - first)
+        np.testing.assert_allclose(
+            by_time[time_ns], profile.sample(t - cycle * period, 2), rtol=0, atol=1e-12
+        )
 
 
 @pytest.mark.parametrize("states_before", [0, 5])
@@ -207,6 +217,7 @@ def test_trigger_starts_the_motion(node_processes, states_before):
         "start_position": q0.tolist(),
         "goal_position": qf.tolist(),
         "start_on": "trigger",
+        "window_samples": 4,
     }
     process = start_node(node_processes, params)
     first = 10**9
@@ -217,36 +228,35 @@ def test_trigger_starts_the_motion(node_processes, states_before):
         held = len(plant.references)
         assert plant.trigger().success
         assert not plant.trigger().success  # already started
-        for k in range(states_before, states_before + 30):
+        for k in range(states_before, states_before + 40):
             plant.feed(first + k * DT_NS)
         plant.close()
 
-    stamps, since, rows = samples(plant.references)
+    by_time = samples(plant.references, 4)  # also: nothing published was revised
+    # The origin: the first sample not published at the trigger (the first state's if none).
+    t0 = first + (states_before + 4) * DT_NS if states_before else first
     hold = np.zeros((3, 2))
     hold[0] = q0
-    for row, t in zip(rows[:held], since[:held], strict=True):
-        np.testing.assert_array_equal(row, hold)
-        assert t == 0
-    # The origin: the first sample published after the trigger.
-    t0 = stamps[held]
-    np.testing.assert_array_equal(since[held:], stamps[held:] - t0)
-    expected = np.array([profile.sample((s - t0) / 1e9, order=2) for s in stamps[held:]])
-    np.testing.assert_allclose(rows[held:], expected, rtol=0, atol=1e-12)
-    assert np.any(np.abs(rows[held:, 1]).max(axis=1) > 0)
+    published_before = samples(plant.references[:held], 4)
+    assert all(t < t0 for t in published_before)
+    for time_ns in sorted(by_time):
+        expected = hold if time_ns < t0 else profile.sample((time_ns - t0) / 1e9, order=2)
+        np.testing.assert_allclose(by_time[time_ns], expected, rtol=0, atol=1e-12)
+    assert any(np.abs(by_time[t][1]).max() > 0 for t in by_time)
 
 
-def test_resent_state_gets_the_same_samples_again(node_processes):
-    process = start_node(node_processes, {"profile": "quintic", "duration": 0.01})
+def test_resent_state_gets_the_same_window_again(node_processes):
+    process = start_node(
+        node_processes, {"profile": "quintic", "duration": 0.01, "window_samples": 2}
+    )
     with rclpy_context() as context:
         plant = FakePlant(context, process)
         plant.feed(0)
         plant.feed(0)  # the lockstep plant re-sends t_0 until the first command
         plant.feed(DT_NS)
         plant.close()
-    stamps, since, rows = samples(plant.references)
-    assert stamps.tolist() == [0, DT_NS, 0, DT_NS, 2 * DT_NS]
-    np.testing.assert_array_equal(rows[2:4], rows[:2])
-    np.testing.assert_array_equal(since, stamps)
+    assert [stamp_ns(r.header.stamp) for r in plant.references] == [0, 0, DT_NS]
+    assert sorted(samples(plant.references, 2)) == [0, DT_NS, 2 * DT_NS, 3 * DT_NS]
 
 
 @pytest.mark.parametrize(
@@ -261,6 +271,7 @@ def test_resent_state_gets_the_same_samples_again(node_processes):
         ({"hold_time": -0.5}, "hold_time"),
         ({"start_on": "later"}, "start_on"),
         ({"sample_period": 0.0}, "sample_period"),
+        ({"window_samples": 0}, "window_samples"),
         # Targets outside the joint range (default [-pi, pi]; or as configured).
         ({"goal_position": [2.4, 3.2]}, "goal_position[1]"),
         ({"start_position": [-3.5, 0.0]}, "start_position[0]"),

@@ -10,7 +10,10 @@ Two parts, each printing one Markdown table row per case:
   at the measured state), the torque step at the restart against the largest normal step;
 - ``netns`` (root, iproute2, nftables): the realtime loop across two network namespaces
   (``tests/netns_helpers.py``) with 0, 10, 30 % UDP loss (nftables, both namespaces) and with
-  the plant's delay and drops, ``RUN_S`` of wall time each.
+  the plant's delay and drops, ``RUN_S`` of wall time each;
+- ``realtime``: real time's ordinary faults offline (``sea sim --drop-states ...``, issue 10):
+  each kind alone and all three at 0.1, 1 and 5 %, BC and DSC-BC, the paper's run (the
+  figures of docs/robustness.md, "Real-time faults offline").
 
 Run from the repository root, in the venv, e.g.
 ``python tools/measure_faults.py lockstep netns``.
@@ -160,7 +163,42 @@ def netns() -> None:
             )
 
 
+def realtime() -> None:
+    """Dropped states, late commands and late reference windows, offline (seed 0)."""
+    import numpy as np
+
+    from sea_bringup_scripts.config import load_config
+    from sea_bringup_scripts.sim import CONTROLLER_LABELS, run_case
+    from sea_bringup_scripts.simulation import LoopFaults
+
+    config = load_config(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    print("| controller | fault | P | max abs e rad (joint 1, 2) | x clean |", end="")
+    print(" max abs u N m | x clean | clipped |")
+    print("|---|---|---|---|---|---|---|---|")
+    kinds = {"drop states": (1, 0, 0), "late commands": (0, 1, 0), "late references": (0, 0, 1)}
+    kinds["all three"] = (1, 1, 1)
+    for controller in ("dsc", "bc"):
+        label = CONTROLLER_LABELS[controller]
+        _, _, clean = run_case(config, controller, "nominal", 0.0, None)
+        e0, u0 = np.asarray(clean["max_abs_error"]), np.asarray(clean["max_abs_torque"])
+        print(f"| {label} | none | 0 | {_errors(clean)} | 1 | ", end="")
+        print(f"{', '.join(f'{u:.3g}' for u in u0)} | 1 | 0 |")
+        node = config[f"{controller}_node"]
+        for kind, mask in kinds.items():
+            for p in (0.001, 0.01, 0.05):
+                faults = LoopFaults(*(p * m for m in mask), seed=0)
+                _, result, m = run_case(config, controller, "nominal", 0.0, None, faults)
+                e, u = np.asarray(m["max_abs_error"]), np.asarray(m["max_abs_torque"])
+                clipped = result.faults.clipped(
+                    node["torque_limit"], node["torque_rate_limit"], 1e-3
+                )
+                print(
+                    f"| {label} | {kind} | {p:g} | {_errors(m)} | {(e / e0).max():.2f} | "
+                    f"{', '.join(f'{v:.3g}' for v in u)} | {(u / u0).max():.2f} | {clipped} |"
+                )
+
+
 if __name__ == "__main__":
-    parts = {"lockstep": lockstep, "restart": restart, "netns": netns}
+    parts = {"lockstep": lockstep, "restart": restart, "netns": netns, "realtime": realtime}
     for part in sys.argv[1:] or list(parts):
         parts[part]()

@@ -24,6 +24,7 @@ from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
+from sea_controller.loop_stats import KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE
 from sea_plant.validation import ParameterError, check_scalar
 
 #: A stamp further than this fraction of a period from the plant's grid is reported off-grid.
@@ -231,6 +232,9 @@ class BagAnalysis:
         Messages per topic in the bag.
     recorder_counts : dict of str to dict
         The recorder's ``{"received": n, "written": m}`` per topic (empty if not recorded).
+    clipped_commands : int or None
+        Commands the controller clipped to its ``torque_limit`` or ``torque_rate_limit``
+        (every motor, the counts of its last diagnostics); None if the bag has none.
     """
 
     path: Path
@@ -242,6 +246,7 @@ class BagAnalysis:
     joint_states_rate: float
     message_counts: dict[str, int]
     recorder_counts: dict[str, dict[str, int]]
+    clipped_commands: int | None = None
 
     @property
     def lost(self) -> dict[str, int]:
@@ -267,6 +272,7 @@ class BagAnalysis:
             "joint_states_rate_hz": self.joint_states_rate,
             "message_counts": self.message_counts,
             "recorder_counts": self.recorder_counts,
+            "clipped_commands": self.clipped_commands,
         }
 
 
@@ -282,6 +288,44 @@ def controller_of(run: RunData) -> str | None:
         if record.name == node
     }
     return found.pop() if len(found) == 1 else None
+
+
+def clipped_commands(run: RunData, controller: str) -> int | None:
+    """Commands the controller clipped (magnitude and rate, every motor) by its last report."""
+    reports = [r for r in run.diagnostics if r.name == CONTROLLER_NODES[controller]]
+    for record in reversed(reports):
+        counts = [record.values.get(k) for k in (KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE)]
+        if None not in counts:
+            return int(sum(sum(json.loads(c)) for c in counts))
+    return None
+
+
+#: ``sea run`` warns when a real-time run's max tracking error exceeds the lockstep (offline)
+#: run's by more than this factor (issue 10: a real-time run should track as lockstep does).
+ERROR_WARNING_FACTOR = 3.0
+
+
+def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> list[str]:
+    """What a real-time run did that its lockstep twin would not: clipped torque, more error.
+
+    ``lockstep_max_error`` is the per-joint max error of ``sea sim`` on the same experiment
+    (rad): lockstep runs equal it.
+    """
+    warnings = []
+    if analysis.clipped_commands:
+        warnings.append(
+            f"{analysis.clipped_commands} torque commands were clipped to the controller's "
+            "torque_limit or torque_rate_limit"
+        )
+    error = np.asarray(analysis.metrics["max_abs_error"], dtype=float)
+    bound = ERROR_WARNING_FACTOR * np.asarray(lockstep_max_error, dtype=float)
+    if not np.all(error <= bound):  # a NaN error warns too
+        warnings.append(
+            f"max tracking error {np.array2string(error, precision=3)} rad exceeds "
+            f"{ERROR_WARNING_FACTOR:g} x the lockstep run's "
+            f"{np.array2string(np.asarray(lockstep_max_error), precision=3)} rad"
+        )
+    return warnings
 
 
 def analyze_bag(
@@ -340,6 +384,7 @@ def analyze_bag(
         joint_states_rate=(run.joint_states_time.size - 1) / log_span if log_span > 0 else 0.0,
         message_counts=message_counts,
         recorder_counts={t: json.loads(c) for t, c in recorded.items()},
+        clipped_commands=clipped_commands(run, controller),
     )
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import tempfile
 import time
@@ -34,7 +33,12 @@ import numpy as np
 
 from sea_bringup_scripts import bringup
 from sea_bringup_scripts.analyze import analyze_bag
-from sea_bringup_scripts.config import build_experiment, load_config, physics_params
+from sea_bringup_scripts.config import (
+    build_experiment,
+    load_config,
+    physics_params,
+    resolve_config,
+)
 from sea_bringup_scripts.sim import run_case
 from sea_bringup_scripts.simulation import SimResult, simulate, simulate_batch
 from sea_bringup_scripts.study import perturbed_params
@@ -108,6 +112,98 @@ def bench_step(args: argparse.Namespace) -> dict:
             result[f"{kind}{suffix}_us_p50"], result[f"{kind}{suffix}_us_p99"] = p50, p99
     result["iterations"] = args.iterations
     return result
+
+
+def _median_us(work: Callable[[int], object], count: int) -> float:
+    """Median wall time (us) of ``work(k)`` over ``count`` calls (``k`` the call's number)."""
+    clock = time.perf_counter_ns
+    out = np.empty(count)
+    for k in range(count):
+        start = clock()
+        work(k)
+        out[k] = clock() - start
+    return float(np.median(out) * 1e-3)
+
+
+def bench_path(args: argparse.Namespace) -> dict:
+    """What each step of one control period costs, in-process (us, median), DSC-BC, N = 2.
+
+    The pieces of the path state -> controller -> command -> plant -> state, each timed on
+    its own with the objects the nodes use: rclpy's serialization stands for the share of a
+    publish that converts the message (the transport and the executor's wake-ups are what
+    the ``loop`` benchmark's latency adds on top).
+    """
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    from sea_plant.fast_model import FastSeaModel
+    from sea_plant.ros_params import decode_joint_state
+    from sea_plant.safety import TorqueLimiter
+    from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, ReferenceTrack
+    from sea_trajectory.window_cdr import WindowDecoder, WindowEncoder
+
+    config = load_config(args.config)
+    exp = build_experiment(config, "dsc")
+    run = simulate(exp.plant, exp.controller, exp.profile, 1.0, exp.x0, exp.dt)
+    count, n, period = args.iterations, exp.plant.n, round(exp.dt * 1e9)
+    states, rows = run.x, run.reference[:, :3]
+    names = [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+    offsets = [k * period for k in range(DEFAULT_WINDOW_SAMPLES + 1)]
+    width = len(offsets)
+    state_msg = JointState(name=names, position=[0.0] * 2 * n, velocity=[0.0] * 2 * n)
+    state_msg.effort = [0.0] * 2 * n
+    state_bytes = serialize_message(state_msg)
+    encoder, decoder = WindowEncoder(names[:n], offsets), WindowDecoder()
+    windows = [encoder.encode(k * period, rows[k : k + width]) for k in range(len(rows) - width)]
+    window_msg = deserialize_message(windows[0], JointTrajectory)
+    integrator = FastSeaModel(exp.plant).integrator(exp.dt, exp.substeps)
+    controller, limiter = exp.controller, TorqueLimiter(150.0, 1e5, exp.dt, n=n)
+    controller.reset(states[0], run.reference[0])
+    track = ReferenceTrack(n)
+    command = Float64MultiArray()
+    k_max = len(windows)
+
+    def track_window(k: int) -> None:
+        window = decoder(windows[k % k_max])
+        track.add(window.times_ns, window.samples)
+
+    held = ReferenceTrack(n)
+    first = decoder(windows[0])
+    held.add(first.times_ns, first.samples)
+
+    def sample(k: int) -> None:  # the sample of a state within the held window
+        held.sample((k % width) * period)
+
+    figures = {
+        "plant_integrate_us": _median_us(
+            lambda k: integrator.step(states[k % 1000], rows[0, 0]), count
+        ),
+        "state_serialize_us": _median_us(lambda k: serialize_message(state_msg), count),
+        "state_decode_us": _median_us(lambda k: decode_joint_state(state_bytes), count),
+        "window_decode_and_hold_us": _median_us(track_window, count),
+        "reference_sample_us": _median_us(sample, count),
+        "controller_step_us": _median_us(
+            lambda k: controller.step(k * exp.dt, states[k % 1000], run.reference[k % 1000]),
+            count,
+        ),
+        "torque_limit_us": _median_us(lambda k: limiter.apply(rows[0, 0], exp.dt), count),
+        "command_serialize_us": _median_us(lambda k: serialize_message(command), count),
+        "window_encode_us": _median_us(
+            lambda k: encoder.encode(k * period, rows[k % k_max : k % k_max + width]), count
+        ),
+        # The path not taken: rclpy's own (de)serialization of the same window.
+        "window_rclpy_deserialize_us": _median_us(
+            lambda k: deserialize_message(windows[k % k_max], JointTrajectory), count // 4
+        ),
+        "window_rclpy_serialize_us": _median_us(
+            lambda k: serialize_message(window_msg), count // 4
+        ),
+        "window_points": width,
+        "iterations": count,
+    }
+    return figures
 
 
 def simulate_solve_ivp(
@@ -222,16 +318,30 @@ def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tup
     return bag, stats
 
 
-def _max_error_rad(bag: Path, duration: float, controller: str) -> float:
-    error = analyze_bag(bag, duration, controller).metrics["max_abs_error"]
-    return float(max(error)) if all(math.isfinite(e) for e in error) else math.nan
+def tracking_figures(bag: Path, duration: float, controller: str, config: str | None) -> dict:
+    """Max |e| (rad), max |u| (N m) per joint and clipped commands of a real-time run's bag.
+
+    Beside them those of its lockstep twin (``sea sim`` of the same experiment: what lockstep
+    runs equal) and their ratios.
+    """
+    analysis = analyze_bag(bag, duration, controller)
+    _, _, reference = run_case(
+        load_config(resolve_config(config)), controller, "nominal", 0.0, duration
+    )
+    figures = {"clipped_commands": analysis.clipped_commands}
+    for key, name in (("max_abs_error", "max_error_rad"), ("max_abs_torque", "max_torque_nm")):
+        run, twin = np.asarray(analysis.metrics[key]), np.asarray(reference[key])
+        figures[name] = run.tolist()
+        figures[f"lockstep_{name}"] = twin.tolist()
+        figures[f"{name}_ratio"] = (run / twin).tolist()
+    return figures
 
 
 def bench_loop(args: argparse.Namespace) -> dict:
     """``sea run --mode realtime`` with the recorder: rate, latency, misses, CPU, tracking."""
     with tempfile.TemporaryDirectory(prefix="sea_bench_loop_") as folder:
         bag, stats = realtime_run(args, args.loop_duration, Path(folder))
-        max_error = _max_error_rad(bag, args.loop_duration, args.loop_controller)
+        tracking = tracking_figures(bag, args.loop_duration, args.loop_controller, args.config)
     keys = ("rate_hz", "latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_fraction")
     result = {k: stats[k] for k in keys}
     result.update(
@@ -244,7 +354,7 @@ def bench_loop(args: argparse.Namespace) -> dict:
         missed=stats["missed"],
         late_ticks=stats["late_ticks"],
         lateness_ms_max=stats["lateness_ms_max"],
-        max_error_rad=max_error,
+        **tracking,
         rt_priority=args.rt_priority,
         composed=args.composed,
     )
@@ -363,7 +473,8 @@ def _add_step_arguments(parser: argparse.ArgumentParser) -> None:
         "--iterations",
         type=_positive_int,
         default=20000,
-        help="step: timed steps per controller (the reference ones get 1/20 of them)",
+        help="step: timed steps per controller (the reference ones get 1/20 of them); path: "
+        "calls timed per piece",
     )
 
 
@@ -401,6 +512,21 @@ BENCHMARKS: dict[str, Benchmark] = {
             ),
             bench_loop,
             _add_loop_arguments,
+        ),
+        Benchmark(
+            "path",
+            "what each step of one control period costs in-process, us (median): plant, "
+            "state message, window, reference sample, controller, limits, command",
+            (
+                "plant_integrate_us",
+                "state_decode_us",
+                "window_decode_and_hold_us",
+                "controller_step_us",
+                "window_encode_us",
+                "window_rclpy_deserialize_us",
+            ),
+            bench_path,
+            lambda parser: None,  # --iterations, step's
         ),
         Benchmark(
             "step",

@@ -43,7 +43,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sea_bringup_scripts.analyze import analyze_bag, print_analysis
+from sea_bringup_scripts.analyze import (
+    BagAnalysis,
+    analyze_bag,
+    print_analysis,
+    realtime_warnings,
+)
 from sea_bringup_scripts.config import (
     CONTROLLER_NODES,
     build_experiment,
@@ -51,6 +56,7 @@ from sea_bringup_scripts.config import (
     load_config,
     resolve_config,
 )
+from sea_bringup_scripts.sim import run_case
 from sea_plant.validation import ParameterError, check_scalar
 
 if TYPE_CHECKING:  # imports rclpy, which only the commands that run nodes load
@@ -880,7 +886,8 @@ def main(args: argparse.Namespace) -> int:
     config_path = resolve_config(args.config).resolve()
     # The offline experiment of the same file: validates it before any process starts and
     # gives the duration sea sim would use.
-    experiment = build_experiment(load_config(config_path), args.controller, None, args.duration)
+    config = load_config(config_path)
+    experiment = build_experiment(config, args.controller, None, args.duration)
     duration = check_scalar("duration", experiment.duration, 0.0, None, lo_open=True)
     if args.domain_id is not None:
         check_scalar("domain-id", args.domain_id, 0, 232)
@@ -944,8 +951,18 @@ def main(args: argparse.Namespace) -> int:
             }
         )
     )
-    print_analysis([analyze_bag(bag, duration, args.controller)])
+    analysis = analyze_bag(bag, duration, args.controller)
+    print_analysis([analysis])
+    if args.mode == "realtime":  # lockstep equals sea sim: only real time can fall short
+        print_realtime_warnings(analysis, config, duration)
     return EXIT_FAILED if unclean else 0
+
+
+def print_realtime_warnings(analysis: BagAnalysis, config: dict, duration: float) -> None:
+    """A warning line (stderr) for each way a real-time run fell short of its lockstep twin."""
+    _, _, reference = run_case(config, analysis.controller, "nominal", 0.0, duration)
+    for warning in realtime_warnings(analysis, reference["max_abs_error"]):
+        print(f"sea run: WARNING: {warning}", file=sys.stderr)
 
 
 def add_replay_arguments(parser: argparse.ArgumentParser) -> None:

@@ -104,6 +104,7 @@ def physics_params(params: dict, prefix: str = "") -> SeaParams:
 CONTROLLER_NODE_SETTINGS = (
     "control_period",
     "wait_for_reference",
+    "max_extrapolation",
     "diagnostics_period",
     "torque_limit",
     "torque_rate_limit",

@@ -872,9 +872,10 @@ class RunData:
     reference_joint_names : list of str
         The N names of the reference.
     reference_time, reference_stamp : ndarray, shape (K_r,)
-        s.
+        s: the log time of the window that brought each sample, and the time the sample is
+        for (:func:`reference_samples`).
     reference_position, reference_velocity, reference_acceleration : ndarray, shape (K_r, N)
-        First trajectory point, rad, rad/s, rad/s^2.
+        Every sample of the recorded windows, once, rad, rad/s, rad/s^2.
     torque_command_time : ndarray, shape (K_u,)
         s.
     torque_command : ndarray, shape (K_u, N)
@@ -934,6 +935,34 @@ def _row(values: np.ndarray, n: int, what: str) -> np.ndarray:
     if len(values) == 0:
         return np.full(n, np.nan)
     raise ValueError(f"{what} has {len(values)} values, expected {n}")
+
+
+def reference_samples(
+    messages: list[tuple[int, object]], n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every reference sample of the recorded windows, once, in time order.
+
+    ``messages`` are ``(log time ns, JointTrajectory)``; point ``k`` of a message is the
+    sample for ``header.stamp + time_from_start`` (a window, ``docs/model.md``). A time that
+    several windows hold is taken from the first (the trajectory node never revises one).
+    Returns the log time (ns) of the message that brought each sample, its time (ns, the
+    stamp a state must have to be compared with it), and the rows positions, velocities,
+    accelerations (3, K, n), NaN where a field was left empty.
+    """
+    seen: dict[int, tuple[int, list]] = {}
+    for log_ns, msg in messages:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        for p in msg.points:
+            t = stamp + p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
+            if t not in seen:
+                seen[t] = (log_ns, [p.positions, p.velocities, p.accelerations])
+    times = np.array(sorted(seen), dtype=np.int64)
+    log = np.array([seen[t][0] for t in times], dtype=np.int64)
+    rows = np.empty((3, times.size, n))
+    for j, field_name in enumerate(("positions", "velocities", "accelerations")):
+        for i, t in enumerate(times):
+            rows[j, i] = _row(seen[t][1][j], n, field_name)
+    return log, times, rows
 
 
 def load_run(path: str | Path, namespace: str | None = None) -> RunData:
@@ -996,19 +1025,11 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
     ref = by_topic.get(names["reference"] or "", [])
     if ref:
         run.reference_joint_names = list(ref[0][1].joint_names)
-        n = len(run.reference_joint_names)
-        run.reference_time = times(ref)
-        run.reference_stamp = np.array([_stamp_s(m.header.stamp) for _, m in ref])
-        for field_name, attr in (
-            ("positions", "reference_position"),
-            ("velocities", "reference_velocity"),
-            ("accelerations", "reference_acceleration"),
-        ):
-            rows = [
-                _row(getattr(m.points[0], field_name) if m.points else (), n, field_name)
-                for _, m in ref
-            ]
-            setattr(run, attr, np.array(rows, dtype=float).reshape(len(ref), n))
+        samples = reference_samples(ref, len(run.reference_joint_names))
+        log_ns, stamp_ns, rows = samples
+        run.reference_time = (log_ns - run.start_time_ns) * 1e-9
+        run.reference_stamp = stamp_ns * 1e-9
+        run.reference_position, run.reference_velocity, run.reference_acceleration = rows
 
     tau = by_topic.get(names["torque_command"] or "", [])
     if tau:

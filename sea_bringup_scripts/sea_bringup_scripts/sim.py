@@ -9,9 +9,15 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from sea_bringup_scripts.config import build_experiment, load_config, resolve_config
+from sea_bringup_scripts.config import (
+    CONTROLLER_NODES,
+    build_experiment,
+    load_config,
+    resolve_config,
+)
 from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.simulation import SimResult, simulate
+from sea_bringup_scripts.simulation import LoopFaults, SimResult, simulate
+from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S, DEFAULT_WINDOW_SAMPLES
 
 CASES = ("nominal", "param-error")
 CONTROLLER_LABELS = {"bc": "BC", "dsc": "DSC-BC", "adaptive": "adaptive"}
@@ -34,14 +40,70 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--all", action="store_true", help="the paper's four runs: BC and DSC-BC, both cases"
     )
+    faults = parser.add_argument_group(
+        "real-time faults",
+        "reproduce, deterministically, what a real-time loop does (docs/robustness.md): each "
+        "is drawn per sample with its probability P, seeded by --seed",
+    )
+    faults.add_argument(
+        "--drop-states",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="a state the controller never sees (the plant holds the last torque)",
+    )
+    faults.add_argument(
+        "--late-commands",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="a command applied one period late (the plant holds the last torque)",
+    )
+    faults.add_argument(
+        "--late-references",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="a reference window that arrives after the next state",
+    )
+    faults.add_argument("--seed", type=int, default=0, help="seed of the fault draws")
 
 
-def run_case(config: dict, controller: str, case: str, error: float, duration: float | None):
+def loop_faults(args: argparse.Namespace, config: dict, controller: str) -> LoopFaults | None:
+    """The faults of the options, with the config's window and extrapolation; None: none."""
+    probabilities = (args.drop_states, args.late_commands, args.late_references)
+    if not any(probabilities):
+        return None
+    trajectory = config.get("trajectory_node", {})
+    node = config.get(CONTROLLER_NODES[controller], {})
+    return LoopFaults(
+        *probabilities,
+        seed=args.seed,
+        window_samples=int(trajectory.get("window_samples", DEFAULT_WINDOW_SAMPLES)),
+        max_extrapolation=float(node.get("max_extrapolation", DEFAULT_MAX_EXTRAPOLATION_S)),
+    )
+
+
+def run_case(
+    config: dict,
+    controller: str,
+    case: str,
+    error: float,
+    duration: float | None,
+    faults: LoopFaults | None = None,
+):
     """One closed-loop run; returns its settings, result and metrics."""
     exp = build_experiment(config, controller, error if case == "param-error" else None, duration)
     start = time.perf_counter()
     result = simulate(
-        exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt, exp.substeps
+        exp.plant,
+        exp.controller,
+        exp.profile,
+        exp.duration,
+        exp.x0,
+        exp.dt,
+        exp.substeps,
+        faults=faults,
     )
     settings = {
         "controller": controller,
@@ -54,7 +116,25 @@ def run_case(config: dict, controller: str, case: str, error: float, duration: f
         "gains": exp.controller.gains.to_dict(),
         "wall_time_s": time.perf_counter() - start,
     }
-    return settings, result, run_metrics(result.error, result.u)
+    metrics = run_metrics(result.error, result.u)
+    if faults is not None:
+        node = config.get(CONTROLLER_NODES[controller], {})
+        limits = (float(node.get("torque_limit", 20.0)), float(node.get("torque_rate_limit", 5e3)))
+        settings["faults"] = {
+            "drop_states": faults.drop_states,
+            "late_commands": faults.late_commands,
+            "late_references": faults.late_references,
+            "seed": faults.seed,
+            "window_samples": faults.window_samples,
+            "max_extrapolation_s": faults.max_extrapolation,
+        }
+        metrics["faults"] = {
+            **result.faults.to_dict(),
+            "clipped_commands": result.faults.clipped(*limits, exp.dt),
+            "torque_limit": limits[0],
+            "torque_rate_limit": limits[1],
+        }
+    return settings, result, metrics
 
 
 def format_table(rows: list[tuple[dict, dict]]) -> str:
@@ -77,6 +157,19 @@ def format_table(rows: list[tuple[dict, dict]]) -> str:
     return "\n".join(lines)
 
 
+def format_faults(settings: dict, counts: dict) -> str:
+    """One line: what the real-time faults of a run did."""
+    label = CONTROLLER_LABELS[settings["controller"]]
+    return (
+        f"{label} faults: {counts['dropped_states']} states dropped, {counts['late_commands']} "
+        f"commands late, {counts['late_references']} reference windows late; "
+        f"{counts['interpolated']} interpolated and {counts['extrapolated']} extrapolated "
+        f"reference samples, {counts['no_reference']} states without one; "
+        f"{counts['clipped_commands']} commands beyond the torque limits "
+        f"({counts['torque_limit']:g} N m, {counts['torque_rate_limit']:g} N m/s)"
+    )
+
+
 def main(args: argparse.Namespace) -> int:
     """Run ``sea sim``; returns the exit code."""
     config_path = resolve_config(args.config)
@@ -87,16 +180,22 @@ def main(args: argparse.Namespace) -> int:
         plan = [(args.controller, args.case)]
     # Validate in this process: a ParameterError raised in a worker does not survive the
     # trip back (its constructor takes three arguments, pickling replays one).
+    faults = {}
     for c, case in plan:
         build_experiment(config, c, args.error if case == "param-error" else None, args.duration)
+        faults[c] = loop_faults(args, config, c)
     # Independent runs: one process each (up to the core count), results in plan order.
     with ProcessPoolExecutor(max_workers=min(len(plan), os.cpu_count() or 1)) as pool:
         futures = [
-            pool.submit(run_case, config, c, case, args.error, args.duration) for c, case in plan
+            pool.submit(run_case, config, c, case, args.error, args.duration, faults[c])
+            for c, case in plan
         ]
         runs: list[tuple[dict, SimResult, dict]] = [f.result() for f in futures]
     print(f"config: {config_path}")
     print(format_table([(s, m) for s, _, m in runs]))
+    for s, _, m in runs:
+        if "faults" in m:
+            print(format_faults(s, m["faults"]))
     if args.json:
         payload = [{"settings": s, **m} for s, _, m in runs]
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -9,12 +9,19 @@ over the batch), with the parameter error on the controller's side (a batch of n
 models), on the plant's (a batch plant), or both. The plant is integrated by the compiled
 RK4 step of :class:`sea_plant.fast_model.FastSeaModel` (the same numbers as
 ``ZohIntegrator(plant.dynamics)``).
+
+With :class:`LoopFaults` both reproduce, deterministically, the ordinary events of a
+real-time loop (``docs/robustness.md``, "Real-time faults offline"): a state the controller
+never sees, a command that reaches the plant a period late, a reference window that arrives
+after the next state. The controller then holds its reference as the node does (windows of
+``window_samples`` samples in a :class:`sea_trajectory.window.ReferenceTrack`, sampled at
+each state's stamp) and steps over the actual time since the state it last acted on.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -23,7 +30,15 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_plant import SeaModel, rk4_step
 from sea_plant.codegen import Tape, Vector, compile_tape
 from sea_plant.fast_model import FastSeaModel, ModelConstants, dynamics
-from sea_plant.validation import check_scalar
+from sea_plant.validation import ParameterError, check_scalar
+from sea_trajectory.window import (
+    DEFAULT_MAX_EXTRAPOLATION_S,
+    DEFAULT_WINDOW_SAMPLES,
+    EXTRAPOLATED,
+    INTERPOLATED,
+    MAX_WINDOW_SAMPLES,
+    ReferenceTrack,
+)
 
 #: Samples between two calls of a ``progress`` callback.
 PROGRESS_EVERY = 100
@@ -69,12 +84,15 @@ class SimResult:
         Torque applied from each sample to the next (N m).
     reference : ndarray, shape (K, 5, N)
         Reference position, velocity, acceleration, jerk and snap at each sample.
+    faults : FaultCounts, optional
+        With :class:`LoopFaults`: what happened (None for a clean run).
     """
 
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
     reference: np.ndarray
+    faults: FaultCounts | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -104,6 +122,105 @@ class SimResult:
         return self.q_ref.reshape(q.shape[:1] + (1,) * (q.ndim - 2) + q.shape[-1:]) - q
 
 
+@dataclass(frozen=True)
+class LoopFaults:
+    """The faults of a real-time loop, one independent draw per sample and kind, seeded.
+
+    Attributes
+    ----------
+    drop_states : float
+        Probability that the controller never sees a state (lost, or superseded by the next
+        one): no command for it, the plant holds the last applied torque, and the
+        controller's next step spans two periods. In [0, 1].
+    late_commands : float
+        Probability that a command reaches the plant after the plant's next step: the plant
+        holds the last applied torque over the period, and the late command is superseded
+        (never applied). In [0, 1].
+    late_references : float
+        Probability that the reference window published on a state arrives after the next
+        state (instead of before it). In [0, 1].
+    seed : int
+        Seed of the draws: per sample ``k >= 1`` one uniform draw per kind, in the order
+        drop, late command, late reference, whatever the probabilities; a fault happens when
+        its draw is below its probability. The same seed gives the same events, and the
+        events of a probability are among those of any larger one. Sample 0 (the start) has
+        no fault.
+    window_samples : int
+        Samples of a window after the state's own (the trajectory node's ``window_samples``).
+    max_extrapolation : float
+        The controller's ``max_extrapolation``, s.
+    """
+
+    drop_states: float = 0.0
+    late_commands: float = 0.0
+    late_references: float = 0.0
+    seed: int = 0
+    window_samples: int = DEFAULT_WINDOW_SAMPLES
+    max_extrapolation: float = DEFAULT_MAX_EXTRAPOLATION_S
+
+    def __post_init__(self) -> None:
+        for name in ("drop_states", "late_commands", "late_references"):
+            check_scalar(name, getattr(self, name), 0.0, 1.0)
+        if not 1 <= self.window_samples <= MAX_WINDOW_SAMPLES:
+            raise ParameterError(
+                "window_samples", self.window_samples, f"[1, {MAX_WINDOW_SAMPLES}]"
+            )
+        check_scalar("max_extrapolation", self.max_extrapolation, 0.0)
+
+    def events(self, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boolean arrays (K,): state dropped, command late, reference late, at each sample."""
+        draws = np.random.default_rng(self.seed).random((n_steps, 3))
+        draws[0] = 1.0  # the start
+        probabilities = np.array([self.drop_states, self.late_commands, self.late_references])
+        events = draws < probabilities
+        return events[:, 0], events[:, 1], events[:, 2]
+
+
+@dataclass
+class FaultCounts:
+    """What the faults of a :class:`LoopFaults` run did (counts over the run).
+
+    ``commands`` are the torques the controller sent (N m, shape (K, ..., N), NaN where it
+    sent none): those are what a node's torque limits would clip.
+    """
+
+    dropped_states: int = 0
+    late_commands: int = 0
+    late_references: int = 0
+    #: States answered from an interpolated or an extrapolated reference sample.
+    interpolated: int = 0
+    extrapolated: int = 0
+    #: States the controller saw but could not answer: no reference sample for their stamp.
+    no_reference: int = 0
+    commands: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    def clipped(self, torque_limit: float, torque_rate_limit: float, dt: float) -> int:
+        """Commands a node's :class:`~sea_plant.safety.TorqueLimiter` would have clipped.
+
+        Beyond ``torque_limit`` (N m) in magnitude, or changing faster than
+        ``torque_rate_limit`` (N m/s) since the previous command (over the time between).
+        """
+        sent = ~np.isnan(self.commands).any(axis=tuple(range(1, self.commands.ndim)))
+        u = self.commands[sent]
+        k = np.flatnonzero(sent)
+        clipped = np.count_nonzero(np.abs(u) > torque_limit)
+        if len(k) > 1:
+            h = np.diff(k).reshape((-1,) + (1,) * (u.ndim - 1)) * dt
+            clipped += np.count_nonzero(np.abs(np.diff(u, axis=0)) > torque_rate_limit * h)
+        return int(clipped)
+
+    def to_dict(self) -> dict[str, int]:
+        """The counts, for a report."""
+        return {
+            "dropped_states": self.dropped_states,
+            "late_commands": self.late_commands,
+            "late_references": self.late_references,
+            "interpolated": self.interpolated,
+            "extrapolated": self.extrapolated,
+            "no_reference": self.no_reference,
+        }
+
+
 def simulate(
     plant: SeaModel,
     controller: Controller,
@@ -113,6 +230,7 @@ def simulate(
     dt: float = 1e-3,
     substeps: int = 1,
     progress: Callable[[int], object] | None = None,
+    faults: LoopFaults | None = None,
 ) -> SimResult:
     """Run the sampled closed loop for ``duration`` seconds from ``x0``.
 
@@ -135,6 +253,8 @@ def simulate(
     progress : callable, optional
         Called with the number of samples done since its previous call, every
         :data:`PROGRESS_EVERY` samples and at the end (e.g. ``tqdm(...).update``).
+    faults : LoopFaults, optional
+        Real-time faults to reproduce (:func:`_run_faulted`); None: the clean loop.
     """
     n_steps = int(round(check_scalar("duration", duration, 0.0) / dt)) + 1
     integ = FastSeaModel(plant).integrator(dt, substeps)
@@ -144,6 +264,9 @@ def simulate(
     us = np.empty((n_steps,) + x.shape[:-1] + (plant.n,))
     refs = reference.sample_many(t)
     report = _Progress(progress, n_steps)
+    if faults is not None:
+        counts = _run_faulted(faults, controller, integ, t, refs, x, xs, us, report)
+        return SimResult(t=t, x=xs, u=us, reference=refs, faults=counts)
     # The first sample after the reset differs (the DSC filters start); the others repeat.
     controller.reset(x, refs[0])
     u = controller.step(t[0], x, refs[0])
@@ -160,6 +283,67 @@ def simulate(
             x = integ.step(x, u)
             report(k + 1)
     return SimResult(t=t, x=xs, u=us, reference=refs)
+
+
+def _run_faulted(
+    faults: LoopFaults, controller, integ, t, refs, x, xs, us, report: _Progress
+) -> FaultCounts:
+    """The loop of :func:`simulate` with the events of ``faults``, into ``xs``, ``us``.
+
+    At sample ``k`` the controller holds the windows of the states before ``k`` that have
+    arrived (the window of state ``k - 1`` arrives after state ``k`` when its reference is
+    late; at ``k = 0`` the start's own window, as a lockstep start) and samples them at
+    ``t[k]`` as the node does. ``xs``/``us`` get the state and the torque the plant applies.
+    """
+    n_steps, n = t.size, refs.shape[-1]
+    dropped, late_command, late_reference = faults.events(n_steps)
+    stamps = np.rint(t * 1e9).astype(np.int64)
+    width = faults.window_samples + 1
+    # The window published on state m: the samples for m .. m + window_samples (the profile
+    # holds its end, so the samples past the run are the last one).
+    rows = refs[:, :3]
+    padded = np.concatenate([rows, np.repeat(rows[-1:], width, axis=0)])
+    period_ns = int(stamps[1] - stamps[0]) if n_steps > 1 else 1
+
+    def window(m: int) -> tuple[np.ndarray, np.ndarray]:
+        return stamps[m] + period_ns * np.arange(width), padded[m : m + width]
+
+    track = ReferenceTrack(n, 4 * width, faults.max_extrapolation)
+    counts = FaultCounts(commands=np.full(us.shape, np.nan))
+    applied = None
+    for k in range(n_steps):
+        if k == 0:
+            track.add(*window(0))
+        else:
+            if k >= 2 and late_reference[k - 1]:  # came after state k - 1, before state k
+                track.add(*window(k - 2))
+            if not late_reference[k]:
+                track.add(*window(k - 1))
+        u = None
+        if dropped[k]:
+            counts.dropped_states += 1
+        else:
+            sample = track.sample(int(stamps[k]))
+            if sample is None:
+                counts.no_reference += 1
+            else:
+                counts.interpolated += sample.how == INTERPOLATED
+                counts.extrapolated += sample.how == EXTRAPOLATED
+                if k == 0:  # as the clean loop: the controller starts on the first sample
+                    controller.reset(x, sample.rows)
+                u = controller.step(t[k], x, sample.rows)
+                counts.commands[k] = u
+                track.drop_before(int(stamps[k]))
+        if u is not None and late_command[k] and applied is not None:
+            counts.late_commands += 1
+            u = None
+        counts.late_references += bool(late_reference[k])
+        if u is not None:
+            applied = u
+        xs[k], us[k] = x, applied
+        x = integ.step(x, applied)
+        report(k + 1)
+    return counts
 
 
 class _Progress:
@@ -242,6 +426,7 @@ def simulate_batch(
     dt: float = 1e-3,
     substeps: int = 1,
     progress: Callable[[int], object] | None = None,
+    faults: LoopFaults | None = None,
 ) -> SimResult:
     """Run M closed loops at once: M perturbed controllers, M perturbed plants, or both.
 
@@ -259,8 +444,8 @@ def simulate_batch(
     x0 : ndarray, shape (4N,) or (M, 4N)
         Initial state of every member, or of each (e.g. ``plant.held_state(q0)`` of a batch
         plant).
-    dt, substeps, progress
-        As for :func:`simulate`.
+    dt, substeps, progress, faults
+        As for :func:`simulate` (the same fault events for every member).
 
     Returns
     -------
@@ -276,7 +461,7 @@ def simulate_batch(
             f"(shapes {plant.batch_shape}, {controller.model.batch_shape}, {x0.shape[:-1]})"
         )
     x0 = np.broadcast_to(x0, shape + x0.shape[-1:]).copy()
-    return simulate(plant, controller, reference, duration, x0, dt, substeps, progress)
+    return simulate(plant, controller, reference, duration, x0, dt, substeps, progress, faults)
 
 
 def batch_metrics(result: SimResult) -> dict[str, np.ndarray]:

@@ -51,7 +51,32 @@ from trajectory_msgs.msg import JointTrajectory
 from sea_controller import CONTROLLERS, make_controller
 from sea_controller.adaptive import AdaptiveDscController
 from sea_controller.backstepping import CHOICE_GAINS, DscController
-from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
+from sea_controller.loop_stats import (
+    KEY_ARRIVAL,
+    KEY_CLIPPED_MAGNITUDE,
+    KEY_CLIPPED_RATE,
+    KEY_COMMANDS,
+    KEY_COMPUTE,
+    KEY_EXTRAPOLATED,
+    KEY_FUTURE,
+    KEY_GAPS,
+    KEY_INTERPOLATED,
+    KEY_LIFECYCLE,
+    KEY_MISSED,
+    KEY_NO_REFERENCE,
+    KEY_RATE,
+    KEY_REFERENCES,
+    KEY_REJECTED,
+    KEY_REPEATED,
+    KEY_STALE,
+    KEY_STAMP,
+    KEY_STATE_TIMEOUTS,
+    KEY_STATES,
+    KEY_UNANSWERED,
+    RingBuffer,
+    StampMonitor,
+    summarize,
+)
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
 from sea_plant.params import joint_count
@@ -69,7 +94,6 @@ from sea_plant.ros_params import (
     reliable_qos,
     run_node,
     spin_until_stopped,
-    stamp_ns,
     validate_value,
 )
 from sea_plant.safety import (
@@ -81,6 +105,15 @@ from sea_plant.safety import (
     validate_state,
 )
 from sea_plant.validation import ParameterError, check_vector
+from sea_trajectory.window import (
+    DEFAULT_MAX_EXTRAPOLATION_S,
+    EXTRAPOLATED,
+    INTERPOLATED,
+    STAMP_TOLERANCE_NS,
+    ReferenceTrack,
+    Sample,
+)
+from sea_trajectory.window_cdr import WindowDecoder
 
 #: Default node name of each controller kind (``ros2 run sea_controller <name>``).
 NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
@@ -90,8 +123,9 @@ NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node
 #: computes on the newest state, not on a backlog (a state arriving before the previous one was
 #: taken replaces it); lost states show as stamp gaps.
 STATE_QOS = reliable_qos(1)
-#: QoS of ``reference``: RELIABLE; depth 10 because the trajectory node publishes two samples
-#: back to back on the first state (for t and t + period) and both are needed.
+#: QoS of ``reference``: RELIABLE; depth 10: each message is a window of the samples ahead
+#: (:mod:`sea_trajectory.window`), so the newest alone would do, but a short burst is taken
+#: whole: each message is validated and counted (a rejected one is in the diagnostics).
 REFERENCE_QOS = reliable_qos(10)
 #: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
 COMMAND_QOS = LOOP_PUBLISHER_QOS
@@ -100,33 +134,10 @@ ESTIMATES_QOS = COMMAND_QOS
 #: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
 DIAGNOSTICS_QOS = reliable_qos(10)
 
-#: A reference sample matches a state when their stamps differ by at most this (ns): exact for
-#: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.
-STAMP_TOLERANCE_NS = 1_000
-#: Reference samples held at most (the newest are kept); a few suffice with one of lookahead.
-REFERENCE_CAPACITY = 64
+#: Reference samples held at most (the newest are kept): a few windows.
+REFERENCE_CAPACITY = 256
 #: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
 STATS_CAPACITY = 8192
-
-# Keys of the values of the DiagnosticStatus (windows: since the previous report; counts:
-# since the start). The stamp -> publish latency is reported only on the ROS (wall) clock.
-KEY_RATE = "loop rate (Hz)"
-KEY_STATES = "states received"
-KEY_REFERENCES = "references received"
-KEY_COMMANDS = "commands published"
-KEY_MISSED = "missed cycles"
-KEY_UNANSWERED = "states without command"
-KEY_GAPS = "states missing from stamp gaps"
-KEY_REJECTED = "rejected inputs"
-KEY_REPEATED = "states not newer than the previous (ignored)"
-KEY_STALE = "states older than state_timeout on arrival (ignored)"
-KEY_STATE_TIMEOUTS = "state timeouts"
-KEY_CLIPPED_MAGNITUDE = "torques clipped to torque_limit (per motor)"
-KEY_CLIPPED_RATE = "torques clipped to torque_rate_limit (per motor)"
-KEY_ARRIVAL = "latency arrival to publish {} (ms)"
-KEY_STAMP = "latency stamp to publish {} (ms)"
-KEY_COMPUTE = "compute time {} (us)"
-KEY_LIFECYCLE = "lifecycle_state"
 
 
 #: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
@@ -184,8 +195,20 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ParamDecl(
             "wait_for_reference",
             False,
-            "true (lockstep): a state waits for the reference sample with its stamp; false "
-            "(realtime): a state without one uses the newest older sample",
+            "true (lockstep): a state waits for the reference sample with its stamp (the run "
+            "equals sea sim); false (realtime): a state is answered from the held samples at "
+            "its stamp, interpolated between them, or past the last one extrapolated up to "
+            "max_extrapolation",
+        ),
+        ParamDecl(
+            "max_extrapolation",
+            DEFAULT_MAX_EXTRAPOLATION_S,
+            "realtime: how far past the last held reference sample a state may be answered "
+            "from the constant-acceleration continuation of that sample (the last resort "
+            "when the trajectory node is more than a window late; beyond it, no command), s",
+            0.0,
+            None,
+            True,
         ),
         ParamDecl(
             "diagnostics_period",
@@ -332,54 +355,6 @@ def _floats(values, size: int, what: str) -> np.ndarray:
     return arr
 
 
-class ReferenceBuffer:
-    """Reference samples by stamp, matched to states as the suite's timing protocol says.
-
-    Parameters
-    ----------
-    capacity : int
-        Samples held at most; the oldest is dropped first.
-    """
-
-    def __init__(self, capacity: int = REFERENCE_CAPACITY) -> None:
-        self.capacity = capacity
-        self._samples: dict[int, np.ndarray] = {}
-
-    def __len__(self) -> int:
-        """Number of samples held."""
-        return len(self._samples)
-
-    def add(self, stamp: int, reference: np.ndarray) -> None:
-        """Hold ``reference`` (shape (5, N)) for the time ``stamp`` (ns); a repeat replaces it."""
-        self._samples[stamp] = reference
-        if len(self._samples) > self.capacity:
-            del self._samples[min(self._samples)]
-
-    def find(self, stamp: int, exact: bool) -> np.ndarray | None:
-        """The sample for ``stamp`` (ns), else (unless ``exact``) the newest older one, or None.
-
-        Stamps within :data:`STAMP_TOLERANCE_NS` match.
-        """
-        best = None
-        for s in self._samples:
-            if abs(s - stamp) <= STAMP_TOLERANCE_NS:
-                return self._samples[s]
-            if not exact and s < stamp and (best is None or s > best):
-                best = s
-        return None if best is None else self._samples[best]
-
-    def drop_before(self, stamp: int) -> None:
-        """Forget the samples no state after ``stamp`` (ns) can use (states only move forward).
-
-        Those older than the newest sample at or before ``stamp``, which stays: it is the one
-        a later state without its own sample uses (realtime).
-        """
-        older = [s for s in self._samples if s <= stamp + STAMP_TOLERANCE_NS]
-        for s in older:
-            if s < max(older):
-                del self._samples[s]
-
-
 class _PendingState(NamedTuple):
     stamp: int  # ns
     x: np.ndarray
@@ -398,9 +373,10 @@ class ControllerNode(LifecycleNode):
       (mapped by name; the index permutation is cached and rebuilt when the list changes);
       position (rad) and velocity (rad/s) one per name; effort unused.
     - ``reference`` (trajectory_msgs/msg/JointTrajectory), QoS :data:`REFERENCE_QOS` (RELIABLE,
-      KEEP_LAST 10, VOLATILE): one point for the time ``header.stamp``; ``joint_names``
-      include ``joint1..N``; positions (rad) and velocities (rad/s) one per name, accelerations
-      (rad/s^2) one per name or empty (zeros).
+      KEEP_LAST 10, VOLATILE): a window of points, point ``k`` for the time ``header.stamp +
+      points[k].time_from_start`` (increasing); ``joint_names`` include ``joint1..N``;
+      positions (rad) and velocities (rad/s) one per name, accelerations (rad/s^2) one per
+      name or empty (zeros). Held in a :class:`~sea_trajectory.window.ReferenceTrack`.
 
     Publishes
 
@@ -449,6 +425,8 @@ class ControllerNode(LifecycleNode):
         time between the stamps themselves.)
     wait_for_reference : bool, read-only, default false (true in lockstep)
         See the notes.
+    max_extrapolation : float, s, read-only, default 0.01
+        See the notes.
     diagnostics_period : float, s of wall time, read-only, default 1.0
     torque_limit : float, N m, read-only, default 20.0; torque_rate_limit : float, N m/s,
     read-only, default 5000.0
@@ -490,12 +468,21 @@ class ControllerNode(LifecycleNode):
     Notes
     -----
     On a new state with stamp t the controller calls ``step(t, x, reference)`` with the
-    reference sample stamped t (normally already held: the trajectory node publishes one period
-    ahead); without one it waits for it (``wait_for_reference``, lockstep) or takes the newest
-    older sample (realtime). Each stamp is answered at most once: a state not newer than the
-    previous one is ignored (and counted), as is one older than ``state_timeout`` on arrival.
-    The reference rows are position, velocity, acceleration, jerk = 0, snap = 0: BC then assumes
-    zero jerk and snap, which is exact for the 2-1-2 (LSPB) profile, piecewise quadratic.
+    reference sampled at t from the windows it holds
+    (:meth:`~sea_trajectory.window.ReferenceTrack.sample`): the sample for t (normally
+    held: each window reaches ``window_samples`` periods ahead of its state), else the
+    quintic interpolation between the held samples around t (realtime). Never a sample for
+    another instant: a reference one period stale on the cruise would reach the torque as
+    about ``(J/K) c1 c2 c3 c4 e``, some 100 N m with the paper's gains. Without the sample for
+    t a state waits for it (``wait_for_reference``, lockstep: the run equals ``sea sim``);
+    in realtime, past the last held sample, it is answered from the constant-acceleration
+    continuation of that sample for at most ``max_extrapolation`` s (counted), else it gets
+    no command. Each stamp is answered at most
+    once: a state not newer than the previous one is ignored (and counted), as is one older
+    than ``state_timeout`` on arrival or stamped more than ``state_timeout`` ahead; only a
+    valid state moves the watchdog, and each activation forgets the last stamp. The reference
+    rows are position, velocity, acceleration, jerk = 0, snap = 0: BC then assumes zero jerk
+    and snap, which is exact for the 2-1-2 (LSPB) profile, piecewise quadratic.
 
     A state or reference that is malformed (names, sizes, non-finite values) is rejected: logged
     (throttled to once a second per topic), counted, and no command is published for that
@@ -534,7 +521,8 @@ class ControllerNode(LifecycleNode):
         joints = [f"joint{i + 1}" for i in range(n)]
         self._state_index = NameIndex(joints + [f"motor{i + 1}" for i in range(n)])
         self._reference_index = NameIndex(joints)
-        self._references = ReferenceBuffer()
+        self._references = ReferenceTrack(n, REFERENCE_CAPACITY, values["max_extrapolation"])
+        self._decode_window = WindowDecoder()
         self._pending: _PendingState | None = None
         self._watchdog = StateWatchdog(values["state_timeout"])
         self._range = JointRange(values["joint_position_min"], values["joint_position_max"], n)
@@ -547,7 +535,7 @@ class ControllerNode(LifecycleNode):
         self._diagnostics_period = values["diagnostics_period"]
         self._summary = (
             f"{kind} controller for {n} joints, period {self._period:g} s, "
-            f"{'waiting for' if self._wait else 'newest older'} reference, "
+            f"{'waiting for' if self._wait else 'extrapolating'} reference, "
             f"torque limits {values['torque_limit']:g} N m, {values['torque_rate_limit']:g} N m/s, "
             f"state timeout {values['state_timeout']:g} s"
         )
@@ -567,6 +555,9 @@ class ControllerNode(LifecycleNode):
         self.commands = 0
         self.unanswered = 0
         self.rejected = 0
+        self.no_reference = 0
+        self.interpolated = 0
+        self.extrapolated = 0
         self._reported = (0, 0, 0)  # (states, missed, rejected) at the last report
         #: ``autostart`` parameter: configured and activated here, so that the node also
         #: works when composed with others in one executor (``sea_bringup_scripts.composed``).
@@ -599,8 +590,10 @@ class ControllerNode(LifecycleNode):
             self.create_subscription(
                 JointState, "joint_states", self._on_state, STATE_QOS, raw=True
             ),
+            # Raw: a window is decoded by a WindowDecoder, a tenth of rclpy's deserialization
+            # (and array conversion) at 21 points.
             self.create_subscription(
-                JointTrajectory, "reference", self._on_reference, REFERENCE_QOS
+                JointTrajectory, "reference", self._on_reference, REFERENCE_QOS, raw=True
             ),
             # Wall-clock timer: diagnostics keep coming in lockstep even if sim time stalls.
             self.create_timer(
@@ -618,6 +611,7 @@ class ControllerNode(LifecycleNode):
         self._limiter.reset(None)
         self._limited_stamp = None
         self._pending = None
+        self._watchdog.reset()  # a stamp seen before the pause blocks nothing after it
         self._stamps = StampMonitor(self._period)  # the pause is no gap of missed states
         self.active = True
         self.get_logger().info("activated: commanding from the next state")
@@ -710,24 +704,43 @@ class ControllerNode(LifecycleNode):
         n = self.n
         return np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
 
-    def reference_from_msg(self, msg: JointTrajectory) -> np.ndarray:
-        """Reference rows (pos, vel, acc, jerk = 0, snap = 0), shape (5, N), or InputError."""
-        index = self._reference_index(msg.joint_names)
-        if len(msg.points) != 1:
-            raise InputError(f"{len(msg.points)} points instead of 1")
-        point = msg.points[0]
-        size = len(msg.joint_names)
-        reference = np.zeros((5, self.n))
-        reference[0] = _floats(point.positions, size, "positions")[index]
-        reference[1] = _floats(point.velocities, size, "velocities")[index]
-        if len(point.accelerations):
-            reference[2] = _floats(point.accelerations, size, "accelerations")[index]
-        if not np.all(np.isfinite(reference)):
-            raise InputError(f"non-finite reference {reference[:3].tolist()}")
-        reason = self._range.error(reference[0], "reference position")
-        if reason is not None:
-            raise InputError(reason)
-        return reference
+    def reference_from_msg(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """Times (ns, shape (W,)) and rows pos, vel, acc (W, 3, N) of the window's new points.
+
+        ``data`` is the serialized JointTrajectory (a raw subscription). Only the points after
+        the newest sample held are new (a sample, once held, is not revised: the trajectory
+        node never revises one); they are checked, and any fault rejects the message
+        (InputError).
+        """
+        held = self._references.last_time_ns
+        try:
+            header = self._decode_window(data, 0)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        index = self._reference_index(list(header.joint_names))
+        times = header.times_ns
+        if times.size == 0:
+            raise InputError("no points")
+        if np.any(np.diff(times) <= 0):
+            raise InputError(f"point times not increasing: {(times - header.stamp_ns).tolist()} ns")
+        first = (
+            0 if held is None else int(np.searchsorted(times, held + STAMP_TOLERANCE_NS, "right"))
+        )
+        sizes = header.sizes[first:]
+        size = len(header.joint_names)
+        for row, what in enumerate(("positions", "velocities", "accelerations")):
+            wrong = (sizes[:, row] != size) & ((sizes[:, row] != 0) | (row < 2))
+            if np.any(wrong):
+                count = int(sizes[np.argmax(wrong), row])
+                raise InputError(f"{what} has {count} values for {size} names")
+        samples = header.samples[first:][:, :, index]
+        if not np.all(np.isfinite(samples)):
+            raise InputError("non-finite reference values")
+        for position in samples[:, 0]:
+            reason = self._range.error(position, "reference position")
+            if reason is not None:
+                raise InputError(reason)
+        return times[first:], samples
 
     def _on_state(self, data: bytes) -> None:
         if not self.active:  # torque commands only while active
@@ -743,10 +756,10 @@ class ControllerNode(LifecycleNode):
         # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
         # re-sends t_0 until the first command, and a second command would advance it a step
         # too far. The age is on the node clock, the stamps' clock (sim time in lockstep).
-        if not self._watchdog.accept(stamp, self.get_clock().now().nanoseconds):
+        now = self.get_clock().now().nanoseconds
+        if not self._watchdog.check(stamp, now):
             return
         self.states += 1
-        self._stamps.add(stamp)
         if self._pending is not None:  # superseded before its reference came
             self.unanswered += 1
             self._pending = None
@@ -758,37 +771,48 @@ class ControllerNode(LifecycleNode):
             self.get_logger().warning(f"rejected joint_states: {exc}", throttle_duration_sec=1.0)
             self.unanswered += 1
             return
-        reference = self._references.find(stamp, exact=self._wait)
-        if reference is not None:
-            self._step(stamp, x, reference, arrival)
+        # Only a valid state moves the watchdog and the stamp statistics.
+        self._watchdog.commit(stamp, now)
+        self._stamps.add(stamp)
+        sample = self._references.sample(stamp, exact=self._wait)
+        if sample is not None:
+            self._step(stamp, x, sample, arrival)
         elif self._wait:
             self._pending = _PendingState(stamp, x, arrival)
         else:
             self.unanswered += 1
+            self.no_reference += 1
             self.get_logger().warning(
-                "no reference sample at or before the state: no command", throttle_duration_sec=1.0
+                "no reference sample for the state's stamp (none held, or past the last held "
+                "by more than max_extrapolation): no command",
+                throttle_duration_sec=1.0,
             )
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
+    def _on_reference(self, data: bytes) -> None:
         try:
-            reference = self.reference_from_msg(msg)
+            times, samples = self.reference_from_msg(data)
         except InputError as exc:
             self.rejected += 1
             self.get_logger().warning(f"rejected reference: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = stamp_ns(msg.header.stamp)
         self.references += 1
-        self._references.add(stamp, reference)
+        self._references.add(times, samples)
         pending = self._pending
-        if pending is not None and abs(pending.stamp - stamp) <= STAMP_TOLERANCE_NS:
-            self._pending = None
-            self._step(pending.stamp, pending.x, reference, pending.arrival)
+        if pending is not None:
+            sample = self._references.sample(pending.stamp, exact=True)
+            if sample is not None:
+                self._pending = None
+                self._step(pending.stamp, pending.x, sample, pending.arrival)
 
-    def _step(self, stamp: int, x: np.ndarray, reference: np.ndarray, arrival: int) -> None:
+    def _step(self, stamp: int, x: np.ndarray, sample: Sample, arrival: int) -> None:
         start = time.perf_counter_ns()
-        u = self.controller.step(stamp * 1e-9, x, reference)
+        u = self.controller.step(stamp * 1e-9, x, sample.rows)
         end = time.perf_counter_ns()
         self._references.drop_before(stamp)
+        if sample.how == INTERPOLATED:
+            self.interpolated += 1
+        elif sample.how == EXTRAPOLATED:
+            self.extrapolated += 1
         reason = validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
@@ -828,8 +852,12 @@ class ControllerNode(LifecycleNode):
             KEY_UNANSWERED: self.unanswered,
             KEY_GAPS: self._stamps.missing,
             KEY_REJECTED: self.rejected,
+            KEY_NO_REFERENCE: self.no_reference,
+            KEY_INTERPOLATED: self.interpolated,
+            KEY_EXTRAPOLATED: self.extrapolated,
             KEY_REPEATED: self._watchdog.out_of_order,
             KEY_STALE: self._watchdog.stale,
+            KEY_FUTURE: self._watchdog.future,
             KEY_STATE_TIMEOUTS: self._watchdog.trips,
             KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
             KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),

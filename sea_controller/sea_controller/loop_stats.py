@@ -4,7 +4,8 @@ The nodes of the suite run at 1 kHz and report their timing on ``diagnostics`` a
 second. This module holds the bookkeeping, free of rclpy so that it is tested directly and
 reused by any node: a :class:`RingBuffer` of the latest samples of a quantity (a latency, a
 compute time), :func:`summarize` into p50/p99/max, and a :class:`StampMonitor` that derives the
-loop rate and the missing samples of a periodic stream from its stamps alone.
+loop rate and the missing samples of a periodic stream from its stamps alone. The ``KEY_*``
+constants are the keys of the controller nodes' diagnostics values.
 """
 
 from __future__ import annotations
@@ -17,6 +18,31 @@ from sea_plant.validation import check_scalar
 
 #: A gap between consecutive stamps longer than this many periods means samples were lost.
 GAP_FACTOR = 1.5
+
+# Keys of the values of the controller nodes' DiagnosticStatus (windows: since the previous
+# report; counts: since the start), here so that a bag's analysis reads them without rclpy.
+# The stamp -> publish latency is reported only on the ROS (wall) clock.
+KEY_RATE = "loop rate (Hz)"
+KEY_STATES = "states received"
+KEY_REFERENCES = "references received"
+KEY_COMMANDS = "commands published"
+KEY_MISSED = "missed cycles"
+KEY_UNANSWERED = "states without command"
+KEY_GAPS = "states missing from stamp gaps"
+KEY_REJECTED = "rejected inputs"
+KEY_NO_REFERENCE = "states without a reference sample for their stamp (no command)"
+KEY_INTERPOLATED = "states answered from an interpolated reference"
+KEY_EXTRAPOLATED = "states answered from an extrapolated reference"
+KEY_REPEATED = "states not newer than the previous (ignored)"
+KEY_STALE = "states older than state_timeout on arrival (ignored)"
+KEY_FUTURE = "states stamped more than state_timeout ahead (ignored)"
+KEY_STATE_TIMEOUTS = "state timeouts"
+KEY_CLIPPED_MAGNITUDE = "torques clipped to torque_limit (per motor)"
+KEY_CLIPPED_RATE = "torques clipped to torque_rate_limit (per motor)"
+KEY_ARRIVAL = "latency arrival to publish {} (ms)"
+KEY_STAMP = "latency stamp to publish {} (ms)"
+KEY_COMPUTE = "compute time {} (us)"
+KEY_LIFECYCLE = "lifecycle_state"
 
 
 class RingBuffer:

@@ -505,7 +505,9 @@ class StateWatchdog:
     Parameters
     ----------
     timeout : float
-        ``state_timeout``, s, in (0, inf).
+        ``state_timeout``, s, in (0, inf). A stamp more than this ahead of the arrival time
+        is rejected too (a clock error or a forged message), so that one state from the
+        future cannot make every normal state after it look out of order.
 
     Attributes
     ----------
@@ -516,12 +518,17 @@ class StateWatchdog:
         repeat or a reordered message).
     stale : int
         States rejected because their stamp was older than ``timeout`` when they arrived.
+    future : int
+        States rejected because their stamp was more than ``timeout`` ahead of their arrival.
 
     Notes
     -----
-    :meth:`accept` each state on arrival; call :meth:`expired` (e.g. from a timer, and before
+    :meth:`check` each state on arrival, then :meth:`commit` it once it has proved valid
+    (:meth:`accept` does both): only a valid state moves the watchdog, so a malformed state
+    with a bad stamp leaves no trace. Call :meth:`expired` (e.g. from a timer, and before
     commanding) to know whether states stopped; the transitions are in ``events`` as for
     :class:`CommandWatchdog`. An accepted state after an expiry records the recovery.
+    :meth:`reset` forgets the last stamp (a controller's activation).
     """
 
     def __init__(self, timeout: float) -> None:
@@ -531,6 +538,7 @@ class StateWatchdog:
         self.accepted = 0
         self.out_of_order = 0
         self.stale = 0
+        self.future = 0
 
     @property
     def tripped(self) -> bool:
@@ -542,8 +550,8 @@ class StateWatchdog:
         """Number of expiries since construction."""
         return self._silence.trips
 
-    def accept(self, stamp_ns: int, now_ns: int | None = None) -> bool:
-        """Whether a state with ``stamp_ns`` arriving at ``now_ns`` is new and fresh.
+    def check(self, stamp_ns: int, now_ns: int | None = None) -> bool:
+        """Whether a state with ``stamp_ns`` arriving at ``now_ns`` is new, fresh and not ahead.
 
         Parameters
         ----------
@@ -551,14 +559,14 @@ class StateWatchdog:
             ``header.stamp`` of the state, ns.
         now_ns : int, optional
             Arrival time on the stamps' clock (ROS time, sim time in lockstep), ns; without it
-            the age is not checked (clocks of plant and controller not comparable) and the
-            arrival time is taken to be the stamp.
+            the age is not checked (clocks of plant and controller not comparable).
 
         Returns
         -------
         bool
-            False, and counted, for a stamp not newer than the last accepted (``out_of_order``)
-            or older than ``timeout`` at ``now_ns`` (``stale``).
+            False, and counted, for a stamp not newer than the last accepted (``out_of_order``),
+            older than ``timeout`` at ``now_ns`` (``stale``) or more than ``timeout`` ahead of
+            it (``future``). Nothing moves: :meth:`commit` a state that proves valid.
         """
         if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
             self.out_of_order += 1
@@ -566,10 +574,27 @@ class StateWatchdog:
         if now_ns is not None and now_ns - stamp_ns > self._silence.timeout_ns:
             self.stale += 1
             return False
+        if now_ns is not None and stamp_ns - now_ns > self._silence.timeout_ns:
+            self.future += 1
+            return False
+        return True
+
+    def commit(self, stamp_ns: int, now_ns: int | None = None) -> None:
+        """Record a checked, valid state: its stamp is the last, the silence ends at arrival."""
         self.last_stamp_ns = stamp_ns
         self.accepted += 1
         self._silence.fed(stamp_ns if now_ns is None else now_ns)
+
+    def accept(self, stamp_ns: int, now_ns: int | None = None) -> bool:
+        """:meth:`check`, then :meth:`commit` if it passed; whether it passed."""
+        if not self.check(stamp_ns, now_ns):
+            return False
+        self.commit(stamp_ns, now_ns)
         return True
+
+    def reset(self) -> None:
+        """Forget the last stamp: any stamp is new again (counts and the silence stay)."""
+        self.last_stamp_ns = None
 
     def expired(self, now_ns: int) -> bool:
         """True when no state was accepted yet, or none in the ``timeout`` before ``now_ns``."""

@@ -10,15 +10,13 @@ from __future__ import annotations
 import inspect
 import math
 import sys
-from array import array
 
 import numpy as np
-from builtin_interfaces.msg import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from sea_plant.ros_params import (
     LOOP_PUBLISHER_QOS,
@@ -32,7 +30,6 @@ from sea_plant.ros_params import (
     reliable_qos,
     run_node,
     spin_until_stopped,
-    stamp_msg,
 )
 from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
@@ -44,6 +41,8 @@ from sea_trajectory.profiles import (
     TrapezoidalProfile,
     make_profile,
 )
+from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, MAX_WINDOW_SAMPLES
+from sea_trajectory.window_cdr import WindowEncoder
 
 NODE_NAME = "trajectory_node"
 START_ON = ("first_state", "first_command", "trigger")
@@ -95,10 +94,20 @@ def trajectory_decls() -> list[ParamDecl]:
         ParamDecl(
             "sample_period",
             1e-3,
-            "lookahead, s: on a state stamped t the sample for t + this is published (the "
-            "plant's sample period)",
+            "spacing of the samples of a window, s (the plant's sample period): on a state "
+            "stamped t the samples for t, t + this, ..., t + window_samples times this",
             0.0,
             None,
+            True,
+        ),
+        ParamDecl(
+            "window_samples",
+            DEFAULT_WINDOW_SAMPLES,
+            "samples of each reference message after the state's own: the controller has the "
+            "sample of every state up to this many periods after the newest message it got "
+            "(a late message costs nothing), 1",
+            1,
+            MAX_WINDOW_SAMPLES,
             True,
         ),
         *joint_range_decls(),
@@ -162,30 +171,35 @@ class ReferenceSchedule:
 
 
 class TrajectoryNode(Node):
-    """Publishes the reference of one profile, one sample per plant state, one period ahead.
+    """Publishes the reference of one profile: on each plant state, the window of samples ahead.
 
     Topics (relative names):
 
     - subscribes ``joint_states`` (sensor_msgs/JointState, :data:`STATE_QOS`: RELIABLE,
       KEEP_LAST 10): only ``header.stamp`` is used, it paces the node.
-    - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`:
-      RELIABLE, KEEP_LAST 100, VOLATILE), one point: ``header.stamp`` = the time ``s`` the
-      sample is for; ``joint_names`` = joint1..N; ``positions`` (rad), ``velocities``
-      (rad/s), ``accelerations`` (rad/s^2) of the profile at ``tau = s - t0``;
-      ``time_from_start`` = ``s - t0``.
+    - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`, the
+      loop QoS :data:`~sea_plant.ros_params.LOOP_PUBLISHER_QOS`), on the state stamped ``t``
+      a window of ``window_samples + 1`` points: ``header.stamp`` = ``t``; point ``k`` has
+      ``time_from_start`` = ``k sample_period`` and is the sample for ``s = t + k
+      sample_period`` (the ROS convention: a point is for ``header.stamp +
+      time_from_start``); ``joint_names`` = joint1..N; ``positions`` (rad), ``velocities``
+      (rad/s), ``accelerations`` (rad/s^2) of the profile at ``tau = s - t0``. Point 0 is the
+      sample of the state itself (what a recording compares the state with).
     - service ``start`` (std_srvs/Trigger), only with ``start_on:=trigger``.
     - subscribes ``torque_command`` (std_msgs/Float64MultiArray), only with
       ``start_on:=first_command``: the first message starts the trajectory.
 
-    Timing: on a state stamped ``t`` the node publishes the sample for ``t + sample_period``;
-    on the very first state also the one for ``t`` (before it); a state with the stamp of the
-    previous one (the lockstep plant re-sends its first state until a command comes) gets
-    both again, identical. The origin ``t0`` is the stamp of the first state
-    (``start_on:=first_state``), or, after a trigger or the first torque command, the stamp
-    of the first sample not yet published then (the first state's if none came yet). Before
-    the origin the samples hold ``start_position`` with zero derivatives and
-    ``time_from_start`` 0. With ``repeat`` the
-    motion goes back and forth (:class:`ReferenceSchedule`).
+    Timing: one window per state, the controller samples it at the stamps of the states that
+    follow (:class:`sea_trajectory.window.ReferenceTrack`): a window that comes after its
+    state, or a state the node never saw, leaves the controller with the samples it needs
+    for ``window_samples`` periods. A state with the stamp of the previous one (the lockstep
+    plant re-sends its first state until a command comes) gets the same window again. A
+    published sample is never revised: the origin ``t0`` is the stamp of the first state
+    (``start_on:=first_state``), or, after a trigger or the first torque command, the time of
+    the first sample not yet published then (the first state's if none came yet, else
+    ``window_samples + 1`` periods after the last state). Before the origin the samples hold
+    ``start_position`` with zero derivatives. With ``repeat`` the motion goes back and forth
+    (:class:`ReferenceSchedule`).
 
     Parameters (ROS, all read-only)
     -------------------------------
@@ -206,7 +220,9 @@ class TrajectoryNode(Node):
     hold_time : float, s, default 1.0
         With repeat, rest at each end, >= 0.
     sample_period : float, s, default 0.001
-        Lookahead (the plant's sample period), > 0, a whole number of ns.
+        Spacing of a window's samples (the plant's sample period), > 0, a whole number of ns.
+    window_samples : int, default 20 (:data:`DEFAULT_WINDOW_SAMPLES`)
+        Samples of a window after the state's own, in [1, 1000].
     joint_position_min, joint_position_max : float lists, rad, default [-pi], [pi]
         Joint range, one value for every joint or one per joint (the controller's
         parameters of the same names): a start or goal position outside it stops the node at
@@ -238,10 +254,16 @@ class TrajectoryNode(Node):
         self.t0_ns: int | None = None
         self._armed = values["start_on"] == "first_state"
         self._last_state_ns: int | None = None
+        self._window = values["window_samples"]
+        # Point k is for header.stamp + k dt. The bytes are written by a WindowEncoder (a
+        # twentieth of rclpy's serialization of the message at 21 points).
+        self._offsets_ns = [k * self._period_ns for k in range(self._window + 1)]
+        self._encoder = WindowEncoder(self._names, self._offsets_ns)
+        # Samples (rows pos, vel, acc) by the time they are for (ns): a window shares all but
+        # one with the previous one, so each is computed once.
+        self._samples: dict[int, np.ndarray] = {}
 
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
-        # Pre-built: each publish only sets the stamp and the point's values.
-        self._msg = JointTrajectory(joint_names=self._names, points=[JointTrajectoryPoint()])
         # Raw: only the stamp is read (12 bytes), not the whole state deserialized.
         self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS, raw=True)
         if values["start_on"] == "trigger":
@@ -273,10 +295,8 @@ class TrajectoryNode(Node):
             return
         if last is None and self._armed:
             self.t0_ns = t
-        if last is None or t == last:
-            self._publish(t)
         self._last_state_ns = t
-        self._publish(t + self._period_ns)
+        self._publish(t)
 
     def _start(self) -> tuple[bool, str]:
         """Arm the origin now: the first sample not yet published (or the first state)."""
@@ -286,7 +306,7 @@ class TrajectoryNode(Node):
         if self._last_state_ns is None:
             message = "started: the origin is the first state's stamp"
         else:
-            self.t0_ns = self._last_state_ns + 2 * self._period_ns
+            self.t0_ns = self._last_state_ns + (self._window + 1) * self._period_ns
             message = f"started: origin t0 = {self.t0_ns} ns"
         self.get_logger().info(message)
         return True, message
@@ -301,22 +321,26 @@ class TrajectoryNode(Node):
         self._start()
         self.destroy_subscription(self._command_sub)
 
+    def _sample(self, time_ns: int) -> np.ndarray:
+        """Rows position, velocity, acceleration (3, N) of the reference at ``time_ns``."""
+        if self.t0_ns is None or time_ns < self.t0_ns:
+            return self._hold
+        return self.schedule.sample((time_ns - self.t0_ns) / 1e9)
+
     def _publish(self, stamp: int) -> None:
-        if self.t0_ns is None or stamp < self.t0_ns:
-            sample, since = self._hold, 0
-        else:
-            since = stamp - self.t0_ns
-            sample = self.schedule.sample(since / 1e9)
-        sec, nanosec = divmod(since, 1_000_000_000)
-        msg = self._msg
-        point = msg.points[0]
-        # array('d') fields skip rclpy's per-element type checks of a list.
-        point.positions = array("d", sample[0].tobytes())
-        point.velocities = array("d", sample[1].tobytes())
-        point.accelerations = array("d", sample[2].tobytes())
-        point.time_from_start = Duration(sec=sec, nanosec=nanosec)
-        msg.header.stamp = stamp_msg(stamp)
-        self._publisher.publish(msg)
+        """The window of the state stamped ``stamp`` (ns)."""
+        cache = self._samples
+        # Samples before this window are not sent again (states only move forward).
+        for old in [s for s in cache if s < stamp]:
+            del cache[old]
+        rows = []
+        for offset in self._offsets_ns:
+            time_ns = stamp + offset
+            sample = cache.get(time_ns)
+            if sample is None:
+                sample = cache[time_ns] = self._sample(time_ns)
+            rows.append(sample)
+        self._publisher.publish(self._encoder.encode(stamp, np.stack(rows)))
 
 
 def _spin(node: Node) -> None:
@@ -329,7 +353,7 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``trajectory_node``: parse ``--help``, then run the node until stopped."""
     parse_help(
         NODE_NAME,
-        "Publish the reference trajectory, one sample per joint_states, one period ahead.",
+        "Publish the reference trajectory: on each joint_states, the window of samples ahead.",
         trajectory_decls(),
         args,
     )
