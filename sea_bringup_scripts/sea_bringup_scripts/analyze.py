@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from sea_bringup_scripts.config import CONTROLLER_NODES
+from sea_bringup_scripts.errors import InputError
 from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
@@ -306,8 +307,9 @@ def analyze_bag(
 
     Raises
     ------
-    ValueError
-        If the bag holds no closed-loop samples (joint_states with matching references).
+    InputError
+        If the path is not a bag or the bag holds no closed-loop samples (joint_states with
+        matching references).
     ParameterError
         If ``controller`` is not given and the diagnostics name none (or both).
     """
@@ -321,9 +323,15 @@ def analyze_bag(
         recorded = bag.metadata.get(METADATA_NAME, {})
     run = load_run(path)
     if run.joint_states_stamp.size < 2 or run.reference_stamp.size == 0:
-        raise ValueError(f"{path}: no closed loop recorded (joint_states and reference needed)")
-    steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
-    trace = trace_from_run(run, steps, duration)
+        raise InputError(
+            f"{path}: no closed loop recorded (joint_states and reference needed; "
+            f"{_counts_text(message_counts)})"
+        )
+    try:
+        steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
+        trace = trace_from_run(run, steps, duration)
+    except ValueError as exc:  # their documented "no loop in these arrays"
+        raise InputError(f"{path}: {exc}") from None
     controller = controller or controller_of(run)
     if controller is None:
         raise ParameterError(
@@ -343,6 +351,13 @@ def analyze_bag(
     )
 
 
+def _counts_text(message_counts: dict[str, int]) -> str:
+    """``topic count, ...`` of a bag, or ``no messages``."""
+    if not message_counts:
+        return "no messages"
+    return ", ".join(f"{t} {c}" for t, c in sorted(message_counts.items()))
+
+
 def format_report(analysis: BagAnalysis, label: str = "") -> str:
     """Message counts, the plant's step sequence and the recorder's counts of one bag."""
     steps = analysis.steps
@@ -350,7 +365,7 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
     lines = [
         f"bag{' ' + label if label else ''}: {analysis.path} "
         f"({CONTROLLER_LABELS[analysis.controller]}, {analysis.mode})",
-        "  messages: " + ", ".join(f"{t} {c}" for t, c in sorted(analysis.message_counts.items())),
+        "  messages: " + _counts_text(analysis.message_counts),
         f"  joint_states: {steps.step.size} states, period {steps.period * 1e3:.6f} ms, "
         f"received at {analysis.joint_states_rate:.1f} per s of {clock} time",
     ]

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
+from sea_bringup_scripts.errors import InputError
 from sea_plant.validation import ParameterError
 
 
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ParameterError, FileNotFoundError) as exc:
+    except (ParameterError, InputError, FileNotFoundError) as exc:
         print(f"sea {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

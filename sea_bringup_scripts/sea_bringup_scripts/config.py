@@ -9,6 +9,7 @@ file, so an offline run and a ROS run of one file are the same experiment.
 
 from __future__ import annotations
 
+import reprlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sea_bringup_scripts.errors import InputError, one_line
 from sea_controller import make_controller
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.validation import ParameterError
@@ -79,15 +81,36 @@ def _flatten(prefix: str, tree: dict, out: dict) -> dict:
 
 
 def load_config(path: str | Path | None = None) -> dict[str, dict]:
-    """Read a parameter file into ``{node_name: {dotted.parameter: value}}``."""
+    """Read a parameter file into ``{node_name: {dotted.parameter: value}}``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no such file (nor one of that name in :func:`config_dir`).
+    InputError
+        If the file is not YAML, empty, or not ``node_name: ros__parameters: {...}`` sections.
+    """
     path = resolve_config(path)
-    with open(path, encoding="utf-8") as f:
-        tree = yaml.safe_load(f) or {}
+    try:
+        with open(path, encoding="utf-8") as f:
+            tree = yaml.safe_load(f)
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a YAML file: {one_line(exc)}") from None
+    if tree is None:
+        raise InputError(f"{path}: empty parameter file (no node sections)")
+    if not isinstance(tree, dict):
+        raise InputError(
+            f"{path}: not a ROS 2 parameter file: a {type(tree).__name__} at the top level, "
+            "expected node sections (node_name: ros__parameters: ...)"
+        )
     out = {}
     for node, section in tree.items():
-        params = (section or {}).get("ros__parameters")
+        params = section.get("ros__parameters") if isinstance(section, dict) else None
         if not isinstance(params, dict):
-            raise ParameterError(f"{node}.ros__parameters", section, "a mapping of parameters")
+            raise InputError(
+                f"{path}: section {node!r} is {reprlib.repr(section)}, expected "
+                "'ros__parameters:' with a mapping of parameters"
+            )
         out[node.lstrip("/")] = _flatten("", params, {})
     return out
 

@@ -36,17 +36,19 @@ import numpy as np
 import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from sea_bringup_scripts.errors import InputError, one_line
 from sea_plant.validation import ParameterError, check_scalar
 
 PROFILE = "ros2"
@@ -664,18 +666,56 @@ def is_complete(path: str | Path) -> bool:
         return f.read() == MCAP_MAGIC
 
 
-class BagReader:
-    """Reader of an MCAP bag, complete or cut off by a killed recorder.
+def check_mcap_start(path: str | Path) -> None:
+    """Raise :class:`InputError` unless the file starts as an MCAP file: magic, then a header.
 
-    A complete file is read with rosbags' AnyReader (messages in log-time order, 80k-100k
-    messages/s decoded); a file without footer is read record by record with mcap's stream
-    reader up to its last complete chunk (messages in file order). Messages are decoded with a
-    type store built from the bag's own ``ros2msg`` definitions.
+    A file with that start and no end is a truncated bag (a recorder killed); anything else
+    (empty, random bytes, another format, the magic alone) is not a bag.
+    """
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC) + 1 + 8)
+    if len(head) == 0:
+        raise InputError(f"{path}: not an MCAP file (empty)")
+    if head[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+        raise InputError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+    if len(head) < len(MCAP_MAGIC) + 1 + 8 or head[len(MCAP_MAGIC)] != Opcode.HEADER:
+        raise InputError(f"{path}: not an MCAP file (the MCAP magic without a header record)")
+
+
+def _rosbag2_folder(path: Path) -> bool:
+    return path.is_dir() and (path / "metadata.yaml").is_file()
+
+
+class BagReader:
+    """Reader of a bag: an MCAP file or a rosbag2 folder.
+
+    The file may be complete or cut off by a killed recorder; the folder is what ``ros2 bag
+    record`` writes (``metadata.yaml`` with its ``.mcap`` or ``.db3`` files).
+    A complete file and a folder are read with rosbags' AnyReader (messages in log-time order,
+    80k-100k messages/s decoded); a file without footer is read record by record with mcap's
+    stream reader up to its last complete chunk (messages in file order). Messages are decoded
+    with a type store built from the bag's own ``ros2msg`` definitions.
 
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file.
+        The ``.mcap`` file or the rosbag2 folder.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is no such file or folder.
+    InputError
+        If the path is not a bag (not an MCAP start, a folder without ``metadata.yaml``, a
+        file rosbags refuses); raised by the constructor and :meth:`open`.
+
+    Attributes
+    ----------
+    complete : bool
+        False for an MCAP file without its end (summary and footer): read to its last chunk.
+    library : str
+        The writer that wrote the bag: the MCAP header's ``library`` (this module's
+        :data:`LIBRARY` for the recorder's), ``rosbag2 <storage>`` for a folder.
 
     Examples
     --------
@@ -686,9 +726,17 @@ class BagReader:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        if not self.path.is_file():
-            raise FileNotFoundError(f"no bag file {self.path}")
-        self.complete = is_complete(self.path)
+        self.folder = self.path.is_dir()
+        if self.folder:
+            if not _rosbag2_folder(self.path):
+                raise InputError(f"{self.path}: a folder without metadata.yaml, not a rosbag2 bag")
+            self.complete = True
+        elif not self.path.is_file():
+            raise FileNotFoundError(f"no bag file or folder {self.path}")
+        else:
+            check_mcap_start(self.path)
+            self.complete = is_complete(self.path)
+        self.library = ""
         self._any: AnyReader | None = None
         self.topics: dict[str, TopicInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -696,20 +744,34 @@ class BagReader:
 
     def open(self) -> None:
         """Read the bag's topics, definitions and metadata records."""
-        if self.complete:
-            self._any = AnyReader([self.path])
-            self._any.open()
-            self.typestore = self._any.typestore
-            for name, info in self._any.topics.items():
-                qos = ()
-                if info.connections:
-                    qos = tuple(info.connections[0].ext.offered_qos_profiles)
-                self.topics[name] = TopicInfo(name, info.msgtype, info.msgcount, qos)
-            with open(self.path, "rb") as f:
-                for record in make_reader(f).iter_metadata():
-                    self.metadata[record.name] = dict(record.metadata)
-        else:
+        if not self.complete:
             self._scan_truncated()
+            return
+        self._any = AnyReader([self.path])
+        try:
+            self._any.open()
+        except AnyReaderError as exc:
+            self._any = None
+            raise InputError(f"{self.path}: not a readable bag: {one_line(exc)}") from None
+        self.typestore = self._any.typestore
+        for name, info in self._any.topics.items():
+            qos = ()
+            if info.connections:
+                qos = tuple(info.connections[0].ext.offered_qos_profiles)
+            self.topics[name] = TopicInfo(name, info.msgtype, info.msgcount, qos)
+        if self.folder:
+            storage = {p.suffix.lstrip(".") for p in self._any.paths}
+            self.library = "rosbag2 " + "/".join(sorted(storage))
+            files = [p for p in self.path.iterdir() if p.suffix == ".mcap"]
+        else:
+            files = [self.path]
+        for file in sorted(files):
+            with open(file, "rb") as f:
+                reader = make_reader(f)
+                if not self.folder:
+                    self.library = reader.get_header().library
+                for record in reader.iter_metadata():
+                    self.metadata[record.name] = dict(record.metadata)
 
     def close(self) -> None:
         """Release the file."""
@@ -729,7 +791,7 @@ class BagReader:
     ) -> None:
         self.close()
 
-    def _records(self) -> Iterator[Schema | Channel | Message | Metadata]:
+    def _records(self) -> Iterator[Header | Schema | Channel | Message | Metadata]:
         """Records of a file without footer, up to the first incomplete one."""
         with open(self.path, "rb") as f:
             records = StreamReader(f).records
@@ -741,7 +803,7 @@ class BagReader:
                 except (McapError, EOFError, ValueError, OSError):
                     # The file ends inside a record: what came before it is all there is.
                     return
-                if isinstance(record, (Schema, Channel, Message, Metadata)):
+                if isinstance(record, (Header, Schema, Channel, Message, Metadata)):
                     yield record
 
     def _scan_truncated(self) -> None:
@@ -749,7 +811,9 @@ class BagReader:
         channels: dict[int, Channel] = {}
         counts: dict[int, int] = {}
         for record in self._records():
-            if isinstance(record, Schema):
+            if isinstance(record, Header):
+                self.library = record.library
+            elif isinstance(record, Schema):
                 schemas[record.id] = record.name
                 self.typestore.register(get_types_from_msg(record.data.decode(), record.name))
             elif isinstance(record, Channel):
@@ -764,6 +828,17 @@ class BagReader:
             self.topics[channel.topic] = TopicInfo(
                 channel.topic, schemas[channel.schema_id], counts[cid], qos
             )
+
+    def truncation_note(self) -> str:
+        """One line saying that the file was cut off ("" for a complete bag)."""
+        if self.complete:
+            return ""
+        count = sum(t.message_count for t in self.topics.values())
+        return (
+            f"{self.path}: truncated MCAP (no summary or footer: its recorder was killed?), "
+            f"read up to its last complete chunk: {count} messages; "
+            "`sea bag repair` writes a complete copy"
+        )
 
     def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
         """Iterate over the serialized messages, optionally of some topics only."""
@@ -792,7 +867,14 @@ class BagReader:
         """Iterate over the decoded messages, optionally of some topics only."""
         deserialize = self.typestore.deserialize_cdr
         for raw in self.raw_messages(topics):
-            yield BagMessage(raw.topic, raw.log_time_ns, deserialize(raw.data, raw.type_name))
+            try:
+                msg = deserialize(raw.data, raw.type_name)
+            except (SerdeError, struct.error, ValueError, IndexError, UnicodeDecodeError) as exc:
+                raise InputError(
+                    f"{self.path}: {raw.topic} message at log time {raw.log_time_ns} ns is not "
+                    f"a {raw.type_name}: {one_line(exc)}"
+                ) from None
+            yield BagMessage(raw.topic, raw.log_time_ns, msg)
 
 
 def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str, list[tuple]]:
@@ -933,7 +1015,40 @@ def _row(values: np.ndarray, n: int, what: str) -> np.ndarray:
         return values
     if len(values) == 0:
         return np.full(n, np.nan)
-    raise ValueError(f"{what} has {len(values)} values, expected {n}")
+    raise InputError(f"{what} has {len(values)} values, expected {n}")
+
+
+def reference_samples(msg: object, n: int) -> np.ndarray:
+    """The reference sample a ``reference`` message holds for its own ``header.stamp``.
+
+    The one place that reads the JointTrajectory layout of the reference: its first point is
+    the sample at the stamp (later points, if any, are the reference ahead of it).
+
+    Parameters
+    ----------
+    msg : trajectory_msgs/msg/JointTrajectory
+        A decoded reference message with ``n`` joint names.
+    n : int
+        Number of joints.
+
+    Returns
+    -------
+    ndarray, shape (3, n)
+        Position (rad), velocity (rad/s) and acceleration (rad/s^2); a field left empty (or a
+        message without points) is a row of NaN.
+
+    Raises
+    ------
+    InputError
+        If a field has neither ``n`` values nor none.
+    """
+    point = msg.points[0] if msg.points else None
+    return np.array(
+        [
+            _row(getattr(point, name) if point is not None else (), n, f"reference.{name}")
+            for name in ("positions", "velocities", "accelerations")
+        ]
+    )
 
 
 def load_run(path: str | Path, namespace: str | None = None) -> RunData:
@@ -956,8 +1071,9 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
     ------
     ParameterError
         If ``namespace`` is None and the bag holds a loop topic in several namespaces.
-    ValueError
-        If a message's arrays do not match its names (or joint names change during the run).
+    InputError
+        If the path is not a bag, or a message's arrays do not match its names (or joint
+        names change during the run): the message names the file.
     """
     with BagReader(path) as bag:
         names = {
@@ -975,7 +1091,17 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
         for m in bag.messages(list(by_topic)):
             by_topic[m.topic].append((m.log_time_ns, m.msg))
             start = m.log_time_ns if start is None else min(start, m.log_time_ns)
-    run = RunData(start_time_ns=start or 0)
+    try:
+        return _run_data(by_topic, names, start or 0)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def _run_data(
+    by_topic: dict[str, list[tuple[int, object]]], names: dict[str, str | None], start_ns: int
+) -> RunData:
+    """The arrays of the loop topics' messages ``{topic: [(log_time_ns, msg), ...]}``."""
+    run = RunData(start_time_ns=start_ns)
 
     def times(items: list[tuple[int, object]]) -> np.ndarray:
         return (np.array([t for t, _ in items], dtype=np.int64) - run.start_time_ns) * 1e-9
@@ -984,9 +1110,12 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
     if js:
         run.joint_names = list(js[0][1].name)
         n = len(run.joint_names)
-        for _, msg in js:
+        for t, msg in js:
             if list(msg.name) != run.joint_names:
-                raise ValueError(f"joint_states names changed from {run.joint_names} to {msg.name}")
+                raise InputError(
+                    f"joint_states names changed at log time {(t - run.start_time_ns) * 1e-9:.6f} "
+                    f"s, from {run.joint_names} to {list(msg.name)}"
+                )
         run.joint_states_time = times(js)
         run.joint_states_stamp = np.array([_stamp_s(m.header.stamp) for _, m in js])
         for attr in ("position", "velocity", "effort"):
@@ -999,16 +1128,11 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
         n = len(run.reference_joint_names)
         run.reference_time = times(ref)
         run.reference_stamp = np.array([_stamp_s(m.header.stamp) for _, m in ref])
-        for field_name, attr in (
-            ("positions", "reference_position"),
-            ("velocities", "reference_velocity"),
-            ("accelerations", "reference_acceleration"),
-        ):
-            rows = [
-                _row(getattr(m.points[0], field_name) if m.points else (), n, field_name)
-                for _, m in ref
-            ]
-            setattr(run, attr, np.array(rows, dtype=float).reshape(len(ref), n))
+        samples = np.array([reference_samples(m, n) for _, m in ref], dtype=float)
+        samples = samples.reshape(len(ref), 3, n)
+        run.reference_position = samples[:, 0]
+        run.reference_velocity = samples[:, 1]
+        run.reference_acceleration = samples[:, 2]
 
     tau = by_topic.get(names["torque_command"] or "", [])
     if tau:
