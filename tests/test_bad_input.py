@@ -3,17 +3,25 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from loop_bags import JOINT_NAMES, write_loop_mcap
+from mcap.reader import make_reader
 
 from sea_bringup_scripts import cli
-from sea_bringup_scripts.mcap_io import MCAP_MAGIC
+from sea_bringup_scripts.errors import InputError
+from sea_bringup_scripts.mcap_io import MCAP_MAGIC, BagReader
+from sea_bringup_scripts.replay import replay
+
+# The fixture ros_env.
+pytest_plugins = ("ros_helpers",)
 
 CONFIGS = {
     "malformed": "plant_node:\n  ros__parameters: {dt: [1\n",
@@ -119,3 +127,101 @@ def test_the_entry_point_prints_no_traceback(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr, proc.stderr
+
+
+# --- item 8: only a valid MCAP start with a missing end is a truncated bag ---------------------
+
+
+def _replay_node(published: list[str]) -> SimpleNamespace:
+    """A stand-in node whose publishers record the topic of what they publish."""
+
+    class Publisher:
+        def __init__(self, topic: str) -> None:
+            self.topic = topic
+
+        def publish(self, data: bytes) -> None:
+            published.append(self.topic)
+
+        def get_subscription_count(self) -> int:
+            return 1
+
+        def wait_for_all_acked(self, timeout: object) -> bool:
+            return True
+
+    return SimpleNamespace(
+        context=SimpleNamespace(ok=lambda: True),
+        create_publisher=lambda cls, topic, qos: Publisher(topic),
+        destroy_publisher=lambda pub: None,
+    )
+
+
+@pytest.mark.parametrize(
+    "kind", ["empty", "random bytes", "random bytes ending in the MCAP magic", "a YAML file"]
+)
+def test_replay_of_a_file_that_is_no_bag_raises(
+    kind: str, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    path = _not_bags(tmp_path, rng)[kind]
+    published: list[str] = []
+    with pytest.raises(InputError, match="not an MCAP file"):
+        replay(path, rate=1000.0, node=_replay_node(published))
+    assert published == []
+
+
+def test_sea_replay_of_random_bytes_is_one_line(
+    tmp_path: Path, rng: np.random.Generator, ros_env: dict[str, str]
+) -> None:
+    path = _not_bags(tmp_path, rng)["random bytes"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "replay", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env=ros_env,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.count("\n") == 1 and "not an MCAP file" in proc.stderr, proc.stderr
+    assert "published" not in proc.stdout
+
+
+def _truncated_copy(path: Path, tmp_path: Path) -> tuple[Path, int]:
+    """The bag cut in its last chunk, as a SIGKILL leaves it; and the messages before it."""
+    with open(path, "rb") as f:
+        chunks = [c for c in make_reader(f).get_summary().chunk_indexes]
+    cut = chunks[-1].chunk_start_offset + chunks[-1].chunk_length // 2
+    copy = tmp_path / "truncated.mcap"
+    copy.write_bytes(path.read_bytes()[:cut])
+    with BagReader(path) as bag:
+        complete = sum(
+            1 for m in bag.raw_messages() if m.log_time_ns < chunks[-1].message_start_time
+        )
+    return copy, complete
+
+
+def test_a_truncated_bag_is_read_to_its_last_chunk_and_said_so(
+    tmp_path: Path,
+    rng: np.random.Generator,
+    capsys: pytest.CaptureFixture[str],
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    bag = write_loop_mcap(tmp_path / "run.mcap", 400, rng)
+    copy, before_last_chunk = _truncated_copy(bag, tmp_path)
+    published: list[str] = []
+    with caplog.at_level(logging.WARNING):
+        assert replay(copy, rate=1000.0, node=_replay_node(published)) == before_last_chunk
+    assert "truncated" in caplog.text and str(copy) in caplog.text
+    assert cli.main(["analyze", "--controller", "dsc", str(copy)]) == 0
+    out = capsys.readouterr().out
+    assert f"TRUNCATED: {copy}: truncated MCAP" in out
+    assert out.count("killed?") == 1
+
+
+def test_a_complete_bag_gets_no_truncation_or_killed_line(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = write_loop_mcap(tmp_path / "run.mcap", 400, rng)
+    assert cli.main(["analyze", str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "TRUNCATED" not in out and "killed" not in out
+    assert "written offline" in out

@@ -21,7 +21,7 @@ import numpy as np
 
 from sea_bringup_scripts.config import CONTROLLER_NODES
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
+from sea_bringup_scripts.mcap_io import LIBRARY, BagReader, RunData, load_run
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
@@ -232,6 +232,10 @@ class BagAnalysis:
         Messages per topic in the bag.
     recorder_counts : dict of str to dict
         The recorder's ``{"received": n, "written": m}`` per topic (empty if not recorded).
+    truncation : str
+        The reader's line on a file cut off before its end ("" for a complete bag).
+    library : str
+        The writer of the bag (:attr:`mcap_io.BagReader.library`).
     """
 
     path: Path
@@ -243,6 +247,8 @@ class BagAnalysis:
     joint_states_rate: float
     message_counts: dict[str, int]
     recorder_counts: dict[str, dict[str, int]]
+    truncation: str = ""
+    library: str = ""
 
     @property
     def lost(self) -> dict[str, int]:
@@ -321,6 +327,7 @@ def analyze_bag(
     with BagReader(path) as bag:
         message_counts = {name: info.message_count for name, info in bag.topics.items()}
         recorded = bag.metadata.get(METADATA_NAME, {})
+        truncation, library = bag.truncation_note(), bag.library
     run = load_run(path)
     if run.joint_states_stamp.size < 2 or run.reference_stamp.size == 0:
         raise InputError(
@@ -348,6 +355,8 @@ def analyze_bag(
         joint_states_rate=(run.joint_states_time.size - 1) / log_span if log_span > 0 else 0.0,
         message_counts=message_counts,
         recorder_counts={t: json.loads(c) for t, c in recorded.items()},
+        truncation=truncation,
+        library=library,
     )
 
 
@@ -383,6 +392,8 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
         )
     if steps.repeated or steps.off_grid:
         lines.append(f"  plant steps: {steps.repeated} repeated, {steps.off_grid} off the grid")
+    if analysis.truncation:
+        lines.append(f"  TRUNCATED: {analysis.truncation}")
     if analysis.recorder_counts:
         received = sum(c["received"] for c in analysis.recorder_counts.values())
         written = sum(c["written"] for c in analysis.recorder_counts.values())
@@ -391,8 +402,11 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
             f"  recorder: received {received}, written {written}"
             + (f", NOT WRITTEN: {lost}" if lost else "")
         )
-    else:
-        lines.append("  recorder: no counts in the bag (recorder killed?)")
+    elif analysis.library == LIBRARY and not analysis.truncation:
+        lines.append("  recorder: no counts in the bag (written offline, not by the recorder)")
+    elif analysis.library != LIBRARY:
+        writer = analysis.library or "an unnamed writer"
+        lines.append(f"  recorder: none of this suite's counts (written by {writer})")
     return "\n".join(lines)
 
 

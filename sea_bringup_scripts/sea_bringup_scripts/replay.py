@@ -9,6 +9,7 @@ nodes with ``use_sim_time`` follow the recorded sim time.
 from __future__ import annotations
 
 import importlib
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -39,6 +40,8 @@ _DURABILITY = {
     QosDurability.VOLATILE: DurabilityPolicy.VOLATILE,
     QosDurability.TRANSIENT_LOCAL: DurabilityPolicy.TRANSIENT_LOCAL,
 }
+# Where a truncated bag is said to be one: the last-resort handler prints it on stderr.
+_log = logging.getLogger(__name__)
 # After the last message, how long to wait for RELIABLE subscribers to acknowledge it (s).
 _ACK_TIMEOUT_S = 2.0
 # Longest single sleep (s): bounds the reaction time to a stop request or a context shutdown.
@@ -127,7 +130,8 @@ def replay(
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file (complete, or cut off by a killed recorder).
+        The bag: an ``.mcap`` file (complete, or cut off by a killed recorder, which is said
+        on stderr) or a rosbag2 folder.
     rate : float
         Playback speed factor in (0, 1000]: log-time differences are divided by it
         (2.0 plays twice as fast).
@@ -150,6 +154,13 @@ def replay(
     int
         Number of messages published.
 
+    Raises
+    ------
+    InputError
+        If ``path`` is not a bag (a file without the MCAP start: empty, random bytes, ...).
+    ParameterError
+        If a topic is not in the bag, or ``rate`` is out of range.
+
     Notes
     -----
     With its own context, rclpy's signal handlers are installed: SIGINT shuts the context down,
@@ -166,6 +177,8 @@ def replay(
     publishers: dict[str, Publisher] = {}
     try:
         with BagReader(path) as bag:
+            if not bag.complete:
+                _log.warning("sea replay: %s", bag.truncation_note())
             selected = list(bag.topics) if topics is None else list(topics)
             for name in selected:
                 info: TopicInfo | None = bag.topics.get(name)
