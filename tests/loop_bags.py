@@ -43,7 +43,10 @@ def _header(ns: int) -> object:
 
 
 def loop_messages(
-    n: int, rng: np.random.Generator, names: Names = lambda _i: JOINT_NAMES
+    n: int,
+    rng: np.random.Generator,
+    names: Names = lambda _i: JOINT_NAMES,
+    reference_names: Sequence[str] = JOINT_NAMES[:N_JOINTS],
 ) -> Iterator[tuple[str, int, bytes]]:
     """``(topic, log_time_ns, cdr)`` of ``n`` loop periods, in log-time order."""
     types = STORE.types
@@ -64,7 +67,7 @@ def loop_messages(
             time_from_start=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
         )
         reference = types["trajectory_msgs/msg/JointTrajectory"](
-            header=_header(t_ns), joint_names=JOINT_NAMES[:N_JOINTS], points=[point]
+            header=_header(t_ns), joint_names=list(reference_names), points=[point]
         )
         command = types["std_msgs/msg/Float64MultiArray"](
             layout=types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
@@ -84,12 +87,16 @@ def loop_messages(
 
 
 def write_loop_mcap(
-    path: Path, n: int, rng: np.random.Generator, names: Names = lambda _i: JOINT_NAMES
+    path: Path,
+    n: int,
+    rng: np.random.Generator,
+    names: Names = lambda _i: JOINT_NAMES,
+    reference_names: Sequence[str] = JOINT_NAMES[:N_JOINTS],
 ) -> Path:
     """An MCAP file of ``n`` loop periods, written by the recorder's writer."""
     with McapRecordWriter(path, chunk_duration=0.05) as writer:
         channels = {t: writer.add_channel(t, ty) for t, ty in TOPICS.items()}
-        for topic, t_ns, data in loop_messages(n, rng, names):
+        for topic, t_ns, data in loop_messages(n, rng, names, reference_names):
             assert writer.write(channels[topic], data, t_ns)
     return path
 

@@ -225,3 +225,43 @@ def test_a_complete_bag_gets_no_truncation_or_killed_line(
     out = capsys.readouterr().out
     assert "TRUNCATED" not in out and "killed" not in out
     assert "written offline" in out
+
+
+# --- item 9: another arm's bag is refused, with the names found --------------------------------
+
+OTHER_ARM = ["shoulder", "elbow", "shoulder_motor", "elbow_motor"]
+
+
+@pytest.mark.parametrize(
+    ("states", "reference"),
+    [
+        (OTHER_ARM, OTHER_ARM[:2]),  # another robot
+        (OTHER_ARM, JOINT_NAMES[:2]),  # another driver of this arm
+        (["joint2", "joint1", "motor2", "motor1"], JOINT_NAMES[:2]),  # this arm, other order
+        (JOINT_NAMES, ["shoulder", "elbow"]),  # another trajectory
+    ],
+)
+def test_analyze_refuses_a_bag_of_other_joint_names(
+    states: list[str],
+    reference: list[str],
+    tmp_path: Path,
+    rng: np.random.Generator,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    path = write_loop_mcap(tmp_path / "other.mcap", 300, rng, lambda _i: states, reference)
+    code, err = run_sea(["analyze", str(path)], capsys)
+    found = states if states != JOINT_NAMES else reference
+    assert_one_line_error(code, err, "analyze", str(path), str(found), "--joint-names")
+
+
+def test_analyze_takes_the_arms_own_names(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_loop_mcap(tmp_path / "other.mcap", 300, rng, lambda _i: OTHER_ARM, OTHER_ARM[:2])
+    names = ["--joint-names", "shoulder,elbow", "--motor-names", "shoulder_motor,elbow_motor"]
+    assert cli.main(["analyze", str(path), *names]) == 0
+    default = write_loop_mcap(tmp_path / "default.mcap", 300, np.random.default_rng(1))
+    assert cli.main(["analyze", str(default), "--joint-names", "joint1,joint2"]) == 0
+    # A wrong count of motor names is an error of the options, not of the bag.
+    code, err = run_sea(["analyze", str(path), *names[:2], "--motor-names", "m"], capsys)
+    assert_one_line_error(code, err, "analyze", "motor-names")

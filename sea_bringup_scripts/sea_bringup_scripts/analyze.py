@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -291,8 +292,69 @@ def controller_of(run: RunData) -> str | None:
     return found.pop() if len(found) == 1 else None
 
 
+def expected_names(
+    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
+) -> tuple[list[str], list[str]]:
+    """The link and motor names a run of this arm carries: the given ones, or the defaults.
+
+    Parameters
+    ----------
+    run : RunData
+        The recorded arrays; N is the length of ``joints`` (or ``motors``) if given, else the
+        number of the reference's joints, else half the joint_states names.
+    joints, motors : sequence of str, optional
+        The arm's link joint names (its ``joint_names``) and motor names (``motor_names``);
+        ``joint1..N`` and ``motor1..N`` by default.
+
+    Returns
+    -------
+    tuple of list of str
+        The N link names (joint_states' first N and the reference's) and the N motor names
+        (joint_states' last N).
+    """
+    given = joints if joints is not None else motors
+    if given is not None:
+        n = len(given)
+    elif run.reference_joint_names:
+        n = len(run.reference_joint_names)
+    else:
+        n = len(run.joint_names) // 2
+    links = list(joints) if joints is not None else [f"joint{i + 1}" for i in range(n)]
+    return links, list(motors) if motors is not None else [f"motor{i + 1}" for i in range(n)]
+
+
+def check_names(
+    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
+) -> None:
+    """Refuse a run whose joint_states or reference names are not this arm's.
+
+    The analysis reads the arrays by position (links first, then motors, as the plant
+    publishes them): a bag of another arm or driver, or of this one in another order, would
+    be analysed as the wrong joints.
+
+    Raises
+    ------
+    InputError
+        Naming the names found and the ones expected (see :func:`expected_names`).
+    """
+    links, motor_names = expected_names(run, joints, motors)
+    hint = "give the arm's names with --joint-names/--motor-names"
+    if run.joint_names != links + motor_names:
+        raise InputError(
+            f"joint_states names {run.joint_names}, expected {links + motor_names} ({hint})"
+        )
+    if run.reference_joint_names != links:
+        raise InputError(
+            f"reference joint names {run.reference_joint_names}, expected {links} ({hint})"
+        )
+
+
 def analyze_bag(
-    path: str | Path, duration: float | None = None, controller: str | None = None
+    path: str | Path,
+    duration: float | None = None,
+    controller: str | None = None,
+    joint_names: Sequence[str] | None = None,
+    motor_names: Sequence[str] | None = None,
 ) -> BagAnalysis:
     """Metrics of a recorded closed-loop run, computed as ``sea sim`` computes them.
 
@@ -306,6 +368,9 @@ def analyze_bag(
     controller : str, optional
         The run's controller (a key of :data:`config.CONTROLLER_NODES`); by default the one
         the bag's diagnostics name.
+    joint_names, motor_names : sequence of str, optional
+        The arm's names, which the bag's joint_states and reference must carry (see
+        :func:`check_names`); ``joint1..N``, ``motor1..N`` by default.
 
     Returns
     -------
@@ -314,8 +379,8 @@ def analyze_bag(
     Raises
     ------
     InputError
-        If the path is not a bag or the bag holds no closed-loop samples (joint_states with
-        matching references).
+        If the path is not a bag, the bag holds no closed-loop samples (joint_states with
+        matching references), or its names are not the arm's.
     ParameterError
         If ``controller`` is not given and the diagnostics name none (or both).
     """
@@ -334,6 +399,10 @@ def analyze_bag(
             f"{path}: no closed loop recorded (joint_states and reference needed; "
             f"{_counts_text(message_counts)})"
         )
+    try:
+        check_names(run, joint_names, motor_names)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
     try:
         steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
         trace = trace_from_run(run, steps, duration)
@@ -439,14 +508,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=sorted(CONTROLLER_NODES),
         help="the runs' controller, if the bags' diagnostics do not name it",
     )
+    parser.add_argument(
+        "--joint-names",
+        type=name_list,
+        help="the arm's link joint names, comma-separated, as its joint_states and reference "
+        "carry them (default joint1..N)",
+    )
+    parser.add_argument(
+        "--motor-names",
+        type=name_list,
+        help="the arm's motor names, comma-separated (default motor1..N)",
+    )
     parser.add_argument("--json", help="write settings and metrics to this JSON file")
     parser.add_argument("--plot", help="write the figures to PNG files named after this path")
+
+
+def name_list(text: str) -> list[str]:
+    """The names of a comma-separated option: each non-empty and once."""
+    names = [name.strip() for name in text.split(",")]
+    if not all(names) or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected unique non-empty names")
+    return names
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``sea analyze``; returns the exit code."""
     paths = [p for p in (args.bag, args.bag2) if p is not None]
-    analyses = [analyze_bag(p, args.duration, args.controller) for p in paths]
+    if (
+        args.joint_names is not None
+        and args.motor_names is not None
+        and len(args.joint_names) != len(args.motor_names)
+    ):
+        raise ParameterError(
+            "motor-names", args.motor_names, f"{len(args.joint_names)} names, one per joint"
+        )
+    analyses = [
+        analyze_bag(p, args.duration, args.controller, args.joint_names, args.motor_names)
+        for p in paths
+    ]
     print_analysis(analyses)
     rows = table_rows(analyses)
     if args.json:
