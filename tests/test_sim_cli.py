@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -16,9 +17,10 @@ from sea_bringup_scripts.config import (
     physics_params,
     split_controller_params,
 )
-from sea_bringup_scripts.metrics import run_metrics
+from sea_bringup_scripts.metrics import STATE_QUANTITIES, Divergence, divergence, run_metrics
 from sea_plant import ParameterError, SeaParams
 
+STATE_QUANTITIES_AND_TORQUE = (*STATE_QUANTITIES, "torque")
 METRIC_KEYS = {"max_abs_error", "rms_error", "max_abs_torque", "torque_total_variation"}
 
 
@@ -118,3 +120,52 @@ def test_sea_sim_rejects_a_bad_config(tmp_path):
     )
     assert proc.returncode == 2
     assert "spring_stiffness[0]" in proc.stderr and "0.0" in proc.stderr
+
+
+def _sea_sim(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "sim", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+
+def test_sea_sim_reports_a_diverged_run_with_exit_1():
+    # Issue 12 item 10: a +500 % model error used to print a table of NaN and exit 0.
+    proc = _sea_sim("--case", "param-error", "--error", "5", "--duration", "1.0")
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert re.fullmatch(
+        r"sea sim: DSC-BC error \+500%: diverged at t = \d+\.\d{3} s "
+        r"\(joint [12]: (link|motor) (angle|velocity) not finite\)",
+        lines[0],
+    ), lines[0]
+
+
+def test_sea_sim_refuses_an_error_for_the_nominal_case():
+    proc = _sea_sim("--case", "nominal", "--error", "0.3")
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "'error'" in proc.stderr, proc.stderr
+
+
+def test_divergence_is_the_first_non_finite_sample(rng):
+    n, k_len = 3, 50
+    t = np.arange(k_len) * 1e-3
+    x, u = rng.normal(size=(k_len, 4 * n)), rng.normal(size=(k_len, n))
+    assert divergence(t, x, u) is None
+    for _ in range(20):
+        bad_x, bad_u = x.copy(), u.copy()
+        k, column = int(rng.integers(k_len)), int(rng.integers(5 * n))
+        later = int(rng.integers(k, k_len))  # more non-finite values after it change nothing
+        target = bad_x if column < 4 * n else bad_u
+        target[k, column % (4 * n) if column < 4 * n else column - 4 * n] = rng.choice(
+            [np.nan, np.inf, -np.inf]
+        )
+        bad_x[later:, :] = np.nan
+        if later == k:  # the whole state row is non-finite at k: the first column wins
+            column = 0
+        found = divergence(t, bad_x, bad_u)
+        assert found == Divergence(t[k], column % n + 1, STATE_QUANTITIES_AND_TORQUE[column // n])

@@ -5,13 +5,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from sea_bringup_scripts.config import build_experiment, load_config, resolve_config
-from sea_bringup_scripts.metrics import run_metrics
+from sea_bringup_scripts.metrics import Divergence, divergence, run_metrics
 from sea_bringup_scripts.simulation import SimResult, simulate
+from sea_plant.validation import ParameterError
 
 CASES = ("nominal", "param-error")
 CONTROLLER_LABELS = {"bc": "BC", "dsc": "DSC-BC", "adaptive": "adaptive"}
@@ -24,7 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--error",
         type=float,
-        default=0.2,
         help="relative model error of the param-error case, either sign (default 0.2: +20 %%)",
     )
     parser.add_argument("--duration", type=float, help="run length in s (default: config)")
@@ -36,13 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+#: The model error of the param-error case when ``--error`` is not given.
+DEFAULT_ERROR = 0.2
+
+
 def run_case(config: dict, controller: str, case: str, error: float, duration: float | None):
-    """One closed-loop run; returns its settings, result and metrics."""
+    """One closed-loop run; returns its settings (with ``diverged``), result and metrics."""
     exp = build_experiment(config, controller, error if case == "param-error" else None, duration)
     start = time.perf_counter()
     result = simulate(
         exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt, exp.substeps
     )
+    diverged = divergence(result.t, result.x, result.u)
     settings = {
         "controller": controller,
         "case": case,
@@ -53,8 +62,19 @@ def run_case(config: dict, controller: str, case: str, error: float, duration: f
         "nominal_model": exp.nominal.to_dict(),
         "gains": exp.controller.gains.to_dict(),
         "wall_time_s": time.perf_counter() - start,
+        "diverged": None if diverged is None else asdict(diverged),
     }
-    return settings, result, run_metrics(result.error, result.u)
+    # A diverged run's metrics are inf/NaN by nature, not worth numpy's overflow warnings.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return settings, result, run_metrics(result.error, result.u)
+
+
+def case_label(settings: dict, controller: bool = True) -> str:
+    """``DSC-BC error +20%``: a run's controller (optionally) and case, as the table names it."""
+    case = settings["case"]
+    if case == "param-error":
+        case = f"error {settings['error']:+.0%}"
+    return f"{CONTROLLER_LABELS[settings['controller']]} {case}" if controller else case
 
 
 def format_table(rows: list[tuple[dict, dict]]) -> str:
@@ -65,9 +85,7 @@ def format_table(rows: list[tuple[dict, dict]]) -> str:
     )
     lines = [head, "-" * len(head)]
     for settings, m in rows:
-        case = settings["case"]
-        if case == "param-error":
-            case = f"error {settings['error']:+.0%}"
+        case = case_label(settings, controller=False)
         for j in range(len(m["max_abs_error"])):
             lines.append(
                 f"{CONTROLLER_LABELS[settings['controller']]:<10} {case:<12} {j + 1:>5} "
@@ -78,7 +96,10 @@ def format_table(rows: list[tuple[dict, dict]]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run ``sea sim``; returns the exit code."""
+    """Run ``sea sim``; returns the exit code: 1 when a run diverged."""
+    if args.error is not None and args.case != "param-error" and not args.all:
+        raise ParameterError("error", args.error, "only with --case param-error (or --all)")
+    error = DEFAULT_ERROR if args.error is None else args.error
     config_path = resolve_config(args.config)
     config = load_config(config_path)
     if args.all:
@@ -88,12 +109,10 @@ def main(args: argparse.Namespace) -> int:
     # Validate in this process: a ParameterError raised in a worker does not survive the
     # trip back (its constructor takes three arguments, pickling replays one).
     for c, case in plan:
-        build_experiment(config, c, args.error if case == "param-error" else None, args.duration)
+        build_experiment(config, c, error if case == "param-error" else None, args.duration)
     # Independent runs: one process each (up to the core count), results in plan order.
     with ProcessPoolExecutor(max_workers=min(len(plan), os.cpu_count() or 1)) as pool:
-        futures = [
-            pool.submit(run_case, config, c, case, args.error, args.duration) for c, case in plan
-        ]
+        futures = [pool.submit(run_case, config, c, case, error, args.duration) for c, case in plan]
         runs: list[tuple[dict, SimResult, dict]] = [f.result() for f in futures]
     print(f"config: {config_path}")
     print(format_table([(s, m) for s, _, m in runs]))
@@ -110,4 +129,7 @@ def main(args: argparse.Namespace) -> int:
             title = f"{' vs '.join(group)}, {case}"
             for path in plot_joints(group, args.plot, title=title, tag=tag):
                 print(f"figure: {path}")
-    return 0
+    diverged = [s for s, _, _ in runs if s["diverged"] is not None]
+    for s in diverged:
+        print(f"sea sim: {case_label(s)}: {Divergence(**s['diverged']).text()}", file=sys.stderr)
+    return 1 if diverged else 0
