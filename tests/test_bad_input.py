@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 
 from sea_bringup_scripts import cli
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import MCAP_MAGIC, BagReader
+from sea_bringup_scripts.mcap_io import LIBRARY, MCAP_MAGIC, BagReader
 from sea_bringup_scripts.replay import replay
 
 # The fixture ros_env.
@@ -265,3 +265,42 @@ def test_analyze_takes_the_arms_own_names(
     # A wrong count of motor names is an error of the options, not of the bag.
     code, err = run_sea(["analyze", str(path), *names[:2], "--motor-names", "m"], capsys)
     assert_one_line_error(code, err, "analyze", "motor-names")
+
+
+# --- item 11: sea bag repair ---------------------------------------------------------------
+
+
+def test_bag_repair_of_a_file_that_is_no_bag_is_one_line(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for kind, path in _not_bags(tmp_path, rng).items():
+        out = tmp_path / "out.mcap"
+        code, err = run_sea(["bag", "repair", str(path), str(out)], capsys)
+        assert_one_line_error(code, err, "bag", str(path), "not an MCAP file")
+        assert not out.exists(), kind
+
+
+def test_bag_repair_refuses_to_overwrite_its_input(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = write_loop_mcap(tmp_path / "run.mcap", 50, rng)
+    size = bag.stat().st_size
+    code, err = run_sea(["bag", "repair", str(bag), str(tmp_path / "." / "run.mcap")], capsys)
+    assert_one_line_error(code, err, "bag", "overwrite")
+    assert bag.stat().st_size == size
+
+
+def test_a_repaired_bag_is_analysed_as_complete_and_says_where_it_came_from(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = write_loop_mcap(tmp_path / "run.mcap", 400, rng)
+    copy, before_last_chunk = _truncated_copy(bag, tmp_path)
+    repaired = tmp_path / "repaired.mcap"
+    assert cli.main(["bag", "repair", str(copy), str(repaired)]) == 0
+    assert f"{before_last_chunk} messages" in capsys.readouterr().out
+    with BagReader(repaired) as reader:
+        assert reader.complete and reader.library == LIBRARY
+        assert sum(t.message_count for t in reader.topics.values()) == before_last_chunk
+    assert cli.main(["analyze", "--controller", "dsc", str(repaired)]) == 0
+    out = capsys.readouterr().out
+    assert "TRUNCATED" not in out and f"repaired from {copy}" in out

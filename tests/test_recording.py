@@ -1098,3 +1098,78 @@ def test_replay_republishes_the_bag_in_order(
     arrivals = np.array([t for t, _ in received["/joint_states"]])
     ratio = np.median(np.diff(arrivals)) / (dt_ns * 1e-9 / rate)
     print(f"replay at rate {rate}: median inter-arrival / expected = {ratio:.3f}")
+
+
+# --- sea bag repair ------------------------------------------------------------------------
+
+
+def test_bag_repair_of_a_recorder_killed_mid_run(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    # Issue 12 item 11: rosbags refused a killed recorder's file ("File end magic is invalid");
+    # `sea bag repair` writes a complete copy with what the file holds.
+    from rosbags.highlevel import AnyReaderError
+
+    from sea_bringup_scripts import cli
+
+    chunk_duration = 0.1
+    bag, snapshot, repaired = (tmp_path / n for n in ("killed.mcap", "snap.mcap", "fixed.mcap"))
+    messages = {
+        "/joint_states": [make_message(JOINT_STATE_TYPE, rng, i) for i in range(3000)],
+        "/torque_command": [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(3000)],
+    }
+    recorder = node_processes.start(
+        RECORDER, ["-p", f"output:={bag}", "-p", f"chunk_duration:={chunk_duration}"]
+    )
+
+    def chunks_written() -> bool:
+        shutil.copy(bag, snapshot)
+        with BagReader(snapshot) as reader:
+            info = reader.topics.get("/joint_states")
+            return info is not None and info.message_count >= 500
+
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        pubs = {t: node.create_publisher(CLASS_OF[t], t, LOOP_QOS) for t in messages}
+        assert wait_recorder_matched(node, pubs, recorder), recorder.output()
+        publisher = threading.Thread(target=_publish_loop, args=(pubs, messages, 1e-3))
+        publisher.start()
+        try:
+            written = wait_until(chunks_written, RECEIVE_TIMEOUT_S, poll=chunk_duration)
+            recorder.send(signal.SIGKILL)
+        finally:
+            publisher.join()
+        assert recorder.popen.wait(timeout=EXIT_TIMEOUT_S) == -signal.SIGKILL
+        node.destroy_node()
+    assert written, recorder.output()
+    with pytest.raises(AnyReaderError, match="magic"), AnyReader([bag]):
+        pass
+    truncated = _read_plain(bag)
+    assert cli.main(["bag", "repair", str(bag), str(repaired)]) == 0
+
+    assert _read_plain(repaired) == truncated, "the same messages, times and order"
+    with BagReader(repaired) as reader:
+        assert reader.complete
+    with open(repaired, "rb") as f:
+        mcap = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = mcap.get_summary()
+        assert summary.statistics.message_count == sum(len(m) for m in truncated.values())
+        assert summary.chunk_indexes and all(c.message_index_offsets for c in summary.chunk_indexes)
+        assert mcap.get_header().profile == "ros2"
+        for channel in summary.channels.values():
+            assert channel.metadata["topic_type_hash"] == type_hash(TYPE_OF[channel.topic])
+            assert parse_qos(channel.metadata["offered_qos_profiles"])
+        decoded: dict[str, list[tuple]] = {}
+        for _, channel, message, msg in mcap.iter_decoded_messages(log_time_order=False):
+            decoded.setdefault(channel.topic, []).append(
+                (message.log_time, plain(TYPE_OF[channel.topic], msg))
+            )
+    assert decoded == truncated, "mcap_ros2 decoding"
+    with AnyReader([repaired]) as reader:
+        got: dict[str, list[tuple]] = {}
+        for conn, log_time, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(
+                (log_time, plain(conn.msgtype, reader.deserialize(raw, conn.msgtype)))
+            )
+    assert {t: sorted(m) for t, m in got.items()} == {t: sorted(m) for t, m in truncated.items()}
+    assert set(truncated) == set(messages)

@@ -22,7 +22,13 @@ import numpy as np
 
 from sea_bringup_scripts.config import CONTROLLER_NODES
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import LIBRARY, BagReader, RunData, load_run
+from sea_bringup_scripts.mcap_io import (
+    LIBRARY,
+    REPAIR_METADATA_NAME,
+    BagReader,
+    RunData,
+    load_run,
+)
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
@@ -237,6 +243,8 @@ class BagAnalysis:
         The reader's line on a file cut off before its end ("" for a complete bag).
     library : str
         The writer of the bag (:attr:`mcap_io.BagReader.library`).
+    repaired_from : str
+        The truncated file ``sea bag repair`` made the bag from ("" if it did not).
     """
 
     path: Path
@@ -250,6 +258,7 @@ class BagAnalysis:
     recorder_counts: dict[str, dict[str, int]]
     truncation: str = ""
     library: str = ""
+    repaired_from: str = ""
 
     @property
     def lost(self) -> dict[str, int]:
@@ -393,6 +402,7 @@ def analyze_bag(
         message_counts = {name: info.message_count for name, info in bag.topics.items()}
         recorded = bag.metadata.get(METADATA_NAME, {})
         truncation, library = bag.truncation_note(), bag.library
+        repaired_from = bag.metadata.get(REPAIR_METADATA_NAME, {}).get("source", "")
     run = load_run(path)
     if run.joint_states_stamp.size < 2 or run.reference_stamp.size == 0:
         raise InputError(
@@ -426,6 +436,7 @@ def analyze_bag(
         recorder_counts={t: json.loads(c) for t, c in recorded.items()},
         truncation=truncation,
         library=library,
+        repaired_from=repaired_from,
     )
 
 
@@ -470,6 +481,11 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
         lines.append(
             f"  recorder: received {received}, written {written}"
             + (f", NOT WRITTEN: {lost}" if lost else "")
+        )
+    elif analysis.repaired_from:
+        lines.append(
+            f"  recorder: no counts in the bag (repaired from {analysis.repaired_from}, "
+            "a truncated file: its recorder was killed?)"
         )
     elif analysis.library == LIBRARY and not analysis.truncation:
         lines.append("  recorder: no counts in the bag (written offline, not by the recorder)")

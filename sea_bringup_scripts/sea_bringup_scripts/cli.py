@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
+from sea_bringup_scripts import analyze, bag, bench, bringup, check_driver, sim, study
 from sea_bringup_scripts.errors import InputError
 from sea_plant.validation import ParameterError
 
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_replay_arguments(
         sub.add_parser("replay", help="republish a recorded run on its topics, as recorded")
     )
+    bag.add_arguments(sub.add_parser("bag", help="tools on recorded bags: repair"))
     study.add_arguments(
         sub.add_parser(
             "study", help="Monte Carlo over random model errors (batch simulation, no ROS)"
@@ -55,6 +56,7 @@ COMMANDS = {
     "run": bringup.main,
     "analyze": analyze.main,
     "replay": bringup.replay_main,
+    "bag": bag.main,
     "study": study.main,
     "bench": bench.main,
     "check-driver": check_driver.main,
