@@ -12,12 +12,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from loop_bags import JOINT_NAMES, write_loop_mcap
+from loop_bags import JOINT_NAMES, write_loop_mcap, write_loop_rosbag2
 from mcap.reader import make_reader
 
 from sea_bringup_scripts import cli
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import LIBRARY, MCAP_MAGIC, BagReader
+from sea_bringup_scripts.mcap_io import LIBRARY, MCAP_MAGIC, BagReader, load_run
 from sea_bringup_scripts.replay import replay
 
 # The fixture ros_env.
@@ -304,3 +304,39 @@ def test_a_repaired_bag_is_analysed_as_complete_and_says_where_it_came_from(
     assert cli.main(["analyze", "--controller", "dsc", str(repaired)]) == 0
     out = capsys.readouterr().out
     assert "TRUNCATED" not in out and f"repaired from {copy}" in out
+
+
+# --- issue 14 item 8: rosbag2 folders ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_rosbag2_folder_is_analysed_and_replayed_like_a_file(
+    storage: str, tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = write_loop_rosbag2(tmp_path / "rosbag2_run", 400, np.random.default_rng(7), storage)
+    single = write_loop_mcap(tmp_path / "run.mcap", 400, np.random.default_rng(7))
+    assert cli.main(["analyze", str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert "killed" not in out and "TRUNCATED" not in out
+    assert f"written by rosbag2 {storage}" in out
+    expected, got = load_run(single), load_run(folder)
+    for attr in ("position", "velocity", "effort", "reference_position", "torque_command"):
+        np.testing.assert_array_equal(getattr(got, attr), getattr(expected, attr))
+    assert got.joint_names == expected.joint_names
+    assert [d.name for d in got.diagnostics] == [d.name for d in expected.diagnostics]
+    published: list[str] = []
+    assert replay(folder, rate=1000.0, node=_replay_node(published)) == len(published)
+    with BagReader(single) as bag:
+        assert published == [m.topic for m in bag.raw_messages()]
+
+
+def test_a_folder_that_is_no_rosbag2_bag_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "empty"
+    folder.mkdir()
+    code, err = run_sea(["analyze", str(folder)], capsys)
+    assert_one_line_error(code, err, "analyze", str(folder), "metadata.yaml")
+    (folder / "metadata.yaml").write_text("rosbag2_bagfile_information: {version: 9}\n")
+    code, err = run_sea(["analyze", str(folder)], capsys)
+    assert_one_line_error(code, err, "analyze", str(folder), "not a readable bag")

@@ -370,7 +370,8 @@ def analyze_bag(
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file of a run (``sea run``, or the recorder node).
+        The bag of a run (``sea run``, the recorder node, ``ros2 bag record``): an ``.mcap``
+        file or a rosbag2 folder.
     duration : float, optional
         Analyse the first ``duration`` seconds after step 0 (the trajectory's start), s, as
         ``sea sim --duration`` does; the whole recording by default.
@@ -514,7 +515,7 @@ def print_analysis(analyses: list[BagAnalysis]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``sea analyze``."""
-    parser.add_argument("bag", help="recorded run (.mcap)")
+    parser.add_argument("bag", help="recorded run: an .mcap file or a rosbag2 folder")
     parser.add_argument("bag2", nargs="?", help="a second run, compared side by side")
     parser.add_argument(
         "--duration", type=float, help="analyse the first S seconds of each run (default: all)"

@@ -776,9 +776,13 @@ class BagReader:
                 qos = tuple(info.connections[0].ext.offered_qos_profiles)
             self.topics[name] = TopicInfo(name, info.msgtype, info.msgcount, qos)
         if self.folder:
-            storage = {p.suffix.lstrip(".") for p in self._any.paths}
-            self.library = "rosbag2 " + "/".join(sorted(storage))
-            files = [p for p in self.path.iterdir() if p.suffix == ".mcap"]
+            # AnyReader has read and checked metadata.yaml: its keys are there.
+            info = yaml.safe_load((self.path / "metadata.yaml").read_text())
+            info = info["rosbag2_bagfile_information"]
+            self.library = f"rosbag2 {info['storage_identifier']}"
+            files = [
+                self.path / name for name in info["relative_file_paths"] if name.endswith(".mcap")
+            ]
         else:
             files = [self.path]
         for file in sorted(files):
@@ -975,7 +979,7 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file.
+        The bag: an ``.mcap`` file or a rosbag2 folder.
     topics : sequence of str, optional
         Topics to read; all by default.
 
@@ -1149,7 +1153,7 @@ def load_run(path: str | Path, namespace: str | None = None) -> RunData:
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file.
+        The bag: an ``.mcap`` file or a rosbag2 folder.
     namespace : str, optional
         Namespace of the loop topics, e.g. ``/robot1``; by default each topic is the only one of
         the bag whose last name component is joint_states/reference/torque_command/diagnostics
