@@ -15,7 +15,7 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from sea_bringup_scripts.mcap_io import McapRecordWriter
+from sea_bringup_scripts.bag_writer import McapRecordWriter
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 N_JOINTS = 2

@@ -16,9 +16,11 @@ from loop_bags import JOINT_NAMES, write_loop_mcap, write_loop_rosbag2
 from mcap.reader import make_reader
 
 from sea_bringup_scripts import cli
+from sea_bringup_scripts.bag_reader import MCAP_MAGIC, BagReader
+from sea_bringup_scripts.bag_writer import LIBRARY
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import LIBRARY, MCAP_MAGIC, BagReader, load_run
 from sea_bringup_scripts.replay import replay
+from sea_bringup_scripts.run_data import load_run
 
 # The fixture ros_env.
 pytest_plugins = ("ros_helpers",)
@@ -94,7 +96,7 @@ def test_analyze_of_a_file_that_is_no_bag_is_one_line(
 def test_analyze_of_a_bag_without_a_loop_is_one_line(
     tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from sea_bringup_scripts.mcap_io import McapRecordWriter
+    from sea_bringup_scripts.bag_writer import McapRecordWriter
 
     path = tmp_path / "nothing.mcap"
     McapRecordWriter(path).close()

@@ -360,7 +360,7 @@ def test_composed_lockstep_run_reproduces_sea_sim(tmp_path):
 
 @pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))
 def test_lockstep_bag_read_with_rosbags(lockstep_runs, controller):
-    """Direct checks with rosbags, independent of mcap_io.load_run and sea analyze."""
+    """Direct checks with rosbags, independent of run_data.load_run and sea analyze."""
     run = lockstep_runs[controller]
     assert run.returncode == 0, run.output()
     exp, sim = offline(run.config, controller, LOCKSTEP_DURATION_S)

@@ -147,7 +147,7 @@ def test_launch_file_runs_the_loop(controller: str, tmp_path: Path) -> None:
     # named launch when the sources are on sys.path.
     pytest.importorskip("launch.launch_service", reason="launch is not installed (not on PyPI)")
     pytest.importorskip("launch_ros", reason="launch_ros is not installed (not on PyPI)")
-    from sea_bringup_scripts.mcap_io import load_run
+    from sea_bringup_scripts.run_data import load_run
 
     bag = tmp_path / "launch.mcap"
     with domain_id() as domain:

@@ -29,7 +29,7 @@ from netns_helpers import (
 )
 from ros_helpers import ros_domain
 
-from sea_bringup_scripts.mcap_io import load_run
+from sea_bringup_scripts.run_data import load_run
 
 __all__ = ["ros_domain"]
 

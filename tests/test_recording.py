@@ -1,4 +1,5 @@
-"""MCAP recording, reading and replay (sea_bringup_scripts.mcap_io, recorder_node, replay).
+"""MCAP recording, reading and replay (sea_bringup_scripts.bag_*, run_data, recorder_node,
+replay).
 
 The end-to-end tests run the recorder (and the replay) as real subprocesses in the test's own
 ROS domain; the test process publishes or subscribes from an rclpy context of its own. Every
@@ -49,22 +50,21 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sea_bringup_scripts import replay as replay_module
-from sea_bringup_scripts.mcap_io import (
+from sea_bringup_scripts.bag_reader import BagReader
+from sea_bringup_scripts.bag_types import (
     CLOCK_TYPE,
     DEFINITION_SEPARATOR,
     DIAGNOSTICS_TYPE,
     JOINT_STATE_TYPE,
     REFERENCE_TYPE,
     TORQUE_COMMAND_TYPE,
-    BagReader,
-    McapRecordWriter,
     cdr_size,
-    load_run,
     message_definition,
     offered_qos_yaml,
     type_hash,
     typestore_for,
 )
+from sea_bringup_scripts.bag_writer import McapRecordWriter
 from sea_bringup_scripts.recorder_node import (
     DEFAULT_TOPICS,
     METADATA_NAME,
@@ -72,6 +72,7 @@ from sea_bringup_scripts.recorder_node import (
     qos_to_rosbag2,
 )
 from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
+from sea_bringup_scripts.run_data import load_run
 from sea_plant.ros_params import LOOP_PUBLISHER_QOS, reliable_qos
 from sea_plant.validation import ParameterError
 
@@ -230,6 +231,23 @@ def test_message_definition_parses_to_the_installed_type(type_name: str) -> None
     # installed type: same fields, same types, same nesting.
     store = typestore_for([type_name])
     assert store.hash_rihs01(type_name) == type_hash(type_name)
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+def test_type_hash_is_the_installed_types_rosidl_hash(type_name: str) -> None:
+    # The independent check of rosbags' Jazzy store: the hash rosidl generated for the
+    # installed interface, from its .json type description.
+    package, _, name = type_name.split("/")
+    description = json.loads(
+        (Path(sys.prefix) / "share" / package / "msg" / f"{name}.json").read_text()
+    )
+    hashes = {e["type_name"]: e["hash_string"] for e in description["type_hashes"]}
+    assert type_hash(type_name) == hashes[type_name]
+
+
+def test_type_hash_of_a_type_jazzy_does_not_have() -> None:
+    with pytest.raises(LookupError, match="not a message type of ROS 2 Jazzy"):
+        type_hash("my_robot_msgs/msg/Gripper")
 
 
 @pytest.mark.parametrize("type_name", ALL_TYPES)

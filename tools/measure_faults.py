@@ -125,7 +125,7 @@ def netns() -> None:
     from netns_helpers import closed_loop_across_hosts, host_pair, sleep_while_running
     from test_netns import LOSS_AFTER_S, PLANT_ONLY, RUN_S, motor_torques, watchdog_events
 
-    from sea_bringup_scripts.mcap_io import load_run
+    from sea_bringup_scripts.run_data import load_run
 
     cases = [(f"UDP loss {p} %", p, {}) for p in (0, 10, 30)]
     cases += [(label, 0, params) for label, params in PLANT_FAULTS[1:]]

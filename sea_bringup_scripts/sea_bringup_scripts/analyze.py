@@ -20,17 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts.bag_reader import BagReader
+from sea_bringup_scripts.bag_repair import REPAIR_METADATA_NAME
+from sea_bringup_scripts.bag_writer import LIBRARY
 from sea_bringup_scripts.config import CONTROLLER_NODES
 from sea_bringup_scripts.errors import InputError
-from sea_bringup_scripts.mcap_io import (
-    LIBRARY,
-    REPAIR_METADATA_NAME,
-    BagReader,
-    RunData,
-    load_run,
-)
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
+from sea_bringup_scripts.run_data import RunData, load_run
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
 from sea_plant.validation import ParameterError, check_scalar
 
@@ -178,7 +175,7 @@ def trace_from_run(run: RunData, steps: PlantSteps, duration: float | None = Non
     Parameters
     ----------
     run : RunData
-        Arrays of the bag (:func:`mcap_io.load_run`).
+        Arrays of the bag (:func:`run_data.load_run`).
     steps : PlantSteps
         Step index of each state of ``run`` (:func:`plant_steps`).
     duration : float, optional
@@ -242,7 +239,7 @@ class BagAnalysis:
     truncation : str
         The reader's line on a file cut off before its end ("" for a complete bag).
     library : str
-        The writer of the bag (:attr:`mcap_io.BagReader.library`).
+        The writer of the bag (:attr:`bag_reader.BagReader.library`).
     repaired_from : str
         The truncated file ``sea bag repair`` made the bag from ("" if it did not).
     """

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from sea_bringup_scripts.mcap_io import repair_bag
+from sea_bringup_scripts.bag_repair import repair_bag
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,4 +1,4 @@
-"""Recorder node: the SEA closed-loop topics into one MCAP file (a thin adapter over mcap_io).
+"""Recorder node: the SEA closed-loop topics into one MCAP file (a thin adapter over bag_writer).
 
 Run it with ``ros2 run sea_bringup_scripts recorder_node --ros-args -p output:=run.mcap`` or
 ``python -m sea_bringup_scripts.recorder_node --ros-args -p output:=run.mcap``; stop it with
@@ -34,7 +34,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
+from sea_bringup_scripts.bag_writer import ChannelCounts, McapRecordWriter
 from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qos
 from sea_plant.validation import ParameterError
 
@@ -170,7 +170,7 @@ class RecorderNode(Node):
 
     Write errors (a full disk, ENOSPC): the recording stops at the first one, with one error
     log line naming the file and the cause; the file is cut to its last complete chunk (readable
-    by :class:`~sea_bringup_scripts.mcap_io.BagReader`); the node keeps running and receiving,
+    by :class:`~sea_bringup_scripts.bag_reader.BagReader`); the node keeps running and receiving,
     so its publishers (the control loop) see a subscriber that keeps acknowledging, and counts
     each message it could not write as ``lost``. At the stop it closes the file (no summary)
     and logs the counts; the process exits with code 1.

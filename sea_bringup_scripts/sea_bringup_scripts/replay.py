@@ -23,7 +23,7 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
-from sea_bringup_scripts.mcap_io import BagReader, TopicInfo
+from sea_bringup_scripts.bag_reader import BagReader, TopicInfo
 from sea_plant.ros_params import reliable_qos
 from sea_plant.validation import ParameterError, check_scalar
 
