@@ -978,6 +978,20 @@ def test_replay_qos_restores_the_recorded_offer(
     assert replay_qos(unknown).depth == DEFAULT_QOS.depth
 
 
+def test_qos_to_rosbag2_is_rosbag2s_spelling() -> None:
+    # What ros2 bag record writes for a RELIABLE, VOLATILE, KEEP_LAST 7 publisher on Jazzy.
+    profile = QoSProfile(depth=7, reliability=ReliabilityPolicy.RELIABLE)
+    zero = {"sec": 0, "nsec": 0}
+    expected = (
+        "- history: keep_last\n  depth: 7\n  reliability: reliable\n  durability: volatile\n"
+        "  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n"
+        "  liveliness: system_default\n  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
+        "  avoid_ros_namespace_conventions: false"
+    )
+    assert offered_qos_yaml([qos_to_rosbag2(profile)]) == expected
+    assert qos_to_rosbag2(profile)["deadline"] == zero
+
+
 def test_replay_qos_falls_back_on_mixed_or_missing_offers() -> None:
     mixed = parse_qos(
         offered_qos_yaml(

@@ -28,6 +28,15 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -75,28 +84,30 @@ _DRAIN_IDLE_S = 0.1
 _DRAIN_MAX_S = 2.0
 
 
-def _duration_dict(d: Duration) -> dict[str, int]:
-    sec, nsec = divmod(d.nanoseconds, 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
+def _qos_time(d: Duration) -> QosTime:
+    return QosTime(*divmod(d.nanoseconds, 1_000_000_000))
 
 
 def qos_to_rosbag2(profile: QoSProfile) -> dict[str, object]:
     """Return a QoS profile as rosbag2 writes it into ``offered_qos_profiles`` (Jazzy).
 
-    Policies are the lower-case rmw names (``keep_last``, ``reliable``, ``volatile``,
-    ``automatic``); durations ``{sec, nsec}``, infinite being ``{9223372036, 854775807}``.
+    The profile becomes a rosbags ``Qos`` (the policies by their rmw names), which rosbags'
+    ``dump_qos_v9`` spells as rosbag2 does: lower-case policy names (``keep_last``,
+    ``reliable``, ``volatile``, ``automatic``), durations ``{sec, nsec}``, infinite being
+    ``{9223372036, 854775807}``.
     """
-    return {
-        "history": profile.history.name.lower(),
-        "depth": profile.depth,
-        "reliability": profile.reliability.name.lower(),
-        "durability": profile.durability.name.lower(),
-        "deadline": _duration_dict(profile.deadline),
-        "lifespan": _duration_dict(profile.lifespan),
-        "liveliness": profile.liveliness.name.lower(),
-        "liveliness_lease_duration": _duration_dict(profile.liveliness_lease_duration),
-        "avoid_ros_namespace_conventions": profile.avoid_ros_namespace_conventions,
-    }
+    qos = Qos(
+        history=QosHistory[profile.history.name],
+        depth=profile.depth,
+        reliability=QosReliability[profile.reliability.name],
+        durability=QosDurability[profile.durability.name],
+        deadline=_qos_time(profile.deadline),
+        lifespan=_qos_time(profile.lifespan),
+        liveliness=QosLiveliness[profile.liveliness.name],
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+    return dict(dump_qos_v9([qos])[0])
 
 
 def topic_type(name: str) -> type:
