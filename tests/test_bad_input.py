@@ -278,7 +278,7 @@ def test_bag_repair_of_a_file_that_is_no_bag_is_one_line(
     for kind, path in _not_bags(tmp_path, rng).items():
         out = tmp_path / "out.mcap"
         code, err = run_sea(["bag", "repair", str(path), str(out)], capsys)
-        assert_one_line_error(code, err, "bag", str(path), "not an MCAP file")
+        assert_one_line_error(code, err, "bag repair", str(path), "not an MCAP file")
         assert not out.exists(), kind
 
 
@@ -288,7 +288,7 @@ def test_bag_repair_refuses_to_overwrite_its_input(
     bag = write_loop_mcap(tmp_path / "run.mcap", 50, rng)
     size = bag.stat().st_size
     code, err = run_sea(["bag", "repair", str(bag), str(tmp_path / "." / "run.mcap")], capsys)
-    assert_one_line_error(code, err, "bag", "overwrite")
+    assert_one_line_error(code, err, "bag repair", "overwrite")
     assert bag.stat().st_size == size
 
 

@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except (ParameterError, InputError, FileNotFoundError) as exc:
-        print(f"sea {args.command}: error: {exc}", file=sys.stderr)
+        command = " ".join(filter(None, (args.command, getattr(args, "bag_command", None))))
+        print(f"sea {command}: error: {exc}", file=sys.stderr)
         return 2
 
 
