@@ -1205,3 +1205,7 @@ def test_bag_repair_of_a_recorder_killed_mid_run(
             )
     assert {t: sorted(m) for t, m in got.items()} == {t: sorted(m) for t, m in truncated.items()}
     assert set(truncated) == set(messages)
+    print(
+        f"SIGKILL mid-run: {bag.stat().st_size} bytes without summary; repaired "
+        f"{summary.statistics.message_count} messages in {len(summary.chunk_indexes)} chunks"
+    )
