@@ -342,3 +342,18 @@ def test_a_folder_that_is_no_rosbag2_bag_is_one_line(
     (folder / "metadata.yaml").write_text("rosbag2_bagfile_information: {version: 9}\n")
     code, err = run_sea(["analyze", str(folder)], capsys)
     assert_one_line_error(code, err, "analyze", str(folder), "not a readable bag")
+
+
+@pytest.mark.parametrize("where", ["a chunk", "the summary"])
+def test_analyze_of_a_corrupt_complete_bag_is_one_line(
+    where: str, tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Found trying: rosbags raised RuntimeError (lz4) and MemoryError (a length field) here.
+    path = write_loop_mcap(tmp_path / "run.mcap", 300, rng)
+    data = bytearray(path.read_bytes())
+    start = len(data) // 3 if where == "a chunk" else len(data) - 200
+    for i in range(start, start + 40):
+        data[i] ^= 0x5A
+    path.write_bytes(data)
+    code, err = run_sea(["analyze", str(path)], capsys)
+    assert_one_line_error(code, err, "analyze", str(path))

@@ -31,6 +31,21 @@ from rosbags.typesys.store import Typestore
 from sea_bringup_scripts.errors import InputError, one_line
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+# What rosbags and mcap raise on a complete-looking file whose records are corrupt (a bad
+# length: MemoryError or EOFError; a chunk that does not decompress: RuntimeError; ...): caught
+# around their reading calls only, and reported as a bag that cannot be read.
+_CORRUPT = (
+    AnyReaderError,
+    McapError,
+    RuntimeError,
+    MemoryError,
+    EOFError,
+    struct.error,
+    ValueError,
+    KeyError,
+    IndexError,
+    UnicodeDecodeError,
+)
 
 
 @dataclass(frozen=True)
@@ -147,6 +162,8 @@ class BagReader:
     ----------
     complete : bool
         False for an MCAP file without its end (summary and footer): read to its last chunk.
+    folder : bool
+        Whether the bag is a rosbag2 folder.
     library : str
         The writer that wrote the bag: the MCAP header's ``library`` (this module's
         :data:`LIBRARY` for the recorder's), ``rosbag2 <storage>`` for a folder.
@@ -181,12 +198,24 @@ class BagReader:
         if not self.complete:
             self._scan_truncated()
             return
-        self._any = AnyReader([self.path])
+        reader = AnyReader([self.path])
         try:
-            self._any.open()
-        except AnyReaderError as exc:
-            self._any = None
-            raise InputError(f"{self.path}: not a readable bag: {one_line(exc)}") from None
+            reader.open()
+        except _CORRUPT as exc:
+            raise InputError(
+                f"{self.path}: not a readable bag (corrupt?): {one_line(exc)}"
+            ) from None
+        self._any = reader
+        try:
+            self._read_summary()
+        except _CORRUPT as exc:
+            self.close()
+            raise InputError(
+                f"{self.path}: not a readable bag (corrupt?): {one_line(exc)}"
+            ) from None
+
+    def _read_summary(self) -> None:
+        """Topics, definitions and metadata records of the open complete bag."""
         self.typestore = self._any.typestore
         for name, info in self._any.topics.items():
             qos = ()
@@ -271,8 +300,11 @@ class BagReader:
             conns = [c for c in self._any.connections if topics is None or c.topic in topics]
             if not conns:
                 return
-            for conn, log_time, data in self._any.messages(connections=conns):
-                yield RawMessage(conn.topic, conn.msgtype, log_time, bytes(data))
+            try:
+                for conn, log_time, data in self._any.messages(connections=conns):
+                    yield RawMessage(conn.topic, conn.msgtype, log_time, bytes(data))
+            except _CORRUPT as exc:
+                raise InputError(f"{self.path}: corrupt bag: {one_line(exc)}") from None
             return
         channels: dict[int, tuple[str, str]] = {}
         schemas: dict[int, str] = {}
