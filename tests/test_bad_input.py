@@ -357,3 +357,22 @@ def test_analyze_of_a_corrupt_complete_bag_is_one_line(
     path.write_bytes(data)
     code, err = run_sea(["analyze", str(path)], capsys)
     assert_one_line_error(code, err, "analyze", str(path))
+
+
+def test_a_truncated_bag_with_a_corrupt_chunk_is_read_up_to_it(
+    tmp_path: Path, rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = write_loop_mcap(tmp_path / "run.mcap", 400, rng)
+    copy, _ = _truncated_copy(bag, tmp_path)
+    with open(bag, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[2]
+    data = bytearray(copy.read_bytes())
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[middle : middle + 40] = bytes(40)
+    copy.write_bytes(data)
+    with BagReader(bag) as complete:
+        before = sum(1 for m in complete.raw_messages() if m.log_time_ns < chunk.message_start_time)
+    with BagReader(copy) as truncated:
+        assert sum(t.message_count for t in truncated.topics.values()) == before
+    assert cli.main(["analyze", "--controller", "dsc", str(copy)]) == 0
+    assert f"{before} messages" in capsys.readouterr().out

@@ -124,8 +124,9 @@ def stream_records(path: Path) -> Iterator[Header | Schema | Channel | Message |
                 record = next(records)
             except StopIteration:
                 return
-            except (McapError, EOFError, ValueError, OSError):
-                # The file ends inside a record: what came before it is all there is.
+            except (McapError, EOFError, ValueError, OSError, RuntimeError):
+                # The file ends inside a record (or a chunk there does not decompress, lz4's
+                # RuntimeError): what came before it is all there is.
                 return
             if isinstance(record, (Header, Schema, Channel, Message, Metadata)):
                 yield record
