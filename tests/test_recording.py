@@ -1,4 +1,5 @@
-"""MCAP recording, reading and replay (sea_bringup_scripts.mcap_io, recorder_node, replay).
+"""MCAP recording, reading and replay (sea_bringup_scripts.bag_*, run_data, recorder_node,
+replay).
 
 The end-to-end tests run the recorder (and the replay) as real subprocesses in the test's own
 ROS domain; the test process publishes or subscribes from an rclpy context of its own. Every
@@ -49,22 +50,21 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sea_bringup_scripts import replay as replay_module
-from sea_bringup_scripts.mcap_io import (
+from sea_bringup_scripts.bag_reader import BagReader
+from sea_bringup_scripts.bag_types import (
     CLOCK_TYPE,
     DEFINITION_SEPARATOR,
     DIAGNOSTICS_TYPE,
     JOINT_STATE_TYPE,
     REFERENCE_TYPE,
     TORQUE_COMMAND_TYPE,
-    BagReader,
-    McapRecordWriter,
     cdr_size,
-    load_run,
     message_definition,
     offered_qos_yaml,
     type_hash,
     typestore_for,
 )
+from sea_bringup_scripts.bag_writer import McapRecordWriter
 from sea_bringup_scripts.recorder_node import (
     DEFAULT_TOPICS,
     METADATA_NAME,
@@ -72,6 +72,7 @@ from sea_bringup_scripts.recorder_node import (
     qos_to_rosbag2,
 )
 from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
+from sea_bringup_scripts.run_data import load_run
 from sea_plant.ros_params import LOOP_PUBLISHER_QOS, reliable_qos
 from sea_plant.validation import ParameterError
 
@@ -230,6 +231,23 @@ def test_message_definition_parses_to_the_installed_type(type_name: str) -> None
     # installed type: same fields, same types, same nesting.
     store = typestore_for([type_name])
     assert store.hash_rihs01(type_name) == type_hash(type_name)
+
+
+@pytest.mark.parametrize("type_name", ALL_TYPES)
+def test_type_hash_is_the_installed_types_rosidl_hash(type_name: str) -> None:
+    # The independent check of rosbags' Jazzy store: the hash rosidl generated for the
+    # installed interface, from its .json type description.
+    package, _, name = type_name.split("/")
+    description = json.loads(
+        (Path(sys.prefix) / "share" / package / "msg" / f"{name}.json").read_text()
+    )
+    hashes = {e["type_name"]: e["hash_string"] for e in description["type_hashes"]}
+    assert type_hash(type_name) == hashes[type_name]
+
+
+def test_type_hash_of_a_type_jazzy_does_not_have() -> None:
+    with pytest.raises(LookupError, match="not a message type of ROS 2 Jazzy"):
+        type_hash("my_robot_msgs/msg/Gripper")
 
 
 @pytest.mark.parametrize("type_name", ALL_TYPES)
@@ -960,6 +978,20 @@ def test_replay_qos_restores_the_recorded_offer(
     assert replay_qos(unknown).depth == DEFAULT_QOS.depth
 
 
+def test_qos_to_rosbag2_is_rosbag2s_spelling() -> None:
+    # What ros2 bag record writes for a RELIABLE, VOLATILE, KEEP_LAST 7 publisher on Jazzy.
+    profile = QoSProfile(depth=7, reliability=ReliabilityPolicy.RELIABLE)
+    zero = {"sec": 0, "nsec": 0}
+    expected = (
+        "- history: keep_last\n  depth: 7\n  reliability: reliable\n  durability: volatile\n"
+        "  deadline:\n    sec: 0\n    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n"
+        "  liveliness: system_default\n  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
+        "  avoid_ros_namespace_conventions: false"
+    )
+    assert offered_qos_yaml([qos_to_rosbag2(profile)]) == expected
+    assert qos_to_rosbag2(profile)["deadline"] == zero
+
+
 def test_replay_qos_falls_back_on_mixed_or_missing_offers() -> None:
     mixed = parse_qos(
         offered_qos_yaml(
@@ -1098,3 +1130,82 @@ def test_replay_republishes_the_bag_in_order(
     arrivals = np.array([t for t, _ in received["/joint_states"]])
     ratio = np.median(np.diff(arrivals)) / (dt_ns * 1e-9 / rate)
     print(f"replay at rate {rate}: median inter-arrival / expected = {ratio:.3f}")
+
+
+# --- sea bag repair ------------------------------------------------------------------------
+
+
+def test_bag_repair_of_a_recorder_killed_mid_run(
+    node_processes: NodeProcesses, tmp_path: Path, rng: np.random.Generator
+) -> None:
+    # Issue 12 item 11: rosbags refused a killed recorder's file ("File end magic is invalid");
+    # `sea bag repair` writes a complete copy with what the file holds.
+    from rosbags.highlevel import AnyReaderError
+
+    from sea_bringup_scripts import cli
+
+    chunk_duration = 0.1
+    bag, snapshot, repaired = (tmp_path / n for n in ("killed.mcap", "snap.mcap", "fixed.mcap"))
+    messages = {
+        "/joint_states": [make_message(JOINT_STATE_TYPE, rng, i) for i in range(3000)],
+        "/torque_command": [make_message(TORQUE_COMMAND_TYPE, rng, i) for i in range(3000)],
+    }
+    recorder = node_processes.start(
+        RECORDER, ["-p", f"output:={bag}", "-p", f"chunk_duration:={chunk_duration}"]
+    )
+
+    def chunks_written() -> bool:
+        shutil.copy(bag, snapshot)
+        with BagReader(snapshot) as reader:
+            info = reader.topics.get("/joint_states")
+            return info is not None and info.message_count >= 500
+
+    with rclpy_context() as context:
+        node = rclpy.create_node("test_publisher", context=context)
+        pubs = {t: node.create_publisher(CLASS_OF[t], t, LOOP_QOS) for t in messages}
+        assert wait_recorder_matched(node, pubs, recorder), recorder.output()
+        publisher = threading.Thread(target=_publish_loop, args=(pubs, messages, 1e-3))
+        publisher.start()
+        try:
+            written = wait_until(chunks_written, RECEIVE_TIMEOUT_S, poll=chunk_duration)
+            recorder.send(signal.SIGKILL)
+        finally:
+            publisher.join()
+        assert recorder.popen.wait(timeout=EXIT_TIMEOUT_S) == -signal.SIGKILL
+        node.destroy_node()
+    assert written, recorder.output()
+    with pytest.raises(AnyReaderError, match="magic"), AnyReader([bag]):
+        pass
+    truncated = _read_plain(bag)
+    assert cli.main(["bag", "repair", str(bag), str(repaired)]) == 0
+
+    assert _read_plain(repaired) == truncated, "the same messages, times and order"
+    with BagReader(repaired) as reader:
+        assert reader.complete
+    with open(repaired, "rb") as f:
+        mcap = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = mcap.get_summary()
+        assert summary.statistics.message_count == sum(len(m) for m in truncated.values())
+        assert summary.chunk_indexes and all(c.message_index_offsets for c in summary.chunk_indexes)
+        assert mcap.get_header().profile == "ros2"
+        for channel in summary.channels.values():
+            assert channel.metadata["topic_type_hash"] == type_hash(TYPE_OF[channel.topic])
+            assert parse_qos(channel.metadata["offered_qos_profiles"])
+        decoded: dict[str, list[tuple]] = {}
+        for _, channel, message, msg in mcap.iter_decoded_messages(log_time_order=False):
+            decoded.setdefault(channel.topic, []).append(
+                (message.log_time, plain(TYPE_OF[channel.topic], msg))
+            )
+    assert decoded == truncated, "mcap_ros2 decoding"
+    with AnyReader([repaired]) as reader:
+        got: dict[str, list[tuple]] = {}
+        for conn, log_time, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(
+                (log_time, plain(conn.msgtype, reader.deserialize(raw, conn.msgtype)))
+            )
+    assert {t: sorted(m) for t, m in got.items()} == {t: sorted(m) for t, m in truncated.items()}
+    assert set(truncated) == set(messages)
+    print(
+        f"SIGKILL mid-run: {bag.stat().st_size} bytes without summary; repaired "
+        f"{summary.statistics.message_count} messages in {len(summary.chunk_indexes)} chunks"
+    )

@@ -14,15 +14,20 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts.bag_reader import BagReader
+from sea_bringup_scripts.bag_repair import REPAIR_METADATA_NAME
+from sea_bringup_scripts.bag_writer import LIBRARY
 from sea_bringup_scripts.config import CONTROLLER_NODES
-from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
+from sea_bringup_scripts.errors import InputError
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.recorder_node import METADATA_NAME
+from sea_bringup_scripts.run_data import RunData, load_run
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
 from sea_controller.loop_stats import KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE
 from sea_plant.validation import ParameterError, check_scalar
@@ -171,7 +176,7 @@ def trace_from_run(run: RunData, steps: PlantSteps, duration: float | None = Non
     Parameters
     ----------
     run : RunData
-        Arrays of the bag (:func:`mcap_io.load_run`).
+        Arrays of the bag (:func:`run_data.load_run`).
     steps : PlantSteps
         Step index of each state of ``run`` (:func:`plant_steps`).
     duration : float, optional
@@ -235,6 +240,12 @@ class BagAnalysis:
     clipped_commands : int or None
         Commands the controller clipped to its ``torque_limit`` or ``torque_rate_limit``
         (every motor, the counts of its last diagnostics); None if the bag has none.
+    truncation : str
+        The reader's line on a file cut off before its end ("" for a complete bag).
+    library : str
+        The writer of the bag (:attr:`bag_reader.BagReader.library`).
+    repaired_from : str
+        The truncated file ``sea bag repair`` made the bag from ("" if it did not).
     """
 
     path: Path
@@ -247,6 +258,9 @@ class BagAnalysis:
     message_counts: dict[str, int]
     recorder_counts: dict[str, dict[str, int]]
     clipped_commands: int | None = None
+    truncation: str = ""
+    library: str = ""
+    repaired_from: str = ""
 
     @property
     def lost(self) -> dict[str, int]:
@@ -328,21 +342,86 @@ def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> 
     return warnings
 
 
+def expected_names(
+    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
+) -> tuple[list[str], list[str]]:
+    """The link and motor names a run of this arm carries: the given ones, or the defaults.
+
+    Parameters
+    ----------
+    run : RunData
+        The recorded arrays; N is the length of ``joints`` (or ``motors``) if given, else the
+        number of the reference's joints, else half the joint_states names.
+    joints, motors : sequence of str, optional
+        The arm's link joint names (its ``joint_names``) and motor names (``motor_names``);
+        ``joint1..N`` and ``motor1..N`` by default.
+
+    Returns
+    -------
+    tuple of list of str
+        The N link names (joint_states' first N and the reference's) and the N motor names
+        (joint_states' last N).
+    """
+    given = joints if joints is not None else motors
+    if given is not None:
+        n = len(given)
+    elif run.reference_joint_names:
+        n = len(run.reference_joint_names)
+    else:
+        n = len(run.joint_names) // 2
+    links = list(joints) if joints is not None else [f"joint{i + 1}" for i in range(n)]
+    return links, list(motors) if motors is not None else [f"motor{i + 1}" for i in range(n)]
+
+
+def check_names(
+    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
+) -> None:
+    """Refuse a run whose joint_states or reference names are not this arm's.
+
+    The analysis reads the arrays by position (links first, then motors, as the plant
+    publishes them): a bag of another arm or driver, or of this one in another order, would
+    be analysed as the wrong joints.
+
+    Raises
+    ------
+    InputError
+        Naming the names found and the ones expected (see :func:`expected_names`).
+    """
+    links, motor_names = expected_names(run, joints, motors)
+    hint = "give the arm's names with --joint-names/--motor-names"
+    if run.joint_names != links + motor_names:
+        raise InputError(
+            f"joint_states names {run.joint_names}, expected {links + motor_names} ({hint})"
+        )
+    if run.reference_joint_names != links:
+        raise InputError(
+            f"reference joint names {run.reference_joint_names}, expected {links} ({hint})"
+        )
+
+
 def analyze_bag(
-    path: str | Path, duration: float | None = None, controller: str | None = None
+    path: str | Path,
+    duration: float | None = None,
+    controller: str | None = None,
+    joint_names: Sequence[str] | None = None,
+    motor_names: Sequence[str] | None = None,
 ) -> BagAnalysis:
     """Metrics of a recorded closed-loop run, computed as ``sea sim`` computes them.
 
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file of a run (``sea run``, or the recorder node).
+        The bag of a run (``sea run``, the recorder node, ``ros2 bag record``): an ``.mcap``
+        file or a rosbag2 folder.
     duration : float, optional
         Analyse the first ``duration`` seconds after step 0 (the trajectory's start), s, as
         ``sea sim --duration`` does; the whole recording by default.
     controller : str, optional
         The run's controller (a key of :data:`config.CONTROLLER_NODES`); by default the one
         the bag's diagnostics name.
+    joint_names, motor_names : sequence of str, optional
+        The arm's names, which the bag's joint_states and reference must carry (see
+        :func:`check_names`); ``joint1..N``, ``motor1..N`` by default.
 
     Returns
     -------
@@ -350,8 +429,9 @@ def analyze_bag(
 
     Raises
     ------
-    ValueError
-        If the bag holds no closed-loop samples (joint_states with matching references).
+    InputError
+        If the path is not a bag, the bag holds no closed-loop samples (joint_states with
+        matching references), or its names are not the arm's.
     ParameterError
         If ``controller`` is not given and the diagnostics name none (or both).
     """
@@ -363,11 +443,23 @@ def analyze_bag(
     with BagReader(path) as bag:
         message_counts = {name: info.message_count for name, info in bag.topics.items()}
         recorded = bag.metadata.get(METADATA_NAME, {})
+        truncation, library = bag.truncation_note(), bag.library
+        repaired_from = bag.metadata.get(REPAIR_METADATA_NAME, {}).get("source", "")
     run = load_run(path)
     if run.joint_states_stamp.size < 2 or run.reference_stamp.size == 0:
-        raise ValueError(f"{path}: no closed loop recorded (joint_states and reference needed)")
-    steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
-    trace = trace_from_run(run, steps, duration)
+        raise InputError(
+            f"{path}: no closed loop recorded (joint_states and reference needed; "
+            f"{_counts_text(message_counts)})"
+        )
+    try:
+        check_names(run, joint_names, motor_names)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    try:
+        steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
+        trace = trace_from_run(run, steps, duration)
+    except ValueError as exc:  # their documented "no loop in these arrays"
+        raise InputError(f"{path}: {exc}") from None
     controller = controller or controller_of(run)
     if controller is None:
         raise ParameterError(
@@ -385,7 +477,17 @@ def analyze_bag(
         message_counts=message_counts,
         recorder_counts={t: json.loads(c) for t, c in recorded.items()},
         clipped_commands=clipped_commands(run, controller),
+        truncation=truncation,
+        library=library,
+        repaired_from=repaired_from,
     )
+
+
+def _counts_text(message_counts: dict[str, int]) -> str:
+    """``topic count, ...`` of a bag, or ``no messages``."""
+    if not message_counts:
+        return "no messages"
+    return ", ".join(f"{t} {c}" for t, c in sorted(message_counts.items()))
 
 
 def format_report(analysis: BagAnalysis, label: str = "") -> str:
@@ -395,7 +497,7 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
     lines = [
         f"bag{' ' + label if label else ''}: {analysis.path} "
         f"({CONTROLLER_LABELS[analysis.controller]}, {analysis.mode})",
-        "  messages: " + ", ".join(f"{t} {c}" for t, c in sorted(analysis.message_counts.items())),
+        "  messages: " + _counts_text(analysis.message_counts),
         f"  joint_states: {steps.step.size} states, period {steps.period * 1e3:.6f} ms, "
         f"received at {analysis.joint_states_rate:.1f} per s of {clock} time",
     ]
@@ -413,6 +515,8 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
         )
     if steps.repeated or steps.off_grid:
         lines.append(f"  plant steps: {steps.repeated} repeated, {steps.off_grid} off the grid")
+    if analysis.truncation:
+        lines.append(f"  TRUNCATED: {analysis.truncation}")
     if analysis.recorder_counts:
         received = sum(c["received"] for c in analysis.recorder_counts.values())
         written = sum(c["written"] for c in analysis.recorder_counts.values())
@@ -421,8 +525,16 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
             f"  recorder: received {received}, written {written}"
             + (f", NOT WRITTEN: {lost}" if lost else "")
         )
-    else:
-        lines.append("  recorder: no counts in the bag (recorder killed?)")
+    elif analysis.repaired_from:
+        lines.append(
+            f"  recorder: no counts in the bag (repaired from {analysis.repaired_from}, "
+            "a truncated file: its recorder was killed?)"
+        )
+    elif analysis.library == LIBRARY and not analysis.truncation:
+        lines.append("  recorder: no counts in the bag (written offline, not by the recorder)")
+    elif analysis.library != LIBRARY:
+        writer = analysis.library or "an unnamed writer"
+        lines.append(f"  recorder: none of this suite's counts (written by {writer})")
     return "\n".join(lines)
 
 
@@ -445,7 +557,7 @@ def print_analysis(analyses: list[BagAnalysis]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``sea analyze``."""
-    parser.add_argument("bag", help="recorded run (.mcap)")
+    parser.add_argument("bag", help="recorded run: an .mcap file or a rosbag2 folder")
     parser.add_argument("bag2", nargs="?", help="a second run, compared side by side")
     parser.add_argument(
         "--duration", type=float, help="analyse the first S seconds of each run (default: all)"
@@ -455,14 +567,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=sorted(CONTROLLER_NODES),
         help="the runs' controller, if the bags' diagnostics do not name it",
     )
+    parser.add_argument(
+        "--joint-names",
+        type=name_list,
+        help="the arm's link joint names, comma-separated, as its joint_states and reference "
+        "carry them (default joint1..N)",
+    )
+    parser.add_argument(
+        "--motor-names",
+        type=name_list,
+        help="the arm's motor names, comma-separated (default motor1..N)",
+    )
     parser.add_argument("--json", help="write settings and metrics to this JSON file")
     parser.add_argument("--plot", help="write the figures to PNG files named after this path")
+
+
+def name_list(text: str) -> list[str]:
+    """The names of a comma-separated option: each non-empty and once."""
+    names = [name.strip() for name in text.split(",")]
+    if not all(names) or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected unique non-empty names")
+    return names
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``sea analyze``; returns the exit code."""
     paths = [p for p in (args.bag, args.bag2) if p is not None]
-    analyses = [analyze_bag(p, args.duration, args.controller) for p in paths]
+    if (
+        args.joint_names is not None
+        and args.motor_names is not None
+        and len(args.joint_names) != len(args.motor_names)
+    ):
+        raise ParameterError(
+            "motor-names", args.motor_names, f"{len(args.joint_names)} names, one per joint"
+        )
+    analyses = [
+        analyze_bag(p, args.duration, args.controller, args.joint_names, args.motor_names)
+        for p in paths
+    ]
     print_analysis(analyses)
     rows = table_rows(analyses)
     if args.json:

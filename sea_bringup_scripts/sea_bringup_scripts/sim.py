@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
+
+import numpy as np
 
 from sea_bringup_scripts.config import (
     CONTROLLER_NODES,
@@ -15,8 +19,9 @@ from sea_bringup_scripts.config import (
     load_config,
     resolve_config,
 )
-from sea_bringup_scripts.metrics import run_metrics
+from sea_bringup_scripts.metrics import Divergence, divergence, run_metrics
 from sea_bringup_scripts.simulation import LoopFaults, SimResult, simulate
+from sea_plant.validation import ParameterError
 from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S, DEFAULT_WINDOW_SAMPLES
 
 CASES = ("nominal", "param-error")
@@ -30,7 +35,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--error",
         type=float,
-        default=0.2,
         help="relative model error of the param-error case, either sign (default 0.2: +20 %%)",
     )
     parser.add_argument("--duration", type=float, help="run length in s (default: config)")
@@ -84,6 +88,10 @@ def loop_faults(args: argparse.Namespace, config: dict, controller: str) -> Loop
     )
 
 
+#: The model error of the param-error case when ``--error`` is not given.
+DEFAULT_ERROR = 0.2
+
+
 def run_case(
     config: dict,
     controller: str,
@@ -92,7 +100,7 @@ def run_case(
     duration: float | None,
     faults: LoopFaults | None = None,
 ):
-    """One closed-loop run; returns its settings, result and metrics."""
+    """One closed-loop run; returns its settings (with ``diverged``), result and metrics."""
     exp = build_experiment(config, controller, error if case == "param-error" else None, duration)
     start = time.perf_counter()
     result = simulate(
@@ -105,6 +113,7 @@ def run_case(
         exp.substeps,
         faults=faults,
     )
+    diverged = divergence(result.t, result.x, result.u)
     settings = {
         "controller": controller,
         "case": case,
@@ -115,8 +124,11 @@ def run_case(
         "nominal_model": exp.nominal.to_dict(),
         "gains": exp.controller.gains.to_dict(),
         "wall_time_s": time.perf_counter() - start,
+        "diverged": None if diverged is None else asdict(diverged),
     }
-    metrics = run_metrics(result.error, result.u)
+    # A diverged run's metrics are inf/NaN by nature, not worth numpy's overflow warnings.
+    with np.errstate(over="ignore", invalid="ignore"):
+        metrics = run_metrics(result.error, result.u)
     if faults is not None:
         node = config.get(CONTROLLER_NODES[controller], {})
         limits = (float(node.get("torque_limit", 20.0)), float(node.get("torque_rate_limit", 5e3)))
@@ -137,6 +149,14 @@ def run_case(
     return settings, result, metrics
 
 
+def case_label(settings: dict, controller: bool = True) -> str:
+    """``DSC-BC error +20%``: a run's controller (optionally) and case, as the table names it."""
+    case = settings["case"]
+    if case == "param-error":
+        case = f"error {settings['error']:+.0%}"
+    return f"{CONTROLLER_LABELS[settings['controller']]} {case}" if controller else case
+
+
 def format_table(rows: list[tuple[dict, dict]]) -> str:
     """A text table, one line per run and joint."""
     head = (
@@ -145,9 +165,7 @@ def format_table(rows: list[tuple[dict, dict]]) -> str:
     )
     lines = [head, "-" * len(head)]
     for settings, m in rows:
-        case = settings["case"]
-        if case == "param-error":
-            case = f"error {settings['error']:+.0%}"
+        case = case_label(settings, controller=False)
         for j in range(len(m["max_abs_error"])):
             lines.append(
                 f"{CONTROLLER_LABELS[settings['controller']]:<10} {case:<12} {j + 1:>5} "
@@ -171,7 +189,10 @@ def format_faults(settings: dict, counts: dict) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run ``sea sim``; returns the exit code."""
+    """Run ``sea sim``; returns the exit code: 1 when a run diverged."""
+    if args.error is not None and args.case != "param-error" and not args.all:
+        raise ParameterError("error", args.error, "only with --case param-error (or --all)")
+    error = DEFAULT_ERROR if args.error is None else args.error
     config_path = resolve_config(args.config)
     config = load_config(config_path)
     if args.all:
@@ -182,12 +203,12 @@ def main(args: argparse.Namespace) -> int:
     # trip back (its constructor takes three arguments, pickling replays one).
     faults = {}
     for c, case in plan:
-        build_experiment(config, c, args.error if case == "param-error" else None, args.duration)
+        build_experiment(config, c, error if case == "param-error" else None, args.duration)
         faults[c] = loop_faults(args, config, c)
     # Independent runs: one process each (up to the core count), results in plan order.
     with ProcessPoolExecutor(max_workers=min(len(plan), os.cpu_count() or 1)) as pool:
         futures = [
-            pool.submit(run_case, config, c, case, args.error, args.duration, faults[c])
+            pool.submit(run_case, config, c, case, error, args.duration, faults[c])
             for c, case in plan
         ]
         runs: list[tuple[dict, SimResult, dict]] = [f.result() for f in futures]
@@ -209,4 +230,7 @@ def main(args: argparse.Namespace) -> int:
             title = f"{' vs '.join(group)}, {case}"
             for path in plot_joints(group, args.plot, title=title, tag=tag):
                 print(f"figure: {path}")
-    return 0
+    diverged = [s for s, _, _ in runs if s["diverged"] is not None]
+    for s in diverged:
+        print(f"sea sim: {case_label(s)}: {Divergence(**s['diverged']).text()}", file=sys.stderr)
+    return 1 if diverged else 0
