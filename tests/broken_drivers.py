@@ -31,7 +31,7 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from sea_plant.ros_params import StopRequest, reliable_qos, stamp_msg
+from sea_plant.ros_common import StopRequest, reliable_qos, stamp_msg
 
 FAULTS = ("none", "wrong_names", "no_watchdog", "wrong_rate", "nan_accepted", "torque_inactive")
 N = 2

@@ -30,9 +30,10 @@ from pathlib import Path
 
 from ros_helpers import REPO, NodeProcess, NodeProcesses, ros_environment, wait_until
 
-from sea_bringup_scripts import bringup
 from sea_bringup_scripts.analyze import BagAnalysis, analyze_bag
 from sea_bringup_scripts.config import dds_environment
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, RECORDER, TRAJECTORY
+from sea_bringup_scripts.plan import node_command, plan_run
 
 #: Subnet of the veth pair (a private range unused on these machines).
 SUBNET = "10.251.{}.{}/24"
@@ -177,26 +178,25 @@ def closed_loop_across_hosts(
     result = AcrossHostsRun(bag)
     procs = NodeProcesses({}, log_dir)
     specs = [
-        (bringup.RECORDER, plant_host, controller_host),
-        (bringup.CONTROLLER_SPECS["dsc"], controller_host, plant_host),
-        (bringup.TRAJECTORY, controller_host, plant_host),
-        (bringup.PLANT, plant_host, controller_host),
+        (RECORDER, plant_host, controller_host),
+        (CONTROLLER_SPECS["dsc"], controller_host, plant_host),
+        (TRAJECTORY, controller_host, plant_host),
+        (PLANT, plant_host, controller_host),
     ]
+    # No sea run here to drive the lifecycle nor its watcher: the launch file's plan.
+    plan = plan_run("dsc", "realtime", bag, launch_file=True)
     try:
         for spec, host, peer in specs:
-            params = bringup.node_parameters(spec, "realtime", bag)
-            if "autostart" in params:  # no sea run here to drive the lifecycle
-                params["autostart"] = True
-            if spec == bringup.PLANT:
-                # Recorder, controller, trajectory: no sea run watcher here.
-                params["min_subscribers"] = bringup.RUN_SUBSCRIBERS - 1
+            params = dict(plan.nodes[spec.name].parameters)
+            if spec == PLANT:
                 params.pop("stats_output")
                 params.update(plant_params or {})
-            argv = host.command(bringup.node_command(spec, config, params))
+            file = config if plan.nodes[spec.name].reads_config else None
+            argv = host.command(node_command(spec, file, params))
             result.processes[spec.name] = procs.start_argv(
                 argv, name=spec.name, env=peer_environment(domain, peer)
             )
-        trajectory = result.processes[bringup.TRAJECTORY.name]
+        trajectory = result.processes[TRAJECTORY.name]
 
         def started() -> bool:
             dead = [p.name for p in result.processes.values() if not p.running]

@@ -28,22 +28,13 @@ from mcap.reader import make_reader
 from ros_helpers import rclpy_context, ros_environment, spin_until, wait_until
 from rosbags.highlevel import AnyReader
 
-from sea_bringup_scripts import bringup, cli
+from sea_bringup_scripts import cli, plan, processes, supervisor
 from sea_bringup_scripts.analyze import (
     BagAnalysis,
     analyze_bag,
     format_report,
     plant_steps,
     table_rows,
-)
-from sea_bringup_scripts.bringup import (
-    CONTROLLER_SPECS,
-    NodeProcess,
-    NodeSpec,
-    logs_dir,
-    ros_args,
-    run_nodes,
-    stop_processes,
 )
 from sea_bringup_scripts.config import (
     DDS_PROFILE,
@@ -53,10 +44,13 @@ from sea_bringup_scripts.config import (
     load_config,
 )
 from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.recorder_node import METADATA_NAME
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, RECORDER, NodeSpec, run_nodes
+from sea_bringup_scripts.plan import logs_dir, plan_run, ros_args
+from sea_bringup_scripts.processes import NodeProcess, stop_processes
+from sea_bringup_scripts.recording import METADATA_NAME
 from sea_bringup_scripts.sim import format_table
 from sea_bringup_scripts.simulation import simulate
-from sea_plant.ros_params import LOOP_PUBLISHER_QOS
+from sea_plant.ros_common import LOOP_PUBLISHER_QOS
 
 # The fixtures of ros_helpers (ros_env, ros_domain).
 pytest_plugins = ["ros_helpers"]
@@ -204,7 +198,7 @@ def processes_left(pids: dict[str, int], marker: str) -> list[str]:
 
 def offline(config: Path, controller: str, duration: float):
     exp = build_experiment(load_config(config), controller, None, duration)
-    return exp, simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
+    return exp, simulate(exp.plant, exp.controller, exp.reference, exp.duration, exp.x0, exp.dt)
 
 
 def stamp_ns(stamp) -> int:
@@ -283,7 +277,7 @@ def test_stop_escalates_to_sigterm_then_sigkill(tmp_path):
     processes = []
     for name, setup in codes.items():
         code = f"import signal, sys, time\n{setup}\nprint('ready', flush=True)\ntime.sleep(60)"
-        spec = NodeSpec(name, "pkg", name, "mod")
+        spec = NodeSpec(name, "pkg", name, "mod", 0, False)
         processes.append(
             NodeProcess(spec, [sys.executable, "-c", code], tmp_path / f"{name}.log", os.environ)
         )
@@ -476,7 +470,7 @@ def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
             return out.read_text().count("activate -> active") == 2 or sea.poll() is not None
 
         assert wait_until(active, RUN_TIMEOUT_S)
-        recorder = dict(STARTED.findall(out.read_text())).get(bringup.RECORDER.name)
+        recorder = dict(STARTED.findall(out.read_text())).get(RECORDER.name)
         assert recorder and sea.poll() is None, out.read_text() + err.read_text()
         for _ in range(2):
             time.sleep(0.5)
@@ -491,11 +485,11 @@ def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
 
 
 def test_nodes_load_the_suite_dds_profile_unless_one_is_set(tmp_path):
-    env = bringup.run_environment(None, base={})
+    env = plan.run_environment(None, base={})
     profile = Path(env[DDS_PROFILE_VARIABLE])
     assert profile == config_dir() / DDS_PROFILE and profile.is_file()
     own = str(tmp_path / "mine.xml")
-    assert bringup.run_environment(3, base={DDS_PROFILE_VARIABLE: own})[DDS_PROFILE_VARIABLE] == own
+    assert plan.run_environment(3, base={DDS_PROFILE_VARIABLE: own})[DDS_PROFILE_VARIABLE] == own
 
 
 def test_dds_profile_resends_lost_samples_well_within_the_loop_history():
@@ -527,29 +521,26 @@ def test_node_with_bad_parameter_stops_the_run(tmp_path):
 def test_refused_transition_stops_the_run_naming_node_and_transition(tmp_path):
     spec = CONTROLLER_SPECS["bc"]
     bag = tmp_path / "refused.mcap"
-    command = bringup.node_command(
-        spec, paper_config(tmp_path), bringup.node_parameters(spec, "lockstep", bag)
-    )
+    run_plan = plan_run("bc", "lockstep", bag)
+    command = plan.process_command(run_plan, spec, paper_config(tmp_path), tmp_path)
     with domain_id() as domain:
-        watcher = bringup.LoopWatcher(domain)
+        watcher = supervisor.LoopWatcher(domain)
         env = ros_environment(domain)
-        supervisor = bringup.Supervisor(
-            bringup.run_nodes("bc"), {spec.name: command}, tmp_path, env, watcher
-        )
+        run = supervisor.Supervisor(run_plan, {spec.name: command}, tmp_path, env, watcher)
         try:
-            supervisor.start(spec)
+            run.start(spec)
             # autostart:=false: the node waits in unconfigured, where activate is refused.
-            with pytest.raises(bringup.RunError) as raised:
-                supervisor.transition(spec, "activate", RUN_TIMEOUT_S)
-            endings = supervisor.stop()
+            with pytest.raises(supervisor.RunError) as raised:
+                run.transition(spec, "activate", RUN_TIMEOUT_S)
+            endings = run.stop()
         finally:
-            supervisor.close()
-            supervisor.stop()
+            run.close()
+            run.stop()
             watcher.close()
     message = str(raised.value)
     assert "node /bc_node: activate failed" in message, message
     assert "now unconfigured" in message
-    assert raised.value.exit_code == bringup.EXIT_FAILED
+    assert raised.value.exit_code == supervisor.EXIT_FAILED
     assert endings["bc_node"].clean
 
 
@@ -684,10 +675,10 @@ def test_replay_republishes_the_recorded_states(lockstep_runs, ros_env, tmp_path
 
 def test_realtime_plant_writes_its_stats_next_to_the_bag(tmp_path):
     bag = tmp_path / "run.mcap"
-    realtime = bringup.node_parameters(bringup.PLANT, "realtime", bag)
-    assert realtime["stats_output"] == str(bringup.plant_stats_path(bag))
-    assert bringup.plant_stats_path(bag).parent == bringup.logs_dir(bag)
-    assert "stats_output" not in bringup.node_parameters(bringup.PLANT, "lockstep", bag)
+    realtime = plan_run("dsc", "realtime", bag).nodes[PLANT.name].parameters
+    assert realtime["stats_output"] == str(plan.plant_stats_path(bag))
+    assert plan.plant_stats_path(bag).parent == plan.logs_dir(bag)
+    assert "stats_output" not in plan_run("dsc", "lockstep", bag).nodes[PLANT.name].parameters
 
 
 def test_process_cpu_seconds_reads_this_process():
@@ -695,21 +686,21 @@ def test_process_cpu_seconds_reads_this_process():
     while time.process_time() < busy_until:
         pass
     # Clock ticks (1/100 s) against the exact process time: a tick apart at most.
-    assert abs(bringup.process_cpu_seconds(os.getpid()) - time.process_time()) < 0.5
-    assert bringup.process_cpu_seconds(2**22 + 12345) == 0.0  # no such process
+    assert abs(processes.process_cpu_seconds(os.getpid()) - time.process_time()) < 0.5
+    assert processes.process_cpu_seconds(2**22 + 12345) == 0.0  # no such process
 
 
 def test_realtime_priority_set_and_undone_on_a_child():
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
-        error = bringup.set_realtime_priority(child.pid, 5)
+        error = processes.set_realtime_priority(child.pid, 5)
         if error is None:  # permitted here (CAP_SYS_NICE)
             assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO
             assert os.sched_getparam(child.pid).sched_priority == 5
-        assert bringup.set_realtime_priority(child.pid, 0) in (None, error)
+        assert processes.set_realtime_priority(child.pid, 0) in (None, error)
         if error is None:
             assert os.sched_getscheduler(child.pid) == os.SCHED_OTHER
     finally:
         child.kill()
         child.wait()
-    assert bringup.set_realtime_priority(child.pid, 5) is not None  # gone: the reason
+    assert processes.set_realtime_priority(child.pid, 5) is not None  # gone: the reason

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from ros_helpers import REPO, ros_domain, ros_env
 
-from sea_bringup_scripts import check_driver as rules
+from sea_bringup_scripts import check_driver_rules as rules
 
 # Fixtures of ros_helpers, imported to be found by name.
 __all__ = ["ros_domain", "ros_env"]

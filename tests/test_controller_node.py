@@ -65,7 +65,7 @@ from sea_controller.controller_node import (
     warmed_up,
 )
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
-from sea_plant.ros_params import stamp_msg
+from sea_plant.ros_common import stamp_msg
 from sea_plant.safety import TorqueLimiter
 from sea_trajectory import make_profile
 

@@ -131,10 +131,10 @@ def restart_steps(restart_s: float, filter_start: str) -> tuple[float, float]:
     integ = ZohIntegrator(exp.plant.dynamics, exp.dt, exp.substeps)
     x, us = exp.x0, []
     for k in range(round(restart_s / exp.dt)):
-        us.append(exp.controller.step(k * exp.dt, x, exp.profile.sample(k * exp.dt, 4)))
+        us.append(exp.controller.step(k * exp.dt, x, exp.reference.sample(k * exp.dt, 4)))
         x = integ.step(x, us[-1])
     t = len(us) * exp.dt  # the restart: the new controller's first torque against the last
-    restarted = new.step(t, x, exp.profile.sample(t, 4))
+    restarted = new.step(t, x, exp.reference.sample(t, 4))
     normal = np.abs(np.diff(us[10:], axis=0)).max()
     return float(normal), float(np.abs(restarted - us[-1]).max())
 

@@ -38,7 +38,7 @@ import sys
 import numpy as np
 
 from sea_plant.driver import LoopbackTransport, run_driver
-from sea_plant.ros_params import ParamDecl
+from sea_plant.param_table import ParamDecl
 
 
 class FlakyTransport(LoopbackTransport):

@@ -1,28 +1,37 @@
 """The launch file ``sea_bringup_scripts/launch/sim.launch.py``, without ``launch`` installed.
 
-launch and launch_ros are not on PyPI, so the file is read with ``ast``: it must define
-``generate_launch_description``, declare the launch arguments, and start exactly the nodes of
-``sea run`` (:func:`sea_bringup_scripts.bringup.run_nodes`) from executables that exist, in
-the sources (setup.py) and, once installed, in the ament index. Where ``launch`` is importable
-(a full ROS 2 install) it is also run for real.
+launch and launch_ros are not on PyPI, so the file is read with ``ast`` and run with minimal
+fake ``launch``/``launch_ros`` modules that record what it declares and launches: it must
+define ``generate_launch_description``, declare the launch arguments, and start exactly the
+nodes of ``sea run``'s plan (:func:`sea_bringup_scripts.plan.plan_run`) with its parameters,
+remappings and start conditions, from executables that exist, in the sources (setup.py) and,
+once installed, in the ament index. Where ``launch`` is importable (a full ROS 2 install) it
+is also run for real.
 """
 
 from __future__ import annotations
 
 import ast
+import importlib.util
 import os
 import subprocess
 import sys
+import tempfile
+import types
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from domain_coordinator import domain_id
 
-from sea_bringup_scripts.bringup import CONTROLLER_SPECS, run_nodes
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, TRAJECTORY, run_nodes
+from sea_bringup_scripts.plan import plan_run
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "sea_bringup_scripts" / "launch" / "sim.launch.py"
 ARGUMENTS = {"controller", "config", "mode"}
+# Where the launches made while collecting the tests put their (empty) bag folders.
+_SCRATCH = Path(tempfile.mkdtemp(prefix="sea_launch_"))
 # A bound on a hang, not a timing threshold.
 LAUNCH_TIMEOUT_S = 120.0
 
@@ -53,21 +62,77 @@ def literal_or_none(node: ast.expr | None) -> object:
         return None
 
 
+class _Recorded:
+    """A stand-in for a launch class: keeps its arguments."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    """``LaunchConfiguration(name).perform(context)``: the argument's value in the context."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def perform(self, context: dict[str, str]) -> str:
+        return context[self.name]
+
+
+def _fake_launch_modules() -> dict[str, types.ModuleType]:
+    """Minimal ``launch`` and ``launch_ros`` modules: what the launch file imports."""
+    modules = {}
+    for name, attrs in {
+        "launch": {"LaunchDescription": _Recorded},
+        "launch.actions": {"DeclareLaunchArgument": _Recorded, "OpaqueFunction": _Recorded},
+        "launch.substitutions": {"LaunchConfiguration": _LaunchConfiguration},
+        "launch_ros": {},
+        "launch_ros.actions": {"Node": _Recorded},
+    }.items():
+        module = types.ModuleType(name)
+        module.__dict__.update(attrs)
+        modules[name] = module
+    return modules
+
+
+@dataclass
+class Launched:
+    """What the launch file declares and launches for some argument values."""
+
+    arguments: dict[str, _Recorded]
+    nodes: dict[str, dict[str, object]]  # node name -> Node(...) keywords
+
+
+def launch(**values: str) -> Launched:
+    """Run the launch file's code with fake launch modules and the arguments ``values``."""
+    saved = {name: sys.modules.get(name) for name in _fake_launch_modules()}
+    sys.modules.update(_fake_launch_modules())
+    try:
+        spec = importlib.util.spec_from_file_location("sim_launch", LAUNCH_FILE)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        description = module.generate_launch_description()
+    finally:
+        for name, old in saved.items():
+            if old is None:
+                sys.modules.pop(name, None)
+            else:
+                sys.modules[name] = old
+    (entities,) = description.args
+    arguments = {a.args[0]: a for a in entities if "default_value" in a.kwargs}
+    (opaque,) = [e for e in entities if "function" in e.kwargs]
+    context = {name: a.kwargs["default_value"] for name, a in arguments.items()} | values
+    nodes = [n.kwargs for n in opaque.kwargs["function"](context)]
+    return Launched(arguments, {n["name"]: n for n in nodes})
+
+
 def launched_executables() -> set[tuple[str, str]]:
-    """(package, executable) of every Node of the launch file; a computed executable (the
-    controller's, chosen by the ``controller`` argument) stands for each controller node.
-    """
-    out = set()
-    for call in calls_to(launch_tree(), "Node"):
-        package = literal_or_none(keyword(call, "package"))
-        executable = literal_or_none(keyword(call, "executable"))
-        assert isinstance(package, str), ast.unparse(call)
-        if executable is None:
-            assert package == "sea_controller", ast.unparse(call)
-            out |= {(package, spec.executable) for spec in CONTROLLER_SPECS.values()}
-        else:
-            out.add((package, executable))
-    return out
+    """(package, executable) of every Node of the launch file, for every controller."""
+    return {
+        (n["package"], n["executable"])
+        for controller in CONTROLLER_SPECS
+        for n in launch(controller=controller, bag=str(_SCRATCH / "bag.mcap")).nodes.values()
+    }
 
 
 def setup_executables(package: str) -> set[str]:
@@ -170,25 +235,82 @@ def test_launch_file_runs_the_loop(controller: str, tmp_path: Path) -> None:
     assert run.torque_command.shape[0] > 1
 
 
-def test_launched_lifecycle_nodes_activate_themselves() -> None:
-    """No lifecycle manager in the launch: plant and controller get ``autostart`` true."""
-    from sea_bringup_scripts.bringup import PLANT, node_parameters
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))
+def test_launch_is_sea_run_s_plan_for_the_same_arguments(controller, mode, tmp_path):
+    """Every parameter and remapping of each launched node is the one sea run gives it, but
+    for what only a lifecycle manager and its watcher change: ``autostart`` true (no
+    lifecycle manager in the launch) and the plant waiting for the launched readers only."""
+    bag = tmp_path / "run.mcap"
+    config = str(tmp_path / "config.yaml")
+    launched = launch(controller=controller, mode=mode, bag=str(bag), config=config)
+    sea_run = plan_run(controller, mode, bag)
+    assert set(launched.nodes) == {n.name for s in run_nodes(controller) for n in s.nodes}
+    for name, node in launched.nodes.items():
+        planned = sea_run.nodes[name]
+        *files, params = node["parameters"]
+        assert files == ([config] if planned.reads_config else [])
+        expected = dict(planned.parameters)
+        if "autostart" in expected:
+            assert expected["autostart"] is False  # what sea run, the lifecycle manager, passes
+            expected["autostart"] = True
+        if name == PLANT.name:
+            expected["min_subscribers"] -= 1  # sea run's own watcher
+        assert params == expected, name
+        assert node["remappings"] == list(planned.remappings)
+        assert node["namespace"] == sea_run.namespace
+        assert (node["package"], node["executable"]) == (
+            planned.spec.package,
+            planned.spec.executable,
+        )
 
-    tree = launch_tree()
-    (definition,) = [
-        n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "self_managed"
-    ]
-    namespace: dict[str, object] = {}
-    exec(compile(ast.Module([definition], []), str(LAUNCH_FILE), "exec"), namespace)  # noqa: S102
-    for spec in (PLANT, CONTROLLER_SPECS["dsc"]):
-        params = node_parameters(spec, "realtime", "bag.mcap")
-        assert params["autostart"] is False  # what sea run, the lifecycle manager, passes
-        assert namespace["self_managed"](params) == {**params, "autostart": True}
-    # Every node with parameters of node_parameters gets them through self_managed.
-    for call in calls_to(tree, "Node"):
-        name = ast.unparse(keyword(call, "name"))
-        if name != "RECORDER.name":
-            assert "self_managed(node_parameters(" in ast.unparse(keyword(call, "parameters"))
+
+@pytest.mark.parametrize("namespace", ["", "/arm1"])
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))
+def test_no_start_condition_waits_for_a_node_not_launched(controller, mode, namespace, tmp_path):
+    launched = launch(
+        controller=controller, mode=mode, namespace=namespace, bag=str(tmp_path / "b.mcap")
+    )
+    nodes = launched.nodes
+    params = {name: n["parameters"][-1] for name, n in nodes.items()}
+    # Every launched node but the plant subscribes to joint_states (recorder, controller,
+    # trajectory): the plant's clock starts once all of them and no more are matched.
+    assert params[PLANT.name]["min_subscribers"] == len(nodes) - 1
+    # Nothing drives a lifecycle here: the managed nodes activate themselves.
+    for spec in (PLANT, CONTROLLER_SPECS[controller]):
+        assert params[spec.name]["autostart"] is True
+    # The trajectory starts on the first state or on the first command of a launched
+    # controller; never on a trigger nobody sends.
+    start_on = params[TRAJECTORY.name]["start_on"]
+    assert start_on in ("first_state", "first_command")
+    assert CONTROLLER_SPECS[controller].name in nodes
+    # A controller waiting for reference samples has a trajectory node launched.
+    if params[CONTROLLER_SPECS[controller].name]["wait_for_reference"]:
+        assert TRAJECTORY.name in nodes
+
+
+def test_realtime_launch_creates_the_folder_of_the_plant_stats(tmp_path):
+    bag = tmp_path / "new" / "run.mcap"
+    launched = launch(mode="realtime", bag=str(bag))
+    stats = Path(launched.nodes[PLANT.name]["parameters"][-1]["stats_output"])
+    assert stats.parent.is_dir(), stats  # the plant writes it at Ctrl-C
+
+
+def test_argument_help_names_every_controller():
+    arguments = launch(bag=str(_SCRATCH / "bag.mcap")).arguments
+    controller = arguments["controller"].kwargs
+    assert sorted(controller["choices"]) == sorted(CONTROLLER_SPECS)
+    for kind, spec in CONTROLLER_SPECS.items():
+        assert kind in controller["description"]
+        assert spec.name in arguments["config"].kwargs["description"]
+
+
+def test_namespaced_lockstep_launch_remaps_the_clock(tmp_path):
+    launched = launch(mode="lockstep", namespace="/arm1", bag=str(tmp_path / "b.mcap"))
+    for node in launched.nodes.values():
+        assert node["namespace"] == "/arm1"
+        assert node["remappings"] == [("/clock", "/arm1/clock")]
 
 
 def test_launched_nodes_get_the_suite_dds_profile() -> None:

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from test_plant_node import DT_NS, HOLD_TIMEOUT, RUN_TIMEOUT_S, PlantClient, state_arrays
 
 from sea_plant import SeaModel, SeaParams
-from sea_plant.ros_params import stamp_ns
+from sea_plant.ros_common import stamp_ns
 from sea_plant.safety import NOT_ACTIVE, CommandWatchdog, TorqueGate, TorqueLimiter
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).

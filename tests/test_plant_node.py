@@ -34,9 +34,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
+from sea_plant.cdr import decode_joint_state, joint_state_stamp_ns
 from sea_plant.faults import CommandFaults
 from sea_plant.plant_node import LOOP_QOS, plant_decls
-from sea_plant.ros_params import decode_joint_state, joint_state_stamp_ns, stamp_ns
+from sea_plant.ros_common import stamp_ns
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]

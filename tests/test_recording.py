@@ -65,14 +65,10 @@ from sea_bringup_scripts.mcap_io import (
     type_hash,
     typestore_for,
 )
-from sea_bringup_scripts.recorder_node import (
-    DEFAULT_TOPICS,
-    METADATA_NAME,
-    RECORDER_QOS,
-    qos_to_rosbag2,
-)
+from sea_bringup_scripts.recorder_node import RECORDER_QOS, qos_to_rosbag2
+from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
 from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
-from sea_plant.ros_params import LOOP_PUBLISHER_QOS, reliable_qos
+from sea_plant.ros_common import LOOP_PUBLISHER_QOS, reliable_qos
 from sea_plant.validation import ParameterError
 
 # The fixtures ros_domain, ros_env and node_processes.

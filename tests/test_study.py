@@ -49,7 +49,7 @@ def test_study_members_equal_single_runs(config, kind):
     for i in range(2):  # the draws are sequential: sample i follows samples 0..i-1
         nominal, _ = perturbed_params(true, 0.3, rng)
         ctrl = make_controller(kind, nominal, exp.controller.gains.to_dict(), exp.dt)
-        run = simulate(exp.plant, ctrl, exp.profile, DURATION, exp.x0, exp.dt, exp.substeps)
+        run = simulate(exp.plant, ctrl, exp.reference, DURATION, exp.x0, exp.dt, exp.substeps)
         assert result["max_error_rad"][i] == pytest.approx(np.abs(run.error).max(), rel=1e-9)
         assert result["max_torque_Nm"][i] == pytest.approx(np.abs(run.u).max(), rel=1e-9)
 

@@ -96,7 +96,7 @@ def test_sea_run_three_link_lockstep_reproduces_sea_sim(tmp_path):
     duration = 0.5
     analysis = sea_run_three_link(tmp_path, "lockstep", duration)
     exp = build_experiment(load_config(resolve_config(CONFIG)), "dsc", None, duration)
-    sim = simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
+    sim = simulate(exp.plant, exp.controller, exp.reference, exp.duration, exp.x0, exp.dt)
     assert analysis.steps.gaps == []
     np.testing.assert_allclose(
         analysis.metrics["max_abs_error"],

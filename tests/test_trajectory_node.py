@@ -30,9 +30,9 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_plant.plant_node import LOOP_QOS
-from sea_plant.ros_params import stamp_msg, stamp_ns
+from sea_plant.ros_common import stamp_msg, stamp_ns
 from sea_trajectory import make_profile
-from sea_trajectory.trajectory_node import ReferenceSchedule, trajectory_decls
+from sea_trajectory.schedule import ReferenceSchedule, trajectory_decls
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]

@@ -16,7 +16,7 @@ from ros_helpers import REPO, assert_exits_naming_parameter, node_processes, ros
 from sea_controller.controller_node import NODE_NAMES, parameter_decls
 from sea_plant.driver import LoopbackTransport, driver_decls
 from sea_plant.plant_node import plant_decls
-from sea_trajectory.trajectory_node import trajectory_decls
+from sea_trajectory.schedule import trajectory_decls
 
 __all__ = ["node_processes", "ros_domain", "ros_env"]
 

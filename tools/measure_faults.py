@@ -103,7 +103,7 @@ def restart() -> None:
         for k in range(round(exp.duration / exp.dt)):
             if k == k_restart:
                 controller = fresh
-            u = controller.step(k * exp.dt, x, exp.profile.sample(k * exp.dt, 4))
+            u = controller.step(k * exp.dt, x, exp.reference.sample(k * exp.dt, 4))
             us.append(u)
             x = integrator.step(x, u)
         steps = np.abs(np.diff(np.array(us), axis=0))

@@ -24,7 +24,7 @@ def declarations() -> dict[str, list]:
     from sea_controller.controller_node import parameter_decls
     from sea_plant.driver import LoopbackTransport, driver_decls
     from sea_plant.plant_node import plant_decls
-    from sea_trajectory.trajectory_node import trajectory_decls
+    from sea_trajectory.schedule import trajectory_decls
 
     return {
         "plant_node": plant_decls(),

@@ -1,14 +1,16 @@
 """The SEA closed loop on a full ROS 2 install: plant, trajectory, controller and recorder.
 
-``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc] [config:=FILE]
-[mode:=lockstep|realtime] [bag:=FILE]`` starts the same four nodes with the same parameters as
-``sea run`` (which needs no launch and also stops the run and prints its metrics): each node
-reads ``config`` (default: the installed ``paper.yaml``), then the mode's parameters of
-:func:`sea_bringup_scripts.bringup.node_parameters` on top, with ``autostart`` true (the
-plant and the controller bring themselves to ``active``; ``ros2 lifecycle set`` still drives
-them afterwards), and with the suite's Fast DDS profile (``config/fastdds.xml``) unless
-``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on until Ctrl-C;
-``sea analyze BAG`` then computes its metrics.
+``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc|adaptive] [config:=FILE]
+[mode:=lockstep|realtime] [bag:=FILE] [namespace:=NS]`` starts the nodes of ``sea run``
+(which needs no launch and also stops the run and prints its metrics), built by the same
+function, :func:`sea_bringup_scripts.plan.plan_run`: the same parameters on top of
+``config`` (default: the installed ``paper.yaml``), remappings and start conditions, but for
+what only ``sea run`` does: the plant and the controller get ``autostart`` true (no lifecycle
+manager here: they bring themselves to ``active``; ``ros2 lifecycle set`` still drives them
+afterwards) and the plant waits for the launched ``joint_states`` readers only (``sea run``
+adds its own watcher). Every node gets the suite's Fast DDS profile
+(``config/fastdds.xml``) unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on
+until Ctrl-C; ``sea analyze BAG`` then computes its metrics.
 """
 
 import os
@@ -20,88 +22,57 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from sea_bringup_scripts.bringup import (
-    CONTROLLER_SPECS,
-    MODES,
-    PLANT,
-    RECORDER,
-    TRAJECTORY,
-    default_bag_path,
-    node_parameters,
-)
-from sea_bringup_scripts.config import dds_environment
-
-
-def self_managed(params: dict[str, object]) -> dict[str, object]:
-    """``params`` with ``autostart`` true where it is set (the plant's and the controller's).
-
-    No lifecycle manager drives the nodes here (``sea run`` does), so they configure and
-    activate themselves.
-    """
-    return {**params, "autostart": True} if "autostart" in params else params
+from sea_bringup_scripts.config import dds_environment, namespaced_config
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS
+from sea_bringup_scripts.plan import MODES, default_bag_path, make_run_folders, plan_run
 
 
 def launch_nodes(context: object) -> list[Node]:
-    """The four nodes, for the launch arguments' values in ``context``."""
+    """The nodes of the run, for the launch arguments' values in ``context``."""
     controller = LaunchConfiguration("controller").perform(context)
     config = LaunchConfiguration("config").perform(context)
     mode = LaunchConfiguration("mode").perform(context)
+    namespace = LaunchConfiguration("namespace").perform(context)
     bag = LaunchConfiguration("bag").perform(context) or default_bag_path(controller, mode)
-    Path(bag).parent.mkdir(parents=True, exist_ok=True)
-    controller_spec = CONTROLLER_SPECS[controller]
+    # The bag's folder and its logs folder (the real-time plant writes its statistics there).
+    logs = make_run_folders(bag)
+    plan = plan_run(controller, mode, bag, namespace=namespace, launch_file=True)
+    if plan.namespace:  # plain sections apply in the namespace, as in sea run
+        config = str(namespaced_config(config, logs / "config.yaml"))
     env = dds_environment(os.environ)
     return [
         Node(
-            package="sea_bringup_scripts",
-            executable="recorder_node",
-            name=RECORDER.name,
-            parameters=[node_parameters(RECORDER, mode, bag)],
+            package=node.spec.package,
+            executable=node.spec.executable,
+            name=node.spec.name,
+            namespace=plan.namespace,
+            parameters=[config, node.parameters] if node.reads_config else [node.parameters],
+            remappings=list(node.remappings),
             additional_env=env,
             output="screen",
-        ),
-        Node(
-            package="sea_controller",
-            executable=controller_spec.executable,
-            name=controller_spec.name,
-            parameters=[config, self_managed(node_parameters(controller_spec, mode, bag))],
-            additional_env=env,
-            output="screen",
-        ),
-        Node(
-            package="sea_trajectory",
-            executable="trajectory_node",
-            name=TRAJECTORY.name,
-            parameters=[config, self_managed(node_parameters(TRAJECTORY, mode, bag))],
-            additional_env=env,
-            output="screen",
-        ),
-        Node(
-            package="sea_plant",
-            executable="plant_node",
-            name=PLANT.name,
-            parameters=[config, self_managed(node_parameters(PLANT, mode, bag))],
-            additional_env=env,
-            output="screen",
-        ),
+        )
+        for node in plan.nodes.values()
     ]
 
 
 def generate_launch_description() -> LaunchDescription:
-    """Launch arguments ``controller``, ``config``, ``mode`` and ``bag``, and the four nodes."""
+    """Launch arguments ``controller``, ``config``, ``mode``, ``bag`` and ``namespace``."""
     share = Path(get_package_share_directory("sea_bringup_scripts"))
+    kinds = sorted(CONTROLLER_SPECS)
     return LaunchDescription(
         [
             DeclareLaunchArgument(
                 "controller",
                 default_value="dsc",
-                choices=sorted(CONTROLLER_SPECS),
-                description="controller node: dsc (DSC-BC) or bc (backstepping)",
+                choices=kinds,
+                description="controller node: "
+                + ", ".join(f"{k} ({CONTROLLER_SPECS[k].name})" for k in kinds),
             ),
             DeclareLaunchArgument(
                 "config",
                 default_value=str(share / "config" / "paper.yaml"),
                 description="ROS 2 parameter file of the run (sections plant_node, "
-                "trajectory_node, dsc_node, bc_node)",
+                "trajectory_node, " + ", ".join(CONTROLLER_SPECS[k].name for k in kinds) + ")",
             ),
             DeclareLaunchArgument(
                 "mode",
@@ -114,7 +85,14 @@ def generate_launch_description() -> LaunchDescription:
                 "bag",
                 default_value="",
                 description="MCAP file the recorder writes (default: "
-                "out/run_<controller>_<mode>_<time>.mcap)",
+                "out/run_<controller>_<mode>_<time>.mcap); node logs and the real-time "
+                "plant's statistics go to <bag>.logs/",
+            ),
+            DeclareLaunchArgument(
+                "namespace",
+                default_value="",
+                description="ROS namespace of every node, e.g. /arm1 (lockstep: its own "
+                "<namespace>/clock); default: none",
             ),
             OpaqueFunction(function=launch_nodes),
         ]

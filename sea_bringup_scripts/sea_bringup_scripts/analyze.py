@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_bringup_scripts.config import CONTROLLER_NODES
 from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
 from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.recorder_node import METADATA_NAME
+from sea_bringup_scripts.recording import METADATA_NAME
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
+from sea_controller import NODE_NAMES
 from sea_plant.validation import ParameterError, check_scalar
 
 #: A stamp further than this fraction of a period from the plant's grid is reported off-grid.
@@ -273,12 +273,12 @@ class BagAnalysis:
 def controller_of(run: RunData) -> str | None:
     """The controller kind of the one controller node that published diagnostics, else None.
 
-    A controller node names its diagnostic status after itself (:data:`config.CONTROLLER_NODES`).
+    A controller node names its diagnostic status after itself (:data:`sea_controller.NODE_NAMES`).
     """
     found = {
         kind
         for record in run.diagnostics
-        for kind, node in CONTROLLER_NODES.items()
+        for kind, node in NODE_NAMES.items()
         if record.name == node
     }
     return found.pop() if len(found) == 1 else None
@@ -297,7 +297,7 @@ def analyze_bag(
         Analyse the first ``duration`` seconds after step 0 (the trajectory's start), s, as
         ``sea sim --duration`` does; the whole recording by default.
     controller : str, optional
-        The run's controller (a key of :data:`config.CONTROLLER_NODES`); by default the one
+        The run's controller (a key of :data:`sea_controller.NODE_NAMES`); by default the one
         the bag's diagnostics name.
 
     Returns
@@ -313,8 +313,8 @@ def analyze_bag(
     """
     if duration is not None:
         duration = check_scalar("duration", duration, 0.0, None)
-    if controller is not None and controller not in CONTROLLER_NODES:
-        raise ParameterError("controller", controller, " | ".join(CONTROLLER_NODES))
+    if controller is not None and controller not in NODE_NAMES:
+        raise ParameterError("controller", controller, " | ".join(NODE_NAMES))
     path = Path(path)
     with BagReader(path) as bag:
         message_counts = {name: info.message_count for name, info in bag.topics.items()}
@@ -327,7 +327,7 @@ def analyze_bag(
     controller = controller or controller_of(run)
     if controller is None:
         raise ParameterError(
-            "controller", None, f"{' | '.join(CONTROLLER_NODES)}: {path} names none, give it"
+            "controller", None, f"{' | '.join(NODE_NAMES)}: {path} names none, give it"
         )
     log_span = run.joint_states_time[-1] - run.joint_states_time[0]
     return BagAnalysis(
@@ -407,7 +407,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--controller",
-        choices=sorted(CONTROLLER_NODES),
+        choices=sorted(NODE_NAMES),
         help="the runs' controller, if the bags' diagnostics do not name it",
     )
     parser.add_argument("--json", help="write settings and metrics to this JSON file")

@@ -35,6 +35,8 @@ import numpy as np
 from sea_bringup_scripts import bringup
 from sea_bringup_scripts.analyze import analyze_bag
 from sea_bringup_scripts.config import build_experiment, load_config, physics_params
+from sea_bringup_scripts.plan import plant_stats_path, run_stats_path
+from sea_bringup_scripts.processes import set_realtime_priority
 from sea_bringup_scripts.sim import run_case
 from sea_bringup_scripts.simulation import SimResult, simulate, simulate_batch
 from sea_bringup_scripts.study import perturbed_params
@@ -96,7 +98,7 @@ def bench_step(args: argparse.Namespace) -> dict:
     result = {}
     for kind in ("dsc", "bc"):
         exp = build_experiment(config, kind)
-        run = simulate(exp.plant, exp.controller, exp.profile, 1.0, exp.x0, exp.dt)
+        run = simulate(exp.plant, exp.controller, exp.reference, 1.0, exp.x0, exp.dt)
         gains = exp.controller.gains.to_dict()
         reference_count = max(10, args.iterations // 20)
         for suffix, fast, count in (
@@ -152,7 +154,7 @@ def bench_sim(args: argparse.Namespace) -> dict:
     rtol, atol = 1e-8, 1e-10
     start, cpu = time.perf_counter(), time.process_time()
     baseline = simulate_solve_ivp(
-        exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt, rtol, atol
+        exp.plant, exp.controller, exp.reference, exp.duration, exp.x0, exp.dt, rtol, atol
     )
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     return {
@@ -179,7 +181,7 @@ def bench_batch(args: argparse.Namespace) -> dict:
     start, cpu = time.perf_counter(), time.process_time()
     ctrl = make_controller("dsc", nominal, exp.controller.gains.to_dict(), exp.dt)
     with np.errstate(all="ignore"):  # a few of the perturbed arms diverge (see `sea study`)
-        simulate_batch(exp.plant, ctrl, exp.profile, exp.duration, exp.x0, exp.dt, exp.substeps)
+        simulate_batch(exp.plant, ctrl, exp.reference, exp.duration, exp.x0, exp.dt, exp.substeps)
     seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     steps = args.plants * (int(round(exp.duration / exp.dt)) + 1)
     return {
@@ -217,8 +219,8 @@ def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tup
     code = bringup.main(parser.parse_args(argv))
     if code != 0:
         raise RuntimeError(f"sea run {' '.join(argv)} failed with exit code {code}")
-    stats = json.loads(bringup.plant_stats_path(bag).read_text())
-    stats.update(json.loads(bringup.run_stats_path(bag).read_text()))
+    stats = json.loads(plant_stats_path(bag).read_text())
+    stats.update(json.loads(run_stats_path(bag).read_text()))
     return bag, stats
 
 
@@ -308,12 +310,12 @@ def timer_lateness(duration_s: float, period_s: float = 1e-3) -> dict:
 def bench_timer(args: argparse.Namespace) -> dict:
     """:func:`timer_lateness` for ``--timer-duration`` s, under ``--rt-priority`` if allowed."""
     priority = args.rt_priority
-    error = bringup.set_realtime_priority(os.getpid(), priority) if priority else None
+    error = set_realtime_priority(os.getpid(), priority) if priority else None
     try:
         result = timer_lateness(args.timer_duration)
     finally:
         if priority and error is None:
-            bringup.set_realtime_priority(os.getpid(), 0)
+            set_realtime_priority(os.getpid(), 0)
     result.update(duration_s=args.timer_duration, rt_priority=priority if error is None else 0)
     return result
 

@@ -42,14 +42,7 @@ from rclpy.parameter import parameter_value_to_python
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from sea_bringup_scripts.bringup import (
-    NodeProcess,
-    NodeSpec,
-    ros_context,
-    run_environment,
-    stop_processes,
-)
-from sea_bringup_scripts.check_driver import (
+from sea_bringup_scripts.check_driver_rules import (
     COMMAND_TIMEOUT_MAX_S,
     SETTLE_S,
     WATCHDOG_MARGIN_S,
@@ -68,7 +61,11 @@ from sea_bringup_scripts.check_driver import (
     names_error,
 )
 from sea_bringup_scripts.lifecycle_client import LifecycleClient, LifecycleError
-from sea_plant.ros_params import decode_joint_state, reliable_qos
+from sea_bringup_scripts.nodes import NodeSpec
+from sea_bringup_scripts.plan import run_environment
+from sea_bringup_scripts.processes import NodeProcess, stop_processes
+from sea_plant.cdr import decode_joint_state
+from sea_plant.ros_common import reliable_qos, ros_context
 
 #: Magnitude of the probe's torque command, N m (signs alternate over the motors): small, so
 #: that it is within any motor's limits and moves a real arm gently.
@@ -406,7 +403,7 @@ def probe_driver(
         log = Path(log_path or Path(tempfile.gettempdir()) / "sea_check_driver.log")
         env = run_environment(domain_id)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-        spec = NodeSpec(node, "", command[0], "")
+        spec = NodeSpec(node, "", command[0], "", 0, False)
         process = NodeProcess(spec, driver_argv(command), log, env)
         print(
             f"sea check-driver: started {' '.join(command)} (pid {process.pid}), "

@@ -1,63 +1,68 @@
-"""The ``sea`` command line: one entry point, one subcommand per job."""
+"""The ``sea`` command line: one entry point, one subcommand per job.
+
+Each subcommand is a module with ``add_arguments(parser)`` and ``main(args)``, imported only
+when its command runs (or its ``--help`` is asked): ``sea sim``, ``sea analyze`` and ``sea
+study`` load no rclpy, and no command pays for the imports of the others.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from pathlib import Path
 
-from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
 from sea_plant.validation import ParameterError
 
+#: Subcommand -> (module, help, usage or None).
+COMMANDS = {
+    "sim": (
+        "sea_bringup_scripts.sim",
+        "offline closed loop at 1 kHz without ROS (the paper's runs)",
+        None,
+    ),
+    "run": (
+        "sea_bringup_scripts.bringup",
+        "the closed loop as ROS 2 processes (plant, trajectory, controller, recorder), "
+        "recorded to MCAP and analysed",
+        None,
+    ),
+    "analyze": (
+        "sea_bringup_scripts.analyze",
+        "metrics and figures of recorded runs, side by side",
+        None,
+    ),
+    "replay": (
+        "sea_bringup_scripts.replay",
+        "republish a recorded run on its topics, as recorded",
+        None,
+    ),
+    "study": (
+        "sea_bringup_scripts.study",
+        "Monte Carlo over random model errors (batch simulation, no ROS)",
+        None,
+    ),
+    "bench": ("sea_bringup_scripts.bench", "the performance benchmarks", None),
+    "check-driver": (
+        "sea_bringup_scripts.check_driver",
+        "start a driver node and check it against docs/driver_interface.md",
+        "sea check-driver [options] -- COMMAND [ARGS...]",
+    ),
+}
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``sea`` parser with its subcommands."""
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``sea`` parser; the options of subcommand ``command`` (if one) added to it."""
     parser = argparse.ArgumentParser(
         prog="sea", description="SEA control suite: simulate, run, record and analyse."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    sim.add_arguments(
-        sub.add_parser("sim", help="offline closed loop at 1 kHz without ROS (the paper's runs)")
-    )
-    bringup.add_arguments(
-        sub.add_parser(
-            "run",
-            help="the closed loop as ROS 2 processes (plant, trajectory, controller, "
-            "recorder), recorded to MCAP and analysed",
-        )
-    )
-    analyze.add_arguments(
-        sub.add_parser("analyze", help="metrics and figures of recorded runs, side by side")
-    )
-    bringup.add_replay_arguments(
-        sub.add_parser("replay", help="republish a recorded run on its topics, as recorded")
-    )
-    study.add_arguments(
-        sub.add_parser(
-            "study", help="Monte Carlo over random model errors (batch simulation, no ROS)"
-        )
-    )
-    bench.add_arguments(sub.add_parser("bench", help="the performance benchmarks"))
-    check_driver.add_arguments(
-        sub.add_parser(
-            "check-driver",
-            help="start a driver node and check it against docs/driver_interface.md",
-            usage="sea check-driver [options] -- COMMAND [ARGS...]",
-        )
-    )
+    for name, (module, help_text, usage) in COMMANDS.items():
+        sub_parser = sub.add_parser(name, help=help_text, usage=usage)
+        if name == command:
+            importlib.import_module(module).add_arguments(sub_parser)
     return parser
-
-
-COMMANDS = {
-    "sim": sim.main,
-    "run": bringup.main,
-    "analyze": analyze.main,
-    "replay": bringup.replay_main,
-    "study": study.main,
-    "bench": bench.main,
-    "check-driver": check_driver.main,
-}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,9 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     index = Path(sys.prefix) / "share" / "ament_index"
     if not os.environ.get("AMENT_PREFIX_PATH") and index.is_dir():
         os.environ["AMENT_PREFIX_PATH"] = sys.prefix
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # The subcommand is the first argument that is not an option (``sea`` has only --help).
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command).parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        return importlib.import_module(COMMANDS[args.command][0]).main(args)
     except (ParameterError, FileNotFoundError) as exc:
         print(f"sea {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -28,9 +28,10 @@ import sys
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
-from sea_controller.controller_node import NODE_NAMES, ControllerNode
+from sea_controller import NODE_NAMES
+from sea_controller.controller_node import ControllerNode
 from sea_plant.plant_node import PlantNode
-from sea_plant.ros_params import make_executor, run_node
+from sea_plant.ros_common import make_executor, run_node
 from sea_trajectory.trajectory_node import TrajectoryNode
 
 NAME = "composed_loop"

@@ -9,6 +9,8 @@ file, so an offline run and a ROS run of one file are the same experiment.
 
 from __future__ import annotations
 
+import importlib.metadata
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,10 +18,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sea_controller import make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
+from sea_plant.param_table import section_values
 from sea_plant.validation import ParameterError
-from sea_trajectory import Profile, make_profile
+from sea_trajectory import Profile
+from sea_trajectory.schedule import ReferenceSchedule, schedule_from_values, trajectory_decls
 
 PACKAGE = "sea_bringup_scripts"
 DEFAULT_CONFIG = "paper.yaml"
@@ -28,11 +32,16 @@ DEFAULT_CONFIG = "paper.yaml"
 DDS_PROFILE = "fastdds.xml"
 #: The variable through which Fast DDS 2.x (rmw_fastrtps_cpp) loads a default profile file.
 DDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-CONTROLLER_NODES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 
 def config_dir() -> Path:
-    """The installed ``share/sea_bringup_scripts/config`` folder (source tree as a fallback)."""
+    """The installed ``share/sea_bringup_scripts/config`` folder.
+
+    Looked up in the ament index (``AMENT_PREFIX_PATH``, as on a sourced ROS install), else
+    in the files the installed distribution lists (a pip install puts them under its prefix's
+    ``share/``, wherever that is, with or without the index set), else in the source tree
+    (the package run from a checkout).
+    """
     try:
         from ament_index_python.packages import get_package_share_directory
 
@@ -41,6 +50,14 @@ def config_dir() -> Path:
             return path
     except (ImportError, LookupError, OSError, ValueError):
         pass
+    try:
+        files = importlib.metadata.distribution(PACKAGE).files or []
+    except importlib.metadata.PackageNotFoundError:
+        files = []
+    suffix = ("share", PACKAGE, "config", DEFAULT_CONFIG)
+    for file in files:
+        if file.parts[-len(suffix) :] == suffix:
+            return Path(file.locate()).resolve().parent
     return Path(__file__).resolve().parents[1] / "config"
 
 
@@ -78,17 +95,71 @@ def _flatten(prefix: str, tree: dict, out: dict) -> dict:
     return out
 
 
-def load_config(path: str | Path | None = None) -> dict[str, dict]:
-    """Read a parameter file into ``{node_name: {dotted.parameter: value}}``."""
-    path = resolve_config(path)
+def _section_pattern(key: str) -> re.Pattern[str]:
+    """The node names (fully qualified) a parameter file section ``key`` applies to.
+
+    rcl's rules: ``/**`` stands for any number of namespace tokens (none included), ``*``
+    for one; and a key without a leading ``/`` (``dsc_node``) applies in any namespace here,
+    as ``/**/dsc_node`` (:func:`namespaced_config` makes it so for the nodes).
+    """
+    if not key.startswith("/"):
+        key = "/**/" + key
+    tokens = key.strip("/").split("/")
+    regex = "".join(
+        "(/[^/]+)*" if tok == "**" else "/[^/]+" if tok == "*" else "/" + re.escape(tok)
+        for tok in tokens
+    )
+    return re.compile(f"^{regex}$")
+
+
+def _read_sections(path: Path) -> dict[str, dict]:
+    """The sections of a parameter file, ``{key: {dotted.parameter: value}}``, in file order."""
     with open(path, encoding="utf-8") as f:
         tree = yaml.safe_load(f) or {}
     out = {}
-    for node, section in tree.items():
+    for key, section in tree.items():
         params = (section or {}).get("ros__parameters")
         if not isinstance(params, dict):
-            raise ParameterError(f"{node}.ros__parameters", section, "a mapping of parameters")
-        out[node.lstrip("/")] = _flatten("", params, {})
+            raise ParameterError(f"{key}.ros__parameters", section, "a mapping of parameters")
+        out[str(key)] = _flatten("", params, {})
+    return out
+
+
+def load_config(path: str | Path | None = None, namespace: str = "") -> dict[str, dict]:
+    """Read a parameter file into ``{node_name: {dotted.parameter: value}}``.
+
+    The parameters each node of the suite (and each node a section names) gets in
+    ``namespace`` (``/a/b`` or ``""``), as rcl gives them: every section whose key matches
+    the node's fully qualified name (``plant_node``, ``/plant_node``, ``/**/plant_node``,
+    ``/**``, ``/arm1/plant_node``, see :func:`_section_pattern`), later sections of the file
+    overriding earlier ones.
+    """
+    sections = _read_sections(resolve_config(path))
+    names = {"plant_node", "trajectory_node", *NODE_NAMES.values()}
+    names |= {k.rstrip("/").rsplit("/", 1)[-1] for k in sections} - {"*", "**", ""}
+    patterns = [(_section_pattern(k), params) for k, params in sections.items()]
+    out = {}
+    for name in sorted(names):
+        fqn = f"{namespace.rstrip('/')}/{name}"
+        merged: dict = {}
+        for pattern, params in patterns:
+            if pattern.match(fqn):
+                merged.update(params)
+        out[name] = merged
+    return out
+
+
+def namespaced_config(path: str | Path, out: Path) -> Path:
+    """A copy of parameter file ``path`` at ``out`` whose plain keys apply in any namespace.
+
+    A section keyed ``dsc_node`` applies only to ``/dsc_node`` in rcl; written
+    ``/**/dsc_node`` it applies to the node in every namespace, as :func:`load_config` reads
+    it for ``sea sim``. Keys with a leading ``/`` are kept.
+    """
+    with open(path, encoding="utf-8") as f:
+        tree = yaml.safe_load(f) or {}
+    tree = {(k if str(k).startswith("/") else f"/**/{k}"): v for k, v in tree.items()}
+    out.write_text(yaml.safe_dump(tree, sort_keys=False))
     return out
 
 
@@ -137,25 +208,21 @@ class Experiment:
     nominal: SeaParams
     controller: object
     profile: Profile
+    reference: ReferenceSchedule
     x0: np.ndarray
     dt: float
     substeps: int
     duration: float
 
 
-def profile_from_params(params: dict) -> Profile:
-    """The reference profile of a ``trajectory_node`` parameter section."""
-    kind = params.get("profile", "lspb")
-    timing_keys = (
-        ("t_accel", "t_cruise", "t_decel", "t_start")
-        if kind in ("lspb", "2-1-2")
-        else (
-            "duration",
-            "t_start",
-        )
-    )
-    timing = {k: float(params[k]) for k in timing_keys if k in params}
-    return make_profile(kind, params["start_position"], params["goal_position"], **timing)
+def reference_from_params(params: dict) -> ReferenceSchedule:
+    """The reference of a ``trajectory_node`` parameter section, as the node builds it.
+
+    The node's own table and builder (:mod:`sea_trajectory.schedule`): every option the node
+    honours (profile, timing, ``t_start``, ``repeat``, ``hold_time``, joint range) means the
+    same here, with the node's defaults for what the section leaves out.
+    """
+    return schedule_from_values(section_values(trajectory_decls(), params))
 
 
 def build_experiment(
@@ -169,14 +236,15 @@ def build_experiment(
     ``error`` (relative, either sign) replaces the controller's nominal model by the plant's
     parameters scaled by ``1 + error`` (:meth:`SeaParams.scaled`); ``None`` keeps the file's.
     """
-    if controller not in CONTROLLER_NODES:
-        raise ParameterError("controller", controller, f"one of {sorted(CONTROLLER_NODES)}")
-    plant_cfg = config["plant_node"]
+    if controller not in NODE_NAMES:
+        raise ParameterError("controller", controller, f"one of {sorted(NODE_NAMES)}")
+    plant_cfg = config.get("plant_node", {})
     true = physics_params(plant_cfg)
-    nominal, gains, dt = split_controller_params(config[CONTROLLER_NODES[controller]])
+    nominal, gains, dt = split_controller_params(config.get(NODE_NAMES[controller], {}))
     if error is not None:
         nominal = true.scaled(error)
-    profile = profile_from_params(config["trajectory_node"])
+    reference = reference_from_params(config.get("trajectory_node", {}))
+    profile = reference.forward
     plant = SeaModel(true)
     q0 = np.asarray(plant_cfg.get("initial_position", profile.q0), dtype=float)
     if duration is None:
@@ -186,6 +254,7 @@ def build_experiment(
         nominal=nominal,
         controller=make_controller(controller, nominal, gains, dt),
         profile=profile,
+        reference=reference,
         x0=plant.held_state(q0),
         dt=dt,
         substeps=int(plant_cfg.get("substeps", 1)),

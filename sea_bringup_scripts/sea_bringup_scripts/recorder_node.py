@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import TransitionEvent
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -35,7 +35,10 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
-from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qos
+from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
+from sea_plant.param_table import ParamDecl
+from sea_plant.ros_common import make_executor, reliable_qos
+from sea_plant.ros_params import declare_all, parse_help
 from sea_plant.validation import ParameterError
 
 #: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
@@ -57,17 +60,6 @@ TOPIC_TYPES: dict[str, type] = {
     "transition_event": TransitionEvent,
 }
 
-DEFAULT_TOPICS = [
-    "joint_states",
-    "reference",
-    "torque_command",
-    "estimates",
-    "diagnostics",
-    "/clock",
-]
-
-#: Name of the MCAP metadata record holding the per-topic counts.
-METADATA_NAME = "sea_recorder"
 
 # After a stop request, callbacks keep running until no message arrived for this long (s), so
 # that messages already delivered to the process are written; at most for _DRAIN_MAX_S.
@@ -284,15 +276,6 @@ class RecorderNode(Node):
         """``{topic: {"received": n, "written": m, "lost": k}}`` of every subscribed topic."""
         counts = self._writer.counts
         return {t: asdict(counts.get(t, ChannelCounts())) for t in self._types}
-
-
-def make_executor(context: rclpy.context.Context | None = None) -> Executor:
-    """The recorder's executor: rclpy's EventsExecutor when available, else single threaded."""
-    try:
-        from rclpy.experimental.events_executor import EventsExecutor
-    except ImportError:
-        return SingleThreadedExecutor(context=context)
-    return EventsExecutor(context=context)
 
 
 def spin_until_stopped(

@@ -3,12 +3,16 @@
 The messages are republished as the recorded CDR bytes (no deserialization), each at the
 absolute deadline ``start + (log_time - first_log_time) / rate`` so that sleep errors do not
 accumulate. ``/clock``, when recorded (lockstep mode), is republished like any other topic, so
-nodes with ``use_sim_time`` follow the recorded sim time.
+nodes with ``use_sim_time`` follow the recorded sim time. The command line ``sea replay`` is
+:func:`add_arguments` and :func:`main`.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
+import os
+import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -22,14 +26,15 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
+from sea_bringup_scripts.config import dds_environment
 from sea_bringup_scripts.mcap_io import BagReader, TopicInfo
-from sea_plant.ros_params import reliable_qos
+from sea_plant.ros_common import LOOP_PUBLISHER_QOS, ros_context
 from sea_plant.validation import ParameterError, check_scalar
 
 #: Publisher QoS of a topic recorded without offered QoS, and the history depth used when the
 #: recorded history is not KEEP_LAST with a depth (DDS discovery does not carry the history, so
-#: rosbag2 and the recorder store ``unknown``/0): the loop's own RELIABLE, KEEP_LAST 100.
-DEFAULT_QOS = reliable_qos(100)
+#: rosbag2 and the recorder store ``unknown``/0): the loop's own.
+DEFAULT_QOS = LOOP_PUBLISHER_QOS
 
 _RELIABILITY = {
     QosReliability.RELIABLE: ReliabilityPolicy.RELIABLE,
@@ -192,3 +197,56 @@ def replay(
         if own_context is not None:
             node.destroy_node()
             rclpy.try_shutdown(context=own_context)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``sea replay``."""
+    parser.add_argument("bag", help="recorded run (.mcap)")
+    parser.add_argument(
+        "--rate", type=float, default=1.0, help="speed factor of the recorded timing (default 1)"
+    )
+    parser.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    parser.add_argument(
+        "--topic",
+        action="append",
+        dest="topics",
+        help="replay this recorded topic only (repeatable; default: all, /clock included)",
+    )
+    parser.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber on every topic before starting",
+    )
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: inherited)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``sea replay`` (:func:`replay`) until the end or SIGINT/SIGTERM; exit code 0."""
+    if args.domain_id is not None:
+        check_scalar("domain-id", args.domain_id, 0, 232)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.update(dds_environment(os.environ))  # before the context: Fast DDS reads it once
+    stop = threading.Event()
+    handled = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda _signum, _frame: stop.set()) for s in handled}
+    context = ros_context(args.domain_id)
+    node = rclpy.create_node("sea_replay", context=context)
+    try:
+        count = replay(
+            args.bag,
+            args.rate,
+            args.topics,
+            args.loop,
+            node,
+            wait_for_subscribers=args.wait_for_subscribers,
+            stop_event=stop,
+        )
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    print(f"sea replay: {count} messages published from {args.bag}")
+    return 0

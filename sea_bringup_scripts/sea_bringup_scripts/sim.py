@@ -41,7 +41,7 @@ def run_case(config: dict, controller: str, case: str, error: float, duration: f
     exp = build_experiment(config, controller, error if case == "param-error" else None, duration)
     start = time.perf_counter()
     result = simulate(
-        exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt, exp.substeps
+        exp.plant, exp.controller, exp.reference, exp.duration, exp.x0, exp.dt, exp.substeps
     )
     settings = {
         "controller": controller,

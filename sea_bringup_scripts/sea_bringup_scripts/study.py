@@ -29,14 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from sea_bringup_scripts.config import (
-    CONTROLLER_NODES,
     build_experiment,
     load_config,
     physics_params,
     resolve_config,
 )
 from sea_bringup_scripts.simulation import batch_metrics, simulate_batch
-from sea_controller import make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_plant import SeaParams
 from sea_plant.validation import ParameterError, check_scalar
 
@@ -92,8 +91,8 @@ def _experiments(config: dict, controllers: list[str], duration: float | None) -
     if not controllers:
         raise ParameterError("controllers", controllers, "at least one controller")
     for kind in controllers:
-        if kind not in CONTROLLER_NODES:
-            raise ParameterError("controllers", kind, f"among {sorted(CONTROLLER_NODES)}")
+        if kind not in NODE_NAMES:
+            raise ParameterError("controllers", kind, f"among {sorted(NODE_NAMES)}")
     return {kind: build_experiment(config, kind, None, duration) for kind in controllers}
 
 
@@ -132,7 +131,7 @@ def _run_members(exp, kind: str, nominal: list[SeaParams], progress) -> tuple:
             run = simulate_batch(
                 exp.plant,
                 controller,
-                exp.profile,
+                exp.reference,
                 exp.duration,
                 exp.x0,
                 exp.dt,
@@ -461,7 +460,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controllers",
         type=_controller_list,
-        default=list(CONTROLLER_NODES),
+        default=list(NODE_NAMES),
         help="comma-separated controller kinds among dsc, bc, adaptive (default: all three)",
     )
     parser.add_argument(

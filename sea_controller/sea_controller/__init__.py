@@ -22,6 +22,9 @@ CONTROLLERS = {
     "adaptive": (AdaptiveDscController, AdaptiveDscGains),
 }
 REFERENCE_CONTROLLERS = {"bc": BacksteppingController, "dsc": DscController}
+#: Node name of each controller kind (``ros2 run sea_controller <name>``): the one table of
+#: them, read by the nodes, ``sea run``, the launch file and the analysis.
+NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 
 def make_controller(
@@ -61,6 +64,7 @@ __all__ = [
     "DscGains",
     "FastBacksteppingController",
     "FastDscController",
+    "NODE_NAMES",
     "REFERENCE_CONTROLLERS",
     "make_controller",
 ]

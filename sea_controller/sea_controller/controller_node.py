@@ -17,8 +17,8 @@ configures and activates itself; with ``-p autostart:=false`` it waits in ``unco
 a manager (``sea run``) to call ``<node>/change_state``. Torque commands are published only
 while ``active``; each activation restarts the control law from the next state (bumpless).
 
-Executor: rclpy's EventsExecutor (:func:`sea_plant.ros_params.make_executor`), serviced by
-bounded ``spin_once`` calls (:func:`sea_plant.ros_params.spin_until_stopped`). Measured in
+Executor: rclpy's EventsExecutor (:func:`sea_plant.ros_common.make_executor`), serviced by
+bounded ``spin_once`` calls (:func:`sea_plant.ros_common.spin_until_stopped`). Measured in
 lockstep against a test plant (3000 steps, 2 joints): about half the node CPU per step of the
 SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (p50 0.9 vs
 1.4 ms). Its ``spin()`` is not usable: it ignores SIGINT/SIGTERM and burns CPU when idle.
@@ -48,30 +48,31 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_controller import CONTROLLERS, make_controller
+from sea_controller import CONTROLLERS, NODE_NAMES, make_controller
 from sea_controller.adaptive import AdaptiveDscController
 from sea_controller.backstepping import CHOICE_GAINS, DscController
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
-from sea_plant.params import joint_count
-from sea_plant.ros_params import (
-    LOOP_PUBLISHER_QOS,
-    JointStateView,
+from sea_plant.cdr import JointStateView, decode_joint_state
+from sea_plant.param_table import (
     ParamDecl,
-    declare_all,
-    decode_joint_state,
     help_text,
     joint_range_decls,
+    physics_decls,
+    validate_value,
+)
+from sea_plant.params import joint_count
+from sea_plant.ros_common import (
+    LOOP_PUBLISHER_QOS,
     lifecycle_state,
     make_executor,
-    physics_decls,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_ns,
-    validate_value,
 )
+from sea_plant.ros_params import declare_all
 from sea_plant.safety import (
     TRIPPED,
     JointRange,
@@ -82,9 +83,6 @@ from sea_plant.safety import (
 )
 from sea_plant.validation import ParameterError, check_vector
 
-#: Default node name of each controller kind (``ros2 run sea_controller <name>``).
-NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
-
 #: QoS of ``joint_states``: RELIABLE like the plant's publisher (a BEST_EFFORT reader would match
 #: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
 #: computes on the newest state, not on a backlog (a state arriving before the previous one was
@@ -93,7 +91,7 @@ STATE_QOS = reliable_qos(1)
 #: QoS of ``reference``: RELIABLE; depth 10 because the trajectory node publishes two samples
 #: back to back on the first state (for t and t + period) and both are needed.
 REFERENCE_QOS = reliable_qos(10)
-#: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
+#: QoS of ``torque_command``: the suite's loop QoS.
 COMMAND_QOS = LOOP_PUBLISHER_QOS
 #: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
 ESTIMATES_QOS = COMMAND_QOS
@@ -404,9 +402,9 @@ class ControllerNode(LifecycleNode):
 
     Publishes
 
-    - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (RELIABLE,
-      KEEP_LAST 100, VOLATILE): N motor torques (N m) in motor order, layout dim ``motors``,
-      within ``torque_limit`` and ``torque_rate_limit``.
+    - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (the loop
+      QoS, :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`): N motor torques (N m) in
+      motor order, layout dim ``motors``, within ``torque_limit`` and ``torque_rate_limit``.
     - ``estimates`` (std_msgs/msg/Float64MultiArray), ``adaptive_dsc_node`` only, QoS
       :data:`ESTIMATES_QOS` (that of ``torque_command``), one after each command: the
       controller's parameter estimates after that step,

@@ -46,16 +46,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.ros_params import (
+from sea_plant.param_table import ParamDecl
+from sea_plant.ros_common import (
     LOOP_PUBLISHER_QOS,
-    ParamDecl,
     StopRequest,
-    declare_all,
     lifecycle_state,
     period_ns,
     reliable_qos,
     stamp_msg,
 )
+from sea_plant.ros_params import declare_all
 from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
     NOT_ACTIVE,
@@ -69,7 +69,7 @@ from sea_plant.validation import ParameterError, check_vector
 #: Range of the state-to-command latency histogram, s (beyond: clamped into the end bins).
 LATENCY_RANGE_S = (1e-6, 10.0)
 
-#: QoS of joint_states: the suite's loop publisher QoS (RELIABLE, KEEP_LAST 1000, VOLATILE).
+#: QoS of joint_states: the suite's loop publisher QoS.
 LOOP_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
 #: the newest command matters in real time (lockstep has one command in flight at a time).

@@ -11,7 +11,7 @@ brake, command watchdog and safe torque, limits), diagnostics. The device I/O si
     import my_bus  # the device's own library (an example)
     import numpy as np
     from sea_plant.driver import Measurement, Transport, run_driver
-    from sea_plant.ros_params import ParamDecl
+    from sea_plant.param_table import ParamDecl
 
     DEVICE_DECLS = [
         ParamDecl("spring_stiffness", [40.0, 30.0], "K_i, N m/rad", 0.0, None, True),
@@ -69,16 +69,11 @@ from rclpy.executors import Executor
 from sea_plant.actuator_node import ActuatorNode, actuator_decls
 from sea_plant.fast_model import FastSeaModel
 from sea_plant.model import SeaModel
+from sea_plant.param_table import ParamDecl, physics_decls
 from sea_plant.params import params_from_values
 from sea_plant.plant_node import sim_decls
-from sea_plant.ros_params import (
-    ParamDecl,
-    declare_all,
-    make_executor,
-    parse_help,
-    physics_decls,
-    run_node,
-)
+from sea_plant.ros_common import make_executor, run_node
+from sea_plant.ros_params import declare_all, parse_help
 from sea_plant.safety import array_error
 from sea_plant.validation import check_vector
 
@@ -146,7 +141,7 @@ class Transport(ABC):
         Parameters
         ----------
         declare : callable
-            ``declare(decls)`` declares :class:`~sea_plant.ros_params.ParamDecl` entries on the
+            ``declare(decls)`` declares :class:`~sea_plant.param_table.ParamDecl` entries on the
             node and returns their validated values by name (raises ParameterError); it may be
             called several times, e.g. to size the defaults of later ones.
         """

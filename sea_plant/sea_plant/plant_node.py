@@ -36,19 +36,16 @@ from sea_plant.faults import (
     CommandFaults,
 )
 from sea_plant.model import SeaModel
+from sea_plant.param_table import ParamDecl, physics_decls
 from sea_plant.params import params_from_values
-from sea_plant.ros_params import (
-    ParamDecl,
-    declare_all,
+from sea_plant.ros_common import (
     make_executor,
-    on_parameter_change,
-    parse_help,
-    physics_decls,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
 )
+from sea_plant.ros_params import declare_all, on_parameter_change, parse_help
 from sea_plant.validation import check_vector
 
 # The QoS of the node's topics, importable from here as before the shared base existed.
@@ -146,9 +143,9 @@ class PlantNode(ActuatorNode):
     Topics (relative names; made at configure, destroyed at cleanup, all plain publishers: the
     state and the reports stay readable while inactive):
 
-    - publishes ``joint_states`` (sensor_msgs/JointState, QoS :data:`LOOP_QOS`: RELIABLE,
-      KEEP_LAST 1000, VOLATILE) once per step from the first activation on, in ``active`` and
-      ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
+    - publishes ``joint_states`` (sensor_msgs/JointState, QoS :data:`LOOP_QOS`, the loop QoS
+      :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`) once per step from the first
+      activation on, in ``active`` and ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
       ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
       ``name`` = joint1..N, motor1..N; ``position`` = [q, theta] (rad); ``velocity`` =
       [q', theta'] (rad/s); ``effort`` = [K (theta - q) (N m, spring torque on each link),

@@ -7,8 +7,6 @@ Run it with ``ros2 run sea_trajectory trajectory_node --ros-args --params-file p
 
 from __future__ import annotations
 
-import inspect
-import math
 import sys
 from array import array
 
@@ -20,145 +18,25 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from sea_plant.ros_params import (
+from sea_plant.cdr import joint_state_stamp_ns
+from sea_plant.ros_common import (
     LOOP_PUBLISHER_QOS,
-    ParamDecl,
-    declare_all,
-    joint_range_decls,
-    joint_state_stamp_ns,
     make_executor,
-    parse_help,
     period_ns,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
 )
-from sea_plant.safety import JointRange
-from sea_plant.validation import ParameterError
-from sea_trajectory.profiles import (
-    PAPER_Q0_RAD,
-    PAPER_QF_RAD,
-    PROFILE_KINDS,
-    Profile,
-    TrapezoidalProfile,
-    make_profile,
-)
+from sea_plant.ros_params import declare_all, parse_help
+from sea_trajectory.schedule import schedule_from_values, trajectory_decls
 
 NODE_NAME = "trajectory_node"
-START_ON = ("first_state", "first_command", "trigger")
-#: Profile kinds timed by t_accel, t_cruise, t_decel; the others (polynomials) by duration.
-LSPB_KINDS = ("lspb", "2-1-2")
-#: Default duration of the polynomial profiles, s: the length of the default LSPB (2 + 1 + 2).
-DEFAULT_DURATION_S = 5.0
-
-#: Publisher QoS of ``reference``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
+#: Publisher QoS of ``reference``: the suite's loop QoS.
 REFERENCE_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of ``joint_states``: RELIABLE like the plant; depth 10, enough for a short
 #: stall (every state gets its lookahead sample) yet bounded.
 STATE_QOS = reliable_qos(10)
-
-# Error names of make_profile -> the node's parameter names.
-_RENAMED = {"kind": "profile", "q0": "start_position", "qf": "goal_position"}
-
-
-def trajectory_decls() -> list[ParamDecl]:
-    """The trajectory node's parameters (LSPB timing defaults: :class:`TrapezoidalProfile`'s)."""
-    lspb = inspect.signature(TrapezoidalProfile).parameters
-    return [
-        ParamDecl(
-            "profile",
-            "lspb",
-            "reference profile: lspb (= 2-1-2, the paper's), quintic, septic or nonic",
-            choices=PROFILE_KINDS,
-        ),
-        ParamDecl("start_position", list(PAPER_Q0_RAD), "q0, start joint angles, rad"),
-        ParamDecl("goal_position", list(PAPER_QF_RAD), "qf, goal joint angles, rad"),
-        # The timing ranges are the profile classes' own (make_profile checks them).
-        ParamDecl("t_accel", lspb["t_accel"].default, "lspb: constant-acceleration blend, s, > 0"),
-        ParamDecl("t_cruise", lspb["t_cruise"].default, "lspb: constant-velocity part, s, >= 0"),
-        ParamDecl("t_decel", lspb["t_decel"].default, "lspb: constant-deceleration blend, s, > 0"),
-        ParamDecl("duration", DEFAULT_DURATION_S, "quintic, septic, nonic: motion time, s, > 0"),
-        ParamDecl("t_start", 0.0, "start of the motion after the trajectory origin, s", 0.0),
-        ParamDecl(
-            "start_on",
-            "first_state",
-            "trajectory origin: the stamp of the first joint_states; or the first sample after "
-            "the first torque_command (the controller is running: no reference runs away from "
-            "a braked arm in real time); or after a call of the std_srvs/Trigger service 'start'",
-            choices=START_ON,
-        ),
-        ParamDecl(
-            "repeat", False, "go back and forth between start and goal, hold_time at each end"
-        ),
-        ParamDecl("hold_time", 1.0, "repeat: time at rest at each end of a motion, s", 0.0),
-        ParamDecl(
-            "sample_period",
-            1e-3,
-            "lookahead, s: on a state stamped t the sample for t + this is published (the "
-            "plant's sample period)",
-            0.0,
-            None,
-            True,
-        ),
-        *joint_range_decls(),
-    ]
-
-
-def build_profile(values: dict[str, object], q0: object, qf: object) -> Profile:
-    """The profile of the node's parameter values from ``q0`` to ``qf`` (rad).
-
-    Raises
-    ------
-    ParameterError
-        From :func:`make_profile`, renamed to the node's parameter names.
-    """
-    kind = values["profile"]
-    keys = ("t_accel", "t_cruise", "t_decel") if kind in LSPB_KINDS else ("duration",)
-    timing = {k: values[k] for k in (*keys, "t_start")}
-    try:
-        return make_profile(kind, q0, qf, **timing)
-    except ParameterError as exc:
-        base, bracket, index = exc.name.partition("[")
-        name = _RENAMED.get(base, base) + bracket + index
-        raise ParameterError(name, exc.value, exc.allowed) from None
-
-
-class ReferenceSchedule:
-    """The reference at trajectory time ``tau`` (s since the origin), with optional repeat.
-
-    Without ``backward`` it is ``forward`` itself. With it, cycle ``i`` (``tau`` in
-    ``[i P, (i + 1) P)``, ``P = forward.t_end + hold_time``) is ``forward`` for even ``i``
-    and ``backward`` for odd ``i``, sampled at ``tau - i P``: the motion restarts after its
-    end plus ``hold_time``, going back and forth. The profiles hold their end points, so the
-    reference is continuous across cycles when ``backward`` goes from ``forward.qf`` to
-    ``forward.q0`` with the same timing.
-
-    Parameters
-    ----------
-    forward : Profile
-        The profile of the first cycle.
-    backward : Profile, optional
-        The profile of the odd cycles; no repeat if None.
-    hold_time : float
-        Rest at the end of each cycle, s, >= 0.
-    """
-
-    def __init__(
-        self, forward: Profile, backward: Profile | None = None, hold_time: float = 0.0
-    ) -> None:
-        self.forward = forward
-        self.backward = backward
-        #: Length of a cycle, s (inf without repeat).
-        self.period = math.inf if backward is None else forward.t_end + hold_time
-
-    def sample(self, tau: float, order: int = 2) -> np.ndarray:
-        """Rows position (rad), velocity (rad/s), ... up to ``order``, shape (order + 1, N)."""
-        if tau < self.period:  # also before the origin: the first profile holds q0
-            return self.forward.sample(tau, order)
-        cycle = math.floor(tau / self.period)
-        profile = self.forward if cycle % 2 == 0 else self.backward
-        return profile.sample(tau - cycle * self.period, order)
 
 
 class TrajectoryNode(Node):
@@ -168,10 +46,11 @@ class TrajectoryNode(Node):
 
     - subscribes ``joint_states`` (sensor_msgs/JointState, :data:`STATE_QOS`: RELIABLE,
       KEEP_LAST 10): only ``header.stamp`` is used, it paces the node.
-    - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`:
-      RELIABLE, KEEP_LAST 100, VOLATILE), one point: ``header.stamp`` = the time ``s`` the
-      sample is for; ``joint_names`` = joint1..N; ``positions`` (rad), ``velocities``
-      (rad/s), ``accelerations`` (rad/s^2) of the profile at ``tau = s - t0``;
+    - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`, the
+      loop QoS :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`), one point:
+      ``header.stamp`` = the time ``s`` the sample is for; ``joint_names`` = joint1..N;
+      ``positions`` (rad), ``velocities`` (rad/s), ``accelerations`` (rad/s^2) of the
+      profile at ``tau = s - t0``;
       ``time_from_start`` = ``s - t0``.
     - service ``start`` (std_srvs/Trigger), only with ``start_on:=trigger``.
     - subscribes ``torque_command`` (std_msgs/Float64MultiArray), only with
@@ -185,7 +64,7 @@ class TrajectoryNode(Node):
     of the first sample not yet published then (the first state's if none came yet). Before
     the origin the samples hold ``start_position`` with zero derivatives and
     ``time_from_start`` 0. With ``repeat`` the
-    motion goes back and forth (:class:`ReferenceSchedule`).
+    motion goes back and forth (:class:`~sea_trajectory.schedule.ReferenceSchedule`).
 
     Parameters (ROS, all read-only)
     -------------------------------
@@ -216,19 +95,8 @@ class TrajectoryNode(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)
         values = declare_all(self, trajectory_decls())
-        forward = build_profile(values, values["start_position"], values["goal_position"])
-        # The profiles move monotonically from start to goal: the ends bound every sample.
-        joints = JointRange(
-            values["joint_position_min"], values["joint_position_max"], forward.n_joints
-        )
-        joints.check("start_position", forward.q0)
-        joints.check("goal_position", forward.qf)
-        backward = (
-            build_profile(values, values["goal_position"], values["start_position"])
-            if values["repeat"]
-            else None
-        )
-        self.schedule = ReferenceSchedule(forward, backward, values["hold_time"])
+        self.schedule = schedule_from_values(values)
+        forward, backward = self.schedule.forward, self.schedule.backward
         self._period_ns = period_ns("sample_period", values["sample_period"])
         n = forward.n_joints
         self._hold = np.zeros((3, n))

@@ -1,0 +1,180 @@
+"""The ROS plumbing every node of the suite shares: stamps, QoS, executor, signals, ``main``.
+
+Stamps are integer nanoseconds (:func:`period_ns`, :func:`stamp_msg`, :func:`stamp_ns`), so
+that ``t0 + k dt`` is exact. Every topic is RELIABLE and VOLATILE (:func:`reliable_qos`,
+:data:`LOOP_PUBLISHER_QOS`). A node's ``main`` is :func:`run_node`: init, build, spin until
+SIGINT/SIGTERM (:func:`spin_until_stopped`, :class:`StopRequest`), shut down, exit code.
+"""
+
+from __future__ import annotations
+
+import gc
+import signal
+from collections.abc import Callable, Sequence
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from sea_plant.ros_params import check_known_parameters
+from sea_plant.validation import ParameterError
+
+#: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
+EXIT_BAD_PARAMETER = 2
+
+# Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
+_SPIN_TIMEOUT_S = 0.1
+
+
+def period_ns(name: str, seconds: float) -> int:
+    """A period (s) as integer nanoseconds, so that stamps ``t0 + k dt`` are exact.
+
+    Raises
+    ------
+    ParameterError
+        ``seconds`` is not a whole number of nanoseconds (to 1 ppm).
+    """
+    ns = round(seconds * 1e9)
+    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-6 * seconds * 1e9:
+        raise ParameterError(name, seconds, "a whole number of nanoseconds in (0, inf) s")
+    return ns
+
+
+def stamp_msg(ns: int) -> Time:
+    """Integer nanoseconds as a builtin_interfaces/Time (``nanosec`` in [0, 1e9))."""
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns(stamp: Time) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ros_context(domain_id: int | None) -> Context:
+    """A new initialised rclpy Context in ``domain_id`` (default: ``ROS_DOMAIN_ID`` or 0).
+
+    rclpy's signal handlers stay off: the caller handles SIGINT and SIGTERM itself (``sea
+    run``, ``sea replay``, ``sea check-driver``).
+    """
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+def make_executor(context: rclpy.context.Context | None = None) -> Executor:
+    """A single-threaded executor: rclpy's EventsExecutor if available, else the classic one.
+
+    The EventsExecutor costs less CPU per callback; both run callbacks one at a time in the
+    calling thread, so a node's state needs no locking.
+    """
+    try:
+        from rclpy.experimental.events_executor import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+class StopRequest:
+    """SIGINT and SIGTERM handlers that only note the request, checked by the node's loop.
+
+    rclpy's own handlers chain to Python's, which raises KeyboardInterrupt wherever the main
+    thread is, possibly inside a callback, half-way through a step; with these the loop ends
+    between two callbacks. Install after ``rclpy.init`` (they replace rclpy's handlers).
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        signal.signal(signal.SIGINT, self._handle)
+        signal.signal(signal.SIGTERM, self._handle)
+
+    def _handle(self, _signum: int, _frame: object) -> None:
+        self.requested = True
+
+
+def spin_until_stopped(
+    executor: Executor,
+    context: rclpy.context.Context | None = None,
+    done: Callable[[], bool] = lambda: False,
+) -> None:
+    """Run callbacks until SIGINT, SIGTERM (see :class:`StopRequest`), context shutdown or done.
+
+    A loop of bounded ``spin_once``: the EventsExecutor's ``spin()`` does not return on SIGINT
+    (rclpy 7.1), and the stop flag is checked between two waits. ``done()`` is checked there
+    too (e.g. a lifecycle node's ``finalized``).
+    """
+    stop = StopRequest()
+    context = context or rclpy.get_default_context()
+    while not stop.requested and context.ok() and not done():
+        executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
+
+
+def run_node(
+    name: str,
+    make_node: Callable[[], Node],
+    spin: Callable[[Node], None],
+    args: Sequence[str] | None = None,
+) -> int:
+    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, shut down; the exit code.
+
+    Returns 0 after a clean stop and :data:`EXIT_BAD_PARAMETER` (2) when ``make_node`` raises
+    :class:`ParameterError`, whose text (``invalid parameter '<name>': <value> (allowed:
+    <range>)``) is logged as one error line, or when the node was given a parameter it does
+    not declare (:func:`check_known_parameters`). ``make_node`` may also build a composition
+    of nodes run by one ``spin``: an object with ``destroy_node()`` and a ``nodes`` list.
+    """
+    rclpy.init(args=None if args is None else list(args))
+    node = None
+    try:
+        node = make_node()
+        for each in getattr(node, "nodes", (node,)):
+            check_known_parameters(each)
+        # The start-up objects (modules, types, compiled code: ~10^5) would be traversed by
+        # every full collection, a pause of several ms in the 1 kHz loop; frozen, they are not.
+        gc.freeze()
+        spin(node)
+        return 0
+    except ParameterError as exc:
+        rclpy.logging.get_logger(name).error(str(exc))
+        return EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def lifecycle_state(node: Node) -> str:
+    """Label of a lifecycle node's current state (``unconfigured``, ``inactive``, ...).
+
+    rclpy 7.1 (Jazzy) has no public accessor; its state machine is what ``get_state`` answers
+    from.
+    """
+    return node._state_machine.current_state[1]
+
+
+def reliable_qos(depth: int) -> QoSProfile:
+    """RELIABLE, KEEP_LAST ``depth``, VOLATILE: the QoS of every topic of the suite.
+
+    Only the depth differs between uses: deep on publishers (the recorder must get every
+    message, KEEP_LAST never blocks the publisher), shallow on control-path subscriptions
+    (act on the newest sample, never on a backlog). Each node states its depths and why.
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+#: QoS of the loop's 1 kHz publishers (joint_states, reference, torque_command): RELIABLE,
+#: KEEP_LAST 1000 (1 s at 1 kHz), VOLATILE. KEEP_LAST never blocks the publisher, and a
+#: subscriber that stalls for up to a second (the recorder at start-up or under load) still
+#: gets every message; a late joiner wants the current sample, not the history.
+LOOP_PUBLISHER_QOS = reliable_qos(1000)
