@@ -113,6 +113,16 @@ class Ending:
         return f"{how}, last signal sent {signal.Signals(self.signal).name}"
 
 
+def wait_exit(processes: Sequence[NodeProcess], timeout_s: float) -> None:
+    """Wait until every process of ``processes`` has exited, at most ``timeout_s`` in all."""
+    deadline = time.monotonic() + timeout_s
+    for p in processes:
+        try:
+            p.popen.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+
+
 def stop_processes(
     stages: Iterable[Sequence[NodeProcess]], timeout_s: float = STOP_TIMEOUT_S
 ) -> dict[str, Ending]:
@@ -136,12 +146,7 @@ def stop_processes(
             for p in running:
                 p.signal_group(signum)
                 sent[p.spec.name] = signum
-            deadline = time.monotonic() + timeout_s
-            for p in running:
-                try:
-                    p.popen.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
+            wait_exit(running, timeout_s)
         for p in stage:
             # Anything the node left in its group (normally nothing) goes too.
             p.signal_group(signal.SIGKILL)

@@ -19,11 +19,13 @@ from typing import TYPE_CHECKING
 from sea_bringup_scripts.nodes import PLANT, RECORDER, TRAJECTORY, WATCHER, NodeSpec
 from sea_bringup_scripts.plan import LOOP_TOPICS, RunPlan, transition_event_topic
 from sea_bringup_scripts.processes import (
+    STOP_TIMEOUT_S,
     Ending,
     NodeProcess,
     process_cpu_seconds,
     set_realtime_priority,
     stop_processes,
+    wait_exit,
 )
 
 if TYPE_CHECKING:  # imports rclpy, which only the commands that run nodes load
@@ -415,8 +417,12 @@ class Supervisor:
 
         The loop first, all at once (in lockstep the plant steps on as long as both it and the
         controller run, and a node takes a while to act on SIGINT); the recorder last, so that
-        it writes everything the others published.
+        it writes everything the others published. A process whose managed nodes all went
+        through ``shutdown`` exits by itself (after its linger): it is given
+        :data:`~sea_bringup_scripts.processes.STOP_TIMEOUT_S` to do so before any signal, which
+        would land in its teardown (a SIGINT there killed bc_node in 31 of 36 tries).
         """
         started = [self.processes[s.name] for s in self.specs if s.name in self.processes]
+        wait_exit([p for p in started if self.ended_by_shutdown(p.spec.name)], STOP_TIMEOUT_S)
         recorder = [p for p in started if p.spec == RECORDER]
         return stop_processes([[p for p in started if p.spec != RECORDER], recorder])

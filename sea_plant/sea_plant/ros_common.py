@@ -147,6 +147,12 @@ def run_node(
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # The process exits now. rclpy's shutdown put Python's SIGINT handler back, so a
+        # SIGINT from here on (a stop sent while a node exits after its lifecycle shutdown)
+        # raised KeyboardInterrupt in the teardown and killed the process (exit -2; 31 of 36
+        # tries 0.2-0.3 s after the shutdown). Ignored, it ends nothing it was not ending
+        # anyway (SIG_IGN lasts through Python's finalisation); SIGTERM still ends a hang.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def lifecycle_state(node: Node) -> str:
