@@ -508,14 +508,26 @@ def test_dds_profile_resends_lost_samples_well_within_the_loop_history():
 
 
 def test_node_with_bad_parameter_stops_the_run(tmp_path):
-    # A node-only parameter (sea run checks the experiment's own before starting anything).
-    config = paper_config(tmp_path, **{"t_start: 0.0": "t_start: 0.0\n    hold_time: -1.0"})
+    # A node-only parameter (sea run checks the experiment's own before starting anything:
+    # the trajectory's hold_time, which this test used, is one of them since sea sim reads
+    # every trajectory option).
+    config = paper_config(tmp_path, **{"substeps: 1": "substeps: 1\n    command_timeout: -1.0"})
     run = sea_run(tmp_path, "dsc", "lockstep", LOCKSTEP_DURATION_S, config)
     assert run.returncode != 0
-    assert "node trajectory_node died (exit code 2)" in run.stderr, run.output()
-    assert "invalid parameter 'hold_time'" in run.stderr, run.output()
+    assert "node plant_node died (exit code 2)" in run.stderr, run.output()
+    assert "invalid parameter 'command_timeout'" in run.stderr, run.output()
     assert run.pids, run.output()
     assert processes_left(run.pids, str(tmp_path)) == []
+
+
+def test_bad_parameter_of_the_experiment_stops_sea_run_before_any_node(tmp_path):
+    """The experiment's parameters (here the trajectory's hold_time) are checked offline
+    first, with the node's own table: one line, exit 2, nothing started."""
+    config = paper_config(tmp_path, **{"t_start: 0.0": "t_start: 0.0\n    hold_time: -1.0"})
+    run = sea_run(tmp_path, "dsc", "lockstep", LOCKSTEP_DURATION_S, config)
+    assert run.returncode == 2, run.output()
+    assert run.stderr == "sea run: error: invalid parameter 'hold_time': -1.0 (allowed: [0, inf))\n"
+    assert not run.pids, run.output()
 
 
 def test_refused_transition_stops_the_run_naming_node_and_transition(tmp_path):

@@ -17,15 +17,21 @@ plant, clean up and shut down both (they exit 0), then stop the other processes.
 unanswered transition stops the run like a dead node, with a message naming the node and the
 transition; after a failure the processes are stopped by signals only.
 
-A small in-process node (:class:`LoopWatcher`) follows the stamps of the loop: the run lasts
-``duration`` seconds of plant time from the trajectory's start (sim time in lockstep, which may
-take more or less wall time; wall time in real time) plus :data:`STOP_MARGIN_S`, so that the
-state after the last analysed sample (it carries that sample's torque) is recorded too.
-Then every process is stopped, the loop's nodes first and the recorder last: SIGINT to its
-process group, then SIGTERM, then SIGKILL, each after a timeout. A node that dies early, a
-SIGINT/SIGTERM to ``sea run`` itself, a start-up timeout or a stalled loop stop the run the
-same way, with a non-zero exit. After a clean run the bag is analysed like ``sea sim``
-(:func:`analyze.analyze_bag`).
+A small in-process node (:class:`~sea_bringup_scripts.supervisor.LoopWatcher`) follows the
+stamps of the loop: the run lasts ``duration`` seconds of plant time from the trajectory's
+start (sim time in lockstep, which may take more or less wall time; wall time in real time)
+plus :data:`~sea_bringup_scripts.supervisor.STOP_MARGIN_S`, so that the state after the last
+analysed sample (it carries that sample's torque) is recorded too. Then every process is
+stopped, the loop's nodes first and the recorder last: a node shut down through its lifecycle
+is given time to exit by itself, the others get SIGINT to their process group, then SIGTERM,
+then SIGKILL, each after a timeout. A node that dies early, a SIGINT/SIGTERM to ``sea run``
+itself, a start-up timeout or a stalled loop stop the run the same way, with a non-zero exit.
+After a clean run the bag is analysed like ``sea sim`` (:func:`analyze.analyze_bag`).
+
+This module is the command line; the run's nodes are :mod:`~sea_bringup_scripts.nodes`, their
+parameters :mod:`~sea_bringup_scripts.plan`, the processes
+:mod:`~sea_bringup_scripts.processes` and the supervision
+:mod:`~sea_bringup_scripts.supervisor`.
 """
 
 from __future__ import annotations
