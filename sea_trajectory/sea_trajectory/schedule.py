@@ -136,7 +136,11 @@ class ReferenceSchedule:
         return profile.sample(tau - cycle * self.period, order)
 
     def sample_many(self, taus: np.ndarray, order: int = MAX_ORDER) -> np.ndarray:
-        """:meth:`sample` at many times ``taus`` (s), vectorised; shape (M, order + 1, N)."""
+        """:meth:`sample` at many times ``taus`` (s), vectorised; shape (M, order + 1, N).
+
+        All derivatives by default, as :meth:`Profile.sample_many` (what the offline loop
+        samples); :meth:`sample` defaults to the three rows the node publishes.
+        """
         taus = np.asarray(taus, dtype=float)
         if self.backward is None:
             return self.forward.sample_many(taus, order)
