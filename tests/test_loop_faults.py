@@ -32,7 +32,7 @@ def run(controller: str, faults: LoopFaults | None = None, reference=None):
     result = simulate(
         exp.plant,
         exp.controller,
-        reference or exp.profile,
+        reference or exp.reference,
         exp.duration,
         exp.x0,
         exp.dt,
@@ -75,7 +75,7 @@ def test_one_stale_reference_sample_is_what_made_the_torque_burst():
     """
     _, clean = run("dsc")
     exp = build_experiment(CONFIG, "dsc")
-    _, stale = run("dsc", reference=StaleOnce(exp.profile, 0.7))
+    _, stale = run("dsc", reference=StaleOnce(exp.reference, 0.7))
     assert np.all(stale["max_abs_torque"] > 3.0 * clean["max_abs_torque"])
 
 
@@ -125,7 +125,7 @@ def test_a_batch_with_faults_equals_each_member_run_alone():
     batch = simulate_batch(
         exp.plant,
         make_controller("dsc", nominals, gains),
-        exp.profile,
+        exp.reference,
         1.0,
         exp.x0,
         faults=faults,
@@ -134,7 +134,7 @@ def test_a_batch_with_faults_equals_each_member_run_alone():
         alone = simulate(
             exp.plant,
             make_controller("dsc", nominal, gains),
-            exp.profile,
+            exp.reference,
             1.0,
             exp.x0,
             faults=faults,
