@@ -19,7 +19,7 @@ from test_bringup import RUN_TIMEOUT_S, offline, paper_config, run_args
 
 from sea_bringup_scripts.analyze import analyze_bag
 from sea_bringup_scripts.config import build_experiment, config_dir, load_config
-from sea_bringup_scripts.mcap_io import BagReader
+from sea_bringup_scripts.bag_reader import BagReader
 from sea_bringup_scripts.plan import check_namespace, plan_run
 from sea_plant.validation import ParameterError
 

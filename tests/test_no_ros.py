@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rosbags.typesys import Stores, get_typestore
 
-from sea_bringup_scripts.mcap_io import McapRecordWriter
+from sea_bringup_scripts.bag_writer import McapRecordWriter
 
 #: The modules that must import without rclpy: the numeric cores, the parameter tables, the
 #: offline loop and analysis, ``sea``'s command line and sea run's plan.
@@ -31,6 +31,8 @@ CORE_MODULES = [
     "sea_trajectory",
     "sea_trajectory.profiles",
     "sea_trajectory.schedule",
+    "sea_trajectory.window",
+    "sea_trajectory.window_cdr",
     "sea_controller",
     "sea_controller.backstepping",
     "sea_controller.fast",
@@ -38,7 +40,11 @@ CORE_MODULES = [
     "sea_bringup_scripts.config",
     "sea_bringup_scripts.simulation",
     "sea_bringup_scripts.metrics",
-    "sea_bringup_scripts.mcap_io",
+    "sea_bringup_scripts.bag_types",
+    "sea_bringup_scripts.bag_writer",
+    "sea_bringup_scripts.bag_reader",
+    "sea_bringup_scripts.bag_repair",
+    "sea_bringup_scripts.run_data",
     "sea_bringup_scripts.analyze",
     "sea_bringup_scripts.sim",
     "sea_bringup_scripts.study",
