@@ -32,13 +32,14 @@ def run_bench(argv: list[str], tmp_path) -> list[dict]:
 
 
 def test_issue_benchmarks_are_registered_with_their_keys():
-    assert list(bench.BENCHMARKS) == ["timer", "loop", "step", "sim", "batch", "record"]
+    assert list(bench.BENCHMARKS) == ["timer", "loop", "path", "step", "sim", "batch", "record"]
     keys = {name: set(b.keys) for name, b in bench.BENCHMARKS.items()}
     assert keys["step"] == {"dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"}
     assert {"realtime_factor", "baseline_realtime_factor"} == keys["sim"]
     assert {"plants", "seconds"} == keys["batch"]
     assert {"rate_hz", "latency_ms_p99", "missed_fraction", "cpu_cores"} <= keys["loop"]
     assert {"messages_per_s", "lost", "read_messages_per_s"} == keys["record"]
+    assert {"controller_step_us", "window_decode_and_hold_us", "window_encode_us"} <= keys["path"]
 
 
 @pytest.mark.parametrize("name", sorted(TINY))
