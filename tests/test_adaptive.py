@@ -174,14 +174,16 @@ def test_prediction_error_vanishes_at_the_true_parameters():
     profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
     worst_true, worst_nominal, worst_motor, scale, scale_u = 0.0, 0.0, 0.0, 0.0, 0.0
     for _, x, _ in drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 2500):
-        w = ctrl._filters  # the identifier's filter states after this step
+        w = ctrl.state.adaptation.filters  # the identifier's filter states after this step
         s = ctrl._identifier_inputs(x)
-        Psi = ctrl._lam * (s["Y_m"] - w["Y_m"]) + w["Y_b"]
+        Psi = ctrl.gains.ident_bandwidth * (s["Y_m"] - w["Y_m"]) + w["Y_b"]
         worst_true = max(worst_true, np.abs(w["deflection"] - np.sum(Psi * theta_true, -1)).max())
         worst_nominal = max(
-            worst_nominal, np.abs(w["deflection"] - np.sum(Psi * ctrl._theta_nom, -1)).max()
+            worst_nominal, np.abs(w["deflection"] - np.sum(Psi * ctrl.theta_nominal, -1)).max()
         )
-        psi = np.stack([w["deflection"], ctrl._lam * (s["thd"] - w["thd"])], axis=-1)
+        psi = np.stack(
+            [w["deflection"], ctrl.gains.ident_bandwidth * (s["thd"] - w["thd"])], axis=-1
+        )
         worst_motor = max(worst_motor, np.abs(w["u"] - np.sum(psi * motor_true, axis=-1)).max())
         scale = max(scale, np.abs(w["deflection"]).max())
         scale_u = max(scale_u, np.abs(w["u"]).max())
@@ -197,7 +199,7 @@ def test_least_squares_gain_never_increases(rng):
     profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
     previous = None
     for k, _ in enumerate(drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 800)):
-        current = tuple(P.copy() for P in ctrl._P)
+        current = ctrl.state.adaptation.P
         for P in current:
             np.testing.assert_allclose(P, np.swapaxes(P, -1, -2), rtol=1e-9, atol=1e-18)
             scale = np.abs(P).max()
@@ -327,7 +329,7 @@ def test_carried_filter_states_continue_and_estimates_restart():
     handed = make_controller("adaptive", nominal, {"adapt_gain": 0.05})
     dsc = DscController(SeaModel(nominal), DscGains())
     for c in (handed, dsc):
-        c._F, c._Fb, c._t = running.filter_states, running._Fb.copy(), running._t
+        c.state = c.continue_from(running.state.filters)
     u = handed.step(t_next, x, ref)
     np.testing.assert_allclose(u, dsc.step(t_next, x, ref), rtol=1e-10, atol=1e-10)
     np.testing.assert_array_equal(

@@ -37,6 +37,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sea_controller import make_controller
+from sea_controller.backstepping import FilterState
 from sea_controller.controller_node import (
     COMMAND_QOS,
     KEY_ARRIVAL,
@@ -725,7 +726,8 @@ def test_restarted_controller_starts_from_the_measured_state(
     continued = copy.deepcopy(loop.controller).step(stamp * 1e-9, x, loop.reference(stamp))
     cold = make_controller("dsc", SeaParams(), {}, DT)
     cold.step(stamp * 1e-9, x, loop.reference(stamp))  # starts its filters ...
-    cold._F = np.zeros_like(cold._F)  # ... then sets them to zero
+    zero = np.zeros_like(cold.state.outputs)  # ... then sets them to zero
+    cold.state = FilterState.from_arrays(zero, cold.state.inputs, cold.state.t)
     cold_u = cold.step(stamp * 1e-9 + DT, x, loop.reference(stamp))
     at_input = make_controller("dsc", SeaParams(), {"filter_start": "input"}, DT)
     input_u = at_input.step(stamp * 1e-9, x, loop.reference(stamp))
@@ -813,7 +815,8 @@ def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_
         new = make_controller("adaptive", SeaParams(), gains, DT)
         carry_over_state(old, new)
         np.testing.assert_array_equal(new.estimates, old.estimates)
-        for carried, fresh, kept in zip(new._P, (new._P0, new._P0_motor), old._P, strict=True):
+        carried_P, old_P = new.state.adaptation.P, old.state.adaptation.P
+        for carried, fresh, kept in zip(carried_P, new.prior, old_P, strict=True):
             np.testing.assert_array_equal(carried, kept if same_prior else fresh)
     narrow = make_controller("adaptive", SeaParams(), {"adapt_bound": bound}, DT)
     carry_over_state(old, narrow)

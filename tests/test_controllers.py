@@ -12,8 +12,10 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
 from sea_controller.backstepping import BacksteppingController, BacksteppingGains, DscGains
-from sea_controller.taylor import Jet
+from sea_controller.taylor import Series
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
+from sea_plant.codegen import cos, sin, tanh
+from sea_plant.model import solve_spd
 from sea_trajectory import make_profile
 
 
@@ -58,17 +60,17 @@ def test_bc_derivatives_match_finite_differences_along_a_trajectory(params, robu
     profile = make_profile("nonic", q0, q0 + 1.0, duration=1.5)
 
     def f2b(t):
-        return bc.motor_angle_jet(sol.sol(t), profile.sample(t)).c[0]
+        return bc.motor_angle_derivatives(sol.sol(t), profile.sample(t))[0]
 
     for t in (0.3, 0.6, 0.9):
         d1, d2 = central_derivatives(f2b, t, 2e-3)
-        jet = bc.motor_angle_jet(sol.sol(t), profile.sample(t)).derivatives()
+        jet = bc.motor_angle_derivatives(sol.sol(t), profile.sample(t))
         scale = 1.0 + np.abs(jet[2]).max()
         np.testing.assert_allclose(jet[1], d1, atol=1e-6 * scale)
         np.testing.assert_allclose(jet[2], d2, atol=1e-5 * scale)
 
 
-def test_jet_elementary_functions_match_finite_differences(rng):
+def test_series_elementary_functions_match_finite_differences(rng):
     """Taylor coefficients of sin, cos, tanh, products and solve against finite differences."""
     c = rng.normal(size=(3, 2, 2))
     A0 = np.eye(2) * 3 + rng.normal(size=(2, 2)) * 0.3
@@ -76,13 +78,17 @@ def test_jet_elementary_functions_match_finite_differences(rng):
     def path(t):
         return c[0] + c[1] * t + c[2] * t**2
 
-    def f(x):
-        A = A0 + np.sin(x)
-        return np.linalg.solve(A, (np.tanh(x) * np.cos(x))[..., :1])[..., 0]
+    def f(x):  # x: 2 x 2 nested lists of floats or series
+        A = [[A0[i, j] + sin(x[i][j]) for j in range(2)] for i in range(2)]
+        return solve_spd(A, [tanh(x[i][0]) * cos(x[i][0]) for i in range(2)])
 
-    jet = f(Jet(c)).derivatives()
-    d1, d2 = central_derivatives(lambda t: f(path(t)), 0.0, 1e-2)
-    np.testing.assert_allclose(jet[0], f(c[0]), atol=1e-14)
+    def on_floats(x):
+        return np.array(f(x.tolist()))
+
+    series = f([[Series(c[:, i, j].tolist()) for j in range(2)] for i in range(2)])
+    jet = np.array([s.derivatives() for s in series]).T
+    d1, d2 = central_derivatives(lambda t: on_floats(path(t)), 0.0, 1e-2)
+    np.testing.assert_allclose(jet[0], on_floats(c[0]), atol=1e-14)
     np.testing.assert_allclose(jet[1], d1, atol=1e-9)
     np.testing.assert_allclose(jet[2], d2, atol=1e-8)
 
@@ -109,15 +115,15 @@ def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
     ref = np.array([[0.3, 0.1], [0.5, -0.2]])
     ctrl.reset(x, ref)
     F0 = ctrl.filter_states
-    np.testing.assert_allclose(F0, ctrl._Fb)  # F_i(0) = F_i_bar(0), eq. (11)
+    np.testing.assert_allclose(F0, ctrl.state.inputs)  # F_i(0) = F_i_bar(0), eq. (11)
     ctrl.step(0.0, x, ref)
-    Fb = ctrl._Fb.copy()
+    Fb = ctrl.state.inputs
     x2 = x + 0.01
     ctrl.step(0.0025, x2, ref)  # advances the filters over 2.5 ms with the held inputs
     tau = np.array([[0.01], [0.004], [0.002]])
     expected = Fb + (F0 - Fb) * np.exp(-0.0025 / tau)
     # The filter state after the advance is what the chain at x2 used (reconstructed).
-    np.testing.assert_allclose(ctrl._F, expected, atol=1e-12)
+    np.testing.assert_allclose(ctrl.state.outputs, expected, atol=1e-12)
 
 
 def restart_steps(restart_s: float, filter_start: str) -> tuple[float, float]:

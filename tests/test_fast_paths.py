@@ -1,19 +1,19 @@
-"""The compiled fast paths equal the clear reference implementations they were generated from."""
+"""The compiled laws equal the plain-numpy oracle (``tests/oracle.py``) and the scalar code."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from arms import ONE_LINK, THREE_LINK
+from oracle import Jet, OracleBC, OracleDsc, OracleModel
 
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
-from sea_controller.backstepping import DscController
-from sea_controller.fast import FastBacksteppingController, FastDscController, Series
-from sea_controller.taylor import Jet
+from sea_controller.backstepping import BacksteppingGains, DscController, DscGains
+from sea_controller.taylor import Series
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
 from sea_plant.codegen import Tape, compile_tape
-from sea_plant.fast_model import FastSeaModel, ModelConstants, dynamics
+from sea_plant.model import dynamics
 from sea_trajectory import make_profile
 
 ARMS = {
@@ -47,9 +47,17 @@ def random_states(n: int, rng: np.random.Generator, count: int) -> np.ndarray:
 
 
 # -- plant -----------------------------------------------------------------------------------
+def oracle_controller(kind: str, nominal, gains: dict):
+    """The oracle's BC or DSC-BC on the nominal model(s) ``nominal``."""
+    model = OracleModel(nominal)
+    if kind == "bc":
+        return OracleBC(model, BacksteppingGains.from_dict(gains))
+    return OracleDsc(model, DscGains.from_dict(gains), 1e-3)
+
+
 def test_fast_dynamics_equal_reference_on_random_states(params, rng):
-    model = SeaModel(params)
-    fast = FastSeaModel(model)
+    fast = SeaModel(params)
+    model = OracleModel(params)
     x = random_states(model.n, rng, 50)
     u = rng.normal(scale=5.0, size=(50, model.n))
     for xi, ui in zip(x, u, strict=True):  # one arm, plain floats
@@ -59,28 +67,29 @@ def test_fast_dynamics_equal_reference_on_random_states(params, rng):
 
 
 def test_fast_dynamics_of_a_batch_model_equal_reference(params, rng):
-    batch = SeaModel(perturbed(params, rng, 7))
+    members = perturbed(params, rng, 7)
+    batch, fast = OracleModel(members), SeaModel(members)
     x = random_states(batch.n, rng, 7)
     u = rng.normal(size=(7, batch.n))
-    assert_close(FastSeaModel(batch).dynamics(x, u), batch.dynamics(x, u))
-    one = FastSeaModel(batch).dynamics(x[0], u[0])  # one state for every member
+    assert_close(fast.dynamics(x, u), batch.dynamics(x, u))
+    one = fast.dynamics(x[0], u[0])  # one state for every member
     assert_close(one, batch.dynamics(np.tile(x[0], (7, 1)), np.tile(u[0], (7, 1))))
 
 
-def test_uncovered_shapes_fall_back_to_the_reference(rng):
-    model = SeaModel(SeaParams())
+def test_any_leading_shape_runs_the_compiled_code(rng):
+    model, oracle = SeaModel(SeaParams()), OracleModel(SeaParams())
     x = random_states(2, rng, 6).reshape(2, 3, 8)
     u = rng.normal(size=(2, 3, 2))
-    assert_close(FastSeaModel(model).dynamics(x, u), model.dynamics(x, u))
-    reference = ZohIntegrator(model.dynamics, 1e-3)
-    assert_close(FastSeaModel(model).integrator(1e-3).step(x, u), reference.step(x, u))
+    assert_close(model.dynamics(x, u), oracle.dynamics(x, u))
+    reference = ZohIntegrator(oracle.dynamics, 1e-3)
+    assert_close(model.integrator(1e-3).step(x, u), reference.step(x, u))
 
 
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_compiled_rk4_step_equals_zoh_integrator(params, rng, substeps):
     model = SeaModel(params)
-    fast = FastSeaModel(model).integrator(2e-3, substeps)
-    reference = ZohIntegrator(model.dynamics, 2e-3, substeps)
+    fast = model.integrator(2e-3, substeps)
+    reference = ZohIntegrator(OracleModel(params).dynamics, 2e-3, substeps)
     x = random_states(model.n, rng, 20)
     u = rng.normal(scale=5.0, size=(20, model.n))
     assert isinstance(fast, ZohIntegrator)
@@ -91,12 +100,10 @@ def test_compiled_rk4_step_equals_zoh_integrator(params, rng, substeps):
 
 def test_generated_code_equals_the_scalar_code_it_was_traced_from(params, rng):
     """The tracer is exact: compiled code and the scalar source on floats agree to rounding."""
-    model = SeaModel(params)
-    constants = ModelConstants.of(model)
-    fast = FastSeaModel(model)
-    for x in random_states(model.n, rng, 20):
-        u = rng.normal(size=model.n)
-        direct = dynamics(constants, x.tolist(), u.tolist())
+    fast = SeaModel(params)
+    for x in random_states(fast.n, rng, 20):
+        u = rng.normal(size=fast.n)
+        direct = dynamics(fast.constants, x.tolist(), u.tolist())
         np.testing.assert_allclose(fast.dynamics(x, u), direct, rtol=1e-15, atol=1e-15)
 
 
@@ -138,7 +145,9 @@ def run_sequence(ctrl, x, ref, times):
     ctrl.reset(x[0], ref[0])
     for k, t in enumerate(times):
         u = ctrl.step(t, x[k], ref[k])
-        out.append((u, ctrl.filter_states if isinstance(ctrl, DscController) else None))
+        out.append(
+            (u, ctrl.filter_states if isinstance(ctrl, (DscController, OracleDsc)) else None)
+        )
     return out
 
 
@@ -150,9 +159,7 @@ def test_fast_controllers_equal_reference(params, kind, robust, rng):
     n = params.n_joints
     gains = {"robust": robust, "c3": 20.0}
     fast = make_controller(kind, nominal, gains, 1e-3)
-    reference = make_controller(kind, nominal, gains, 1e-3, fast=False)
-    assert type(fast) is {"dsc": FastDscController, "bc": FastBacksteppingController}[kind]
-    assert type(reference).__name__ in ("DscController", "BacksteppingController")
+    reference = oracle_controller(kind, nominal, gains)
     model = SeaModel(params)
     steps = 12
     x = np.stack([model.held_state(rng.uniform(-1, 1, n)) for _ in range(steps)])
@@ -176,7 +183,7 @@ def test_fast_controllers_on_batches_equal_reference(kind, rng):
     ref = rng.normal(size=(5, 2))
     for nominal in (perturbed(SeaParams(), rng, 5), SeaParams().scaled(-0.1)):
         fast = make_controller(kind, nominal, {}, 1e-3)
-        reference = make_controller(kind, nominal, {}, 1e-3, fast=False)
+        reference = oracle_controller(kind, nominal, {})
         fast.reset(x, ref)
         reference.reset(x, ref)
         for k in range(4):
@@ -186,25 +193,34 @@ def test_fast_controllers_on_batches_equal_reference(kind, rng):
             assert_close(fast.filter_states, reference.filter_states)
 
 
-def test_dsc_filter_state_moves_between_fast_and_reference_steps(rng):
-    """The fast controller's _F, _Fb, _t are the reference's: steps of either can follow."""
+def test_dsc_state_is_a_snapshot_that_carries_over(rng):
+    """A state from ``advance`` can be stepped from twice, restored, and handed to another."""
     model = SeaModel(SeaParams())
-    fast = make_controller("dsc", SeaParams(), {}, 1e-3)
-    mixed = make_controller("dsc", SeaParams(), {}, 1e-3)
+    ctrl = make_controller("dsc", SeaParams(), {}, 1e-3)
+    reference = oracle_controller("dsc", SeaParams(), {})
     x = model.held_state([0.2, -0.1]) + rng.normal(scale=0.05, size=8)
     ref = np.array([[0.3, 0.0], [0.5, -0.2]])
-    fast.reset(x, ref)
-    mixed.reset(x, ref)
+    state = ctrl.start(x, ref)
+    reference.reset(x, ref)
     for k in range(6):
         t, xk = k * 1e-3, x + 0.01 * k
-        u = fast.step(t, xk, ref)
-        # every other step through the reference implementation, on the same object
-        step = DscController.step if k % 2 else FastDscController.step
-        assert_close(step(mixed, t, xk, ref), u)
-    # and the state carries over to a plain reference controller (as a gain change does)
-    other = make_controller("dsc", SeaParams(), {}, 1e-3, fast=False)
-    other._F, other._Fb, other._t = fast.filter_states, fast._Fb.copy(), fast._t
-    assert_close(other.step(6e-3, x, ref), fast.step(6e-3, x, ref))
+        u, next_state = ctrl.advance(state, t, xk, ref)
+        again, _ = ctrl.advance(state, t, xk, ref)  # the same snapshot, stepped again
+        np.testing.assert_array_equal(again, u)
+        assert_close(u, reference.step(t, xk, ref))
+        state = next_state
+    assert_close(state.outputs, reference.filter_states)
+    assert_close(state.inputs, reference._Fb)
+    assert state.t == reference._t
+    # and the state carries over to another controller (as a gain change does)
+    other = make_controller("dsc", SeaParams(), {}, 1e-3)
+    other.state = other.continue_from(state)
+    assert_close(other.step(6e-3, x, ref), reference.step(6e-3, x, ref))
+    # arrays in, arrays out: FilterState.from_arrays is the inverse of outputs/inputs
+    rebuilt = type(state).from_arrays(state.outputs, state.inputs, state.t)
+    np.testing.assert_array_equal(
+        ctrl.advance(rebuilt, 7e-3, x, ref)[0], ctrl.advance(state, 7e-3, x, ref)[0]
+    )
 
 
 @pytest.mark.parametrize("kind", ["dsc", "bc"])
@@ -216,8 +232,8 @@ def test_compiled_closed_loop_equals_the_reference_loop(kind):
     x0 = plant.held_state([0.0, 0.0])
     controller = make_controller(kind, nominal, {}, 1e-3)
     result = simulate(plant, controller, profile, 0.5, x0)
-    reference = make_controller(kind, nominal, {}, 1e-3, fast=False)
-    integ = ZohIntegrator(plant.dynamics, 1e-3)
+    reference = oracle_controller(kind, nominal, {})
+    integ = ZohIntegrator(OracleModel(SeaParams()).dynamics, 1e-3)
     x = x0
     reference.reset(x, result.reference[0])
     for k, t in enumerate(result.t):
@@ -227,7 +243,7 @@ def test_compiled_closed_loop_equals_the_reference_loop(kind):
         x = integ.step(x, u)
     if kind == "dsc":  # the controller is left as the reference loop leaves its twin
         np.testing.assert_allclose(controller.filter_states, reference.filter_states, atol=1e-9)
-        assert controller._t == reference._t
+        assert controller.state.t == reference._t
 
 
 def test_non_finite_states_give_what_the_reference_gives():
@@ -236,7 +252,7 @@ def test_non_finite_states_give_what_the_reference_gives():
     x = np.array([np.inf, 0.0, np.nan, 0.0, 1e308, 0.0, 0.0, np.inf])
     u = np.array([1.0, -np.inf])
     with np.errstate(all="ignore"):
-        fast, reference = FastSeaModel(model).dynamics(x, u), model.dynamics(x, u)
+        fast, reference = model.dynamics(x, u), OracleModel(SeaParams()).dynamics(x, u)
         np.testing.assert_array_equal(np.isfinite(fast), np.isfinite(reference))
         ctrl = make_controller("dsc", SeaParams(), {}, 1e-3)
         result = simulate(

@@ -91,21 +91,15 @@ def time_steps(controller, states: np.ndarray, refs: np.ndarray, dt: float, coun
 
 
 def bench_step(args: argparse.Namespace) -> dict:
-    """Controller compute time per step, DSC-BC and BC (and their reference implementations)."""
+    """Controller compute time per step, DSC-BC and BC (compiled)."""
     config = load_config(args.config)
     result = {}
     for kind in ("dsc", "bc"):
         exp = build_experiment(config, kind)
         run = simulate(exp.plant, exp.controller, exp.profile, 1.0, exp.x0, exp.dt)
-        gains = exp.controller.gains.to_dict()
-        reference_count = max(10, args.iterations // 20)
-        for suffix, fast, count in (
-            ("", True, args.iterations),
-            ("_reference", False, reference_count),
-        ):
-            ctrl = make_controller(kind, exp.nominal, gains, exp.dt, fast=fast)
-            p50, p99 = _percentiles_us(time_steps(ctrl, run.x, run.reference, exp.dt, count))
-            result[f"{kind}{suffix}_us_p50"], result[f"{kind}{suffix}_us_p99"] = p50, p99
+        ctrl = make_controller(kind, exp.nominal, exp.controller.gains.to_dict(), exp.dt)
+        p50, p99 = _percentiles_us(time_steps(ctrl, run.x, run.reference, exp.dt, args.iterations))
+        result[f"{kind}_us_p50"], result[f"{kind}_us_p99"] = p50, p99
     result["iterations"] = args.iterations
     return result
 
@@ -404,7 +398,7 @@ BENCHMARKS: dict[str, Benchmark] = {
         ),
         Benchmark(
             "step",
-            "controller compute time per step (compiled; *_reference: the clear implementation)",
+            "controller compute time per step (compiled)",
             ("dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"),
             bench_step,
             _add_step_arguments,

@@ -7,8 +7,9 @@ plant integrates over ``[t[k], t[k+1]]`` with ``u[k]`` held (zero-order hold).
 :func:`simulate` runs one arm; :func:`simulate_batch` runs M perturbed arms at once (numpy
 over the batch), with the parameter error on the controller's side (a batch of nominal
 models), on the plant's (a batch plant), or both. The plant is integrated by the compiled
-RK4 step of :class:`sea_plant.fast_model.FastSeaModel` (the same numbers as
-``ZohIntegrator(plant.dynamics)``).
+RK4 step of :meth:`sea_plant.SeaModel.integrator`. The controller's state is explicit: the
+loop starts it (``controller.start``), carries it from step to step (``controller.advance``)
+and leaves the last one in ``controller.state``.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from typing import Protocol
 import numpy as np
 
 from sea_bringup_scripts.metrics import run_metrics
-from sea_plant import SeaModel, rk4_step
-from sea_plant.codegen import Tape, Vector, compile_tape
-from sea_plant.fast_model import FastSeaModel, ModelConstants, dynamics
+from sea_plant import SeaModel
+from sea_plant.codegen import Tape, compile_tape
+from sea_plant.model import traced_rk4_step
 from sea_plant.validation import check_scalar
 
 #: Samples between two calls of a ``progress`` callback.
@@ -34,12 +35,13 @@ class Controller(Protocol):
 
     name: str
     model: SeaModel
+    state: object
 
-    def reset(self, x: np.ndarray, reference: np.ndarray) -> None:
-        """Start from measured state ``x`` and reference sample ``reference``."""
+    def start(self, x: np.ndarray, reference: np.ndarray) -> object:
+        """The state to start from at measured state ``x`` and reference sample ``reference``."""
 
-    def step(self, t: float, x: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """Torque (N m) for state ``x`` and reference at time ``t`` (s)."""
+    def advance(self, state, t: float, x: np.ndarray, reference: np.ndarray) -> tuple:
+        """Torque (N m) for state ``x`` and reference at time ``t`` (s), and the next state."""
 
 
 class Reference(Protocol):
@@ -121,7 +123,8 @@ def simulate(
     plant : SeaModel
         The true plant (its own parameters).
     controller : Controller
-        Reset at ``t = 0`` with ``x0``, then stepped once per sample.
+        Started at ``t = 0`` with ``x0``, then stepped once per sample; its ``state`` is
+        the state after the last sample.
     reference : Reference
         Sampled at each control instant, up to the 4th derivative.
     duration : float
@@ -137,7 +140,7 @@ def simulate(
         :data:`PROGRESS_EVERY` samples and at the end (e.g. ``tqdm(...).update``).
     """
     n_steps = int(round(check_scalar("duration", duration, 0.0) / dt)) + 1
-    integ = FastSeaModel(plant).integrator(dt, substeps)
+    integ = plant.integrator(dt, substeps)
     t = np.arange(n_steps) * dt
     x = np.asarray(x0, dtype=float)
     xs = np.empty((n_steps,) + x.shape)
@@ -145,20 +148,20 @@ def simulate(
     refs = reference.sample_many(t)
     report = _Progress(progress, n_steps)
     # The first sample after the reset differs (the DSC filters start); the others repeat.
-    controller.reset(x, refs[0])
-    u = controller.step(t[0], x, refs[0])
+    u, state = controller.advance(controller.start(x, refs[0]), t[0], x, refs[0])
     xs[0], us[0] = x, u
     x = integ.step(x, u)
     report(1)
-    sample = _compiled_sample(plant, controller, dt, substeps)
+    sample = _compiled_sample(plant, controller, state, dt, substeps) if x.ndim == 1 else None
     if sample is not None:  # the rest of the run as one compiled function per sample
-        _run_compiled(sample, controller, t, refs, x, xs, us, report)
+        state = _run_compiled(sample, controller, state, t, refs, x, xs, us, report)
     else:
         for k in range(1, n_steps):
-            u = controller.step(t[k], x, refs[k])
+            u, state = controller.advance(state, t[k], x, refs[k])
             xs[k], us[k] = x, u
             x = integ.step(x, u)
             report(k + 1)
+    controller.state = state
     return SimResult(t=t, x=xs, u=us, reference=refs)
 
 
@@ -180,19 +183,19 @@ class _Progress:
 COMPILED_MAX_SUBSTEPS = 4
 
 
-def _compiled_sample(plant: SeaModel, controller, dt: float, substeps: int):
+def _compiled_sample(plant: SeaModel, controller, first, dt: float, substeps: int):
     """One sample of the closed loop after the first as one compiled function, or None.
 
-    For one arm and a fast controller (:mod:`sea_controller.fast`): the controller's
-    :meth:`traced_step` followed by the plant's RK4 steps (:func:`sea_plant.rk4_step` traced on
-    :func:`sea_plant.fast_model.dynamics`), so a sample costs its float arithmetic and one
-    call: ``f(x, reference rows, controller state, h) -> u + x_next + state``. Same numbers as
-    the step-by-step loop.
+    For one arm and a controller with a ``traced_step`` (BC, DSC-BC): that step followed by
+    the plant's RK4 steps (:func:`sea_plant.model.traced_rk4_step`), so a sample costs its
+    float arithmetic and one call: ``f(x, reference rows, controller state, h) -> u + x_next +
+    state`` (the state flattened by ``controller.pack``). Same numbers as the step-by-step
+    loop. ``first`` is the controller's state after the first sample.
     """
     if (
         plant.batch_shape
         or controller.model.batch_shape
-        or not hasattr(controller, "traced_step")
+        or getattr(controller, "traced_step", None) is None
         or substeps > COMPILED_MAX_SUBSTEPS
     ):
         return None
@@ -200,26 +203,24 @@ def _compiled_sample(plant: SeaModel, controller, dt: float, substeps: int):
     tape = Tape()
     x = tape.inputs("x", 4 * n)
     r = tape.inputs("r", controller.reference_rows * n)
-    state = tape.inputs("S", len(controller.loop_state()))
+    state = tape.inputs("S", len(controller.pack(first)))
     u, new_state = controller.traced_step(x, r, state, tape.scalar_input("h"))
-    constants = ModelConstants.of(plant)
-
-    def f(xv: Vector, uv: Vector) -> Vector:
-        return Vector(dynamics(constants, xv.items, uv.items))
-
-    x_next = Vector(x)
+    x_next = x
     for _ in range(substeps):
-        x_next = rk4_step(f, x_next, Vector(u), dt / substeps)
+        x_next = traced_rk4_step(plant.constants, x_next, u, dt / substeps)
     groups = {"x": 4 * n, "r": len(r), "S": len(state), "h": None}
-    return compile_tape("closed_loop_sample", tape, groups, [*u, *x_next.items, *new_state])
+    return compile_tape("closed_loop_sample", tape, groups, [*u, *x_next, *new_state])
 
 
-def _run_compiled(sample, controller, t, refs, x, xs, us, report: _Progress) -> None:
-    """Samples 1..K-1 of :func:`simulate` with the compiled ``sample``, into ``xs``, ``us``."""
+def _run_compiled(sample, controller, state, t, refs, x, xs, us, report: _Progress):
+    """Samples 1..K-1 of :func:`simulate` with the compiled ``sample``, into ``xs``, ``us``.
+
+    Returns the controller's state after the last sample.
+    """
     n_steps, n = t.size, us.shape[-1]
     rows = refs[:, : controller.reference_rows].reshape(n_steps, -1).tolist()
     steps = np.diff(t).tolist()  # h = t[k] - t[k-1], as the controller's own step measures it
-    state = controller.loop_state()
+    state = controller.pack(state)
     x = x.tolist()
     x_out, u_out = [], []
     for k in range(1, n_steps):
@@ -230,7 +231,7 @@ def _run_compiled(sample, controller, t, refs, x, xs, us, report: _Progress) -> 
         report(k + 1)
     if x_out:
         xs[1:], us[1:] = x_out, u_out
-    controller.set_loop_state(state, t[-1])
+    return controller.unpack(state, t[-1])
 
 
 def simulate_batch(

@@ -9,19 +9,15 @@ from sea_controller.backstepping import (
     DscController,
     DscGains,
 )
-from sea_controller.fast import FastBacksteppingController, FastDscController
 from sea_plant import SeaModel, SeaParams
 from sea_plant.validation import ParameterError
 
-#: Controller kinds: (class, gains class). BC and DSC-BC are the compiled fast paths of
-#: :mod:`sea_controller.fast` (same results); :data:`REFERENCE_CONTROLLERS` holds their clear
-#: implementations, the documentation and test oracle.
+#: Controller kinds: (class, gains class).
 CONTROLLERS = {
-    "bc": (FastBacksteppingController, BacksteppingGains),
-    "dsc": (FastDscController, DscGains),
+    "bc": (BacksteppingController, BacksteppingGains),
+    "dsc": (DscController, DscGains),
     "adaptive": (AdaptiveDscController, AdaptiveDscGains),
 }
-REFERENCE_CONTROLLERS = {"bc": BacksteppingController, "dsc": DscController}
 
 
 def make_controller(
@@ -29,8 +25,6 @@ def make_controller(
     nominal: SeaParams | Sequence[SeaParams],
     gains: dict,
     dt: float = 1e-3,
-    *,
-    fast: bool = True,
 ):
     """A controller of ``kind`` ("bc", "dsc" or "adaptive") on the nominal model ``nominal``.
 
@@ -38,14 +32,11 @@ def make_controller(
     (states (M, 4N) in, torques (M, N) out), e.g. for Monte Carlo studies.
 
     ``gains`` maps gain names to values (unknown names raise ``ParameterError``); ``dt`` is
-    the control period (s). ``fast=False`` returns the reference implementation of BC or
-    DSC-BC instead of the compiled one (:mod:`sea_controller.fast`, same results).
+    the control period (s).
     """
     if kind not in CONTROLLERS:
         raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
     cls, gains_cls = CONTROLLERS[kind]
-    if not fast:
-        cls = REFERENCE_CONTROLLERS.get(kind, cls)
     model = SeaModel(nominal)
     g = gains_cls.from_dict(gains)
     return cls(model, g) if kind == "bc" else cls(model, g, dt)
@@ -59,8 +50,5 @@ __all__ = [
     "BacksteppingGains",
     "DscController",
     "DscGains",
-    "FastBacksteppingController",
-    "FastDscController",
-    "REFERENCE_CONTROLLERS",
     "make_controller",
 ]

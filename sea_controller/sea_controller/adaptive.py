@@ -29,20 +29,28 @@ stability argument and its assumptions are in ``docs/adaptive_dsc.md``; in short
   ``P`` by the exact rank-one update of its inverse; the identifier filters exact for inputs
   held over the sample.
 
-The filters and the chain are :class:`~sea_controller.backstepping.DscController`'s own: the
-controller hands the chain an :class:`EstimatedModel` instead of the nominal model. With zero
+The filters and the chain are :class:`~sea_controller.backstepping.DscController`'s own
+(:func:`~sea_controller.backstepping.dsc_step`, evaluated on arrays): the controller hands the
+chain the link terms of an :class:`EstimatedModel` instead of the nominal model's. With zero
 adaptation gains it is DSC-BC.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import numpy as np
 
-from sea_controller.backstepping import GAIN_SPECS, DscController, DscGains
+from sea_controller.backstepping import (
+    GAIN_SPECS,
+    DscController,
+    DscGains,
+    FilterState,
+)
 from sea_plant import SeaModel, SeaParams
+from sea_plant.codegen import stack
 from sea_plant.params import ParamSpec
 from sea_plant.validation import check_scalar
 
@@ -269,6 +277,50 @@ class AdaptiveDscGains(DscGains):
         check_scalar("adapt_bound", self.adapt_bound, 0.0, 1.0, hi_open=True)
 
 
+@dataclass(frozen=True)
+class Adaptation:
+    """The adaptation state of :class:`AdaptiveDscController` after a step (a snapshot).
+
+    Attributes
+    ----------
+    theta, motor : ndarray
+        Estimates ``Theta^`` (..., N, P) and ``[K^, J^]`` (..., N, 2).
+    P : tuple of ndarray
+        Least-squares gains (..., N, P, P) and (..., N, 2, 2).
+    prior : tuple of ndarray
+        The initial gains ``P`` started from (a gain change with another prior restarts ``P``).
+    direction : tuple of ndarray or None
+        ``Theta^'`` and ``[K^', J^']`` to apply over the time to the next step.
+    excitation : tuple of ndarray or None
+        Rows ``v`` of ``(P^-1)' = v^T v`` to apply with it.
+    filters : dict or None
+        Identification filter states (None: they start at zero at the next step).
+    inputs : dict or None
+        Their inputs at the last step (and the torque applied since).
+    """
+
+    theta: np.ndarray
+    motor: np.ndarray
+    P: tuple
+    prior: tuple
+    direction: tuple | None = None
+    excitation: tuple | None = None
+    filters: dict | None = None
+    inputs: dict | None = None
+
+
+@dataclass(frozen=True)
+class AdaptiveState:
+    """The state of :class:`AdaptiveDscController`: DSC-BC filters and adaptation.
+
+    ``adaptation`` None (a state carried over from DSC-BC) starts the estimates at the
+    nominal model at the next step.
+    """
+
+    filters: FilterState | None
+    adaptation: Adaptation | None
+
+
 class AdaptiveDscController(DscController):
     """Adaptive DSC-BC: the DSC-BC chain on projected online estimates of the model.
 
@@ -284,17 +336,20 @@ class AdaptiveDscController(DscController):
 
     Notes
     -----
-    Estimates: ``Theta^`` (link side, ``p / K_i`` for each joint i) and ``K^, J^`` (motor
-    side), see :attr:`estimates`. At each step the controller (1) moves the estimates by the
-    update direction of the previous step times the measured time since it (explicit Euler),
-    clips them to the box and updates the least-squares gains, (2) advances the
-    identification filters, (3) runs the DSC-BC chain on the estimates and (4) computes the
-    next update direction from the chain's errors and the prediction errors. States may
-    carry leading batch dimensions (..., 4N); each batch element has its own estimates.
-    ``reset`` restarts the estimates at the nominal model and the identifier at zero.
+    The state is an :class:`AdaptiveState`. Estimates: ``Theta^`` (link side, ``p / K_i`` for
+    each joint i) and ``K^, J^`` (motor side), see :attr:`estimates`. At each step the
+    controller (1) moves the estimates by the update direction of the previous step times the
+    measured time since it (explicit Euler), clips them to the box and updates the
+    least-squares gains, (2) advances the identification filters, (3) runs the DSC-BC chain
+    (:func:`~sea_controller.backstepping.dsc_step`) on the estimates and (4) computes the next
+    update direction from the chain's errors and the prediction errors. States may carry
+    leading batch dimensions (..., 4N); each batch element has its own estimates. ``start``
+    starts the estimates at the nominal model and the identifier at zero.
     """
 
     name = "adaptive"
+    #: Its chain runs on arrays of estimates that change every step: no traced step.
+    traced_step = None
 
     def __init__(self, model: SeaModel, gains: AdaptiveDscGains, dt: float = 1e-3) -> None:
         super().__init__(model, gains, dt)
@@ -309,7 +364,9 @@ class AdaptiveDscController(DscController):
             reg.parameters(_scaled_model(model, s - 1.0)) for s in (s_lo, 1.0, s_hi)
         )
         K, J = model.K, model.J
-        self._theta_nom = p_nom[..., None, :] / K[..., :, None]
+        #: Nominal estimates ``Theta^`` (..., N, P): where the adaptation starts.
+        #: Nominal estimates ``Theta^`` (..., N, P): where the adaptation starts.
+        self.theta_nominal = p_nom[..., None, :] / K[..., :, None]
         self._theta_box = (
             p_lo[..., None, :] / (s_hi * K)[..., :, None],
             p_hi[..., None, :] / (s_lo * K)[..., :, None],
@@ -320,17 +377,13 @@ class AdaptiveDscController(DscController):
         # a prior as wide as the box (an inertia term and a gravity term then adapt alike).
         half_theta = 0.5 * (self._theta_box[1] - self._theta_box[0])
         half_motor = 0.5 * (self._motor_box[1] - self._motor_box[0])
-        self._P0 = _diag(self._g["adapt_gain"][:, None] * half_theta**2)
-        self._P0_motor = _diag(self._g["adapt_gain_motor"][:, None] * half_motor**2)
+        #: Initial least-squares gains, link side (..., N, P, P) and motor side (..., N, 2, 2).
+        self.prior = (
+            _diag(self._g["adapt_gain"][:, None] * half_theta**2),
+            _diag(self._g["adapt_gain_motor"][:, None] * half_motor**2),
+        )
         self._kappa = gains.ident_gain
         self._lam = gains.ident_bandwidth
-        self._theta: np.ndarray | None = None  # Theta^, (..., N, P)
-        self._motor: np.ndarray | None = None  # K^, J^, (..., N, 2)
-        self._P: tuple[np.ndarray, np.ndarray] | None = None  # gains (..., N, P, P), (..., N, 2, 2)
-        self._direction: tuple[np.ndarray, np.ndarray] | None = None
-        self._excitation: tuple[np.ndarray, np.ndarray] | None = None  # rows v: (P^-1)' = v^T v
-        self._filters: dict[str, np.ndarray] | None = None  # identification filter states
-        self._inputs: dict[str, np.ndarray] | None = None  # their inputs at the last step
 
     @property
     def estimates(self) -> np.ndarray:
@@ -338,9 +391,8 @@ class AdaptiveDscController(DscController):
 
         Names and units in :attr:`estimate_names`; the nominal values before the first step.
         """
-        theta = self._theta_nom if self._theta is None else self._theta
-        motor = self._motor_nom if self._motor is None else self._motor
-        return _flat(theta, motor)
+        ad = None if self.state is None else self.state.adaptation
+        return _flat(*self._estimates(ad))
 
     @property
     def estimate_names(self) -> list[str]:
@@ -359,52 +411,108 @@ class AdaptiveDscController(DscController):
         lo, hi = (_flat(t, m) for t, m in zip(self._theta_box, self._motor_box, strict=True))
         return lo, hi
 
-    def reset(self, x, reference) -> None:
-        """Estimates and gains back to nominal, identifier at zero, filters started as DSC-BC's."""
+    @property
+    def filter_states(self) -> np.ndarray | None:
+        """DSC filter outputs ``F1, F2, F3`` of :attr:`state`, (3, ..., N), or None."""
+        filters = None if self.state is None else self.state.filters
+        return None if filters is None else filters.outputs
+
+    def start(self, x, reference) -> AdaptiveState:
+        """Estimates and gains nominal, identifier at zero, filters started as DSC-BC's."""
         x = np.asarray(x, dtype=float)
-        self._start_adaptation(x.shape[:-1])
-        super().reset(x, reference)
+        adaptation = self._nominal_adaptation(x.shape[:-1])
+        return AdaptiveState(self._started(x, reference, self._runner(adaptation)), adaptation)
 
-    def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (..., N), at time ``t`` (s); resets on the first call.
+    def continue_from(self, state) -> AdaptiveState | None:
+        """``state`` of another adaptive controller (or DSC-BC's filters) for this one.
 
-        A controller that was handed only DSC filter states (``_F``, ``_Fb``, ``_t``, as a
-        gain change does) continues them and starts its estimates at the nominal model.
+        The estimates are clipped to this controller's projection box (its ``adapt_bound`` may
+        differ); the least-squares gains restart at this controller's prior if it differs from
+        the one they started from (``adapt_gain``, ``adapt_gain_motor`` or ``adapt_bound``
+        changed). A DSC-BC :class:`FilterState` continues the filters and starts the estimates
+        at the nominal model.
+        """
+        if state is None or isinstance(state, FilterState):
+            return None if state is None else AdaptiveState(state, None)
+        ad = state.adaptation
+        if ad is None:
+            return state
+        same_prior = all(np.array_equal(a, b) for a, b in zip(ad.prior, self.prior, strict=True))
+        batch = ad.theta.shape[:-2]
+        P = ad.P if same_prior else self._prior_for(batch)
+        return AdaptiveState(
+            state.filters,
+            replace(
+                ad,
+                theta=np.clip(ad.theta, *self._theta_box),
+                motor=np.clip(ad.motor, *self._motor_box),
+                P=P,
+                prior=self.prior,
+            ),
+        )
+
+    def advance(self, state: AdaptiveState | None, t: float, x, reference):
+        """Torque (N m), shape (..., N), and the next :class:`AdaptiveState` at ``t`` (s).
+
+        ``None`` starts first (:meth:`start`); a state without adaptation (carried over from
+        DSC-BC) continues its filters and starts the estimates at the nominal model.
         """
         x = np.asarray(x, dtype=float)
-        if self._theta is None:
-            self._start_adaptation(x.shape[:-1])
-        h = t - self._t if self._t is not None and t > self._t else 0.0
-        if h > 0.0 and self._direction is not None:
-            d_theta, d_motor = self._direction
-            self._theta = np.clip(self._theta + h * d_theta, *self._theta_box)
-            self._motor = np.clip(self._motor + h * d_motor, *self._motor_box)
-            self._P = tuple(
-                _rank_one_update(P, v, h) for P, v in zip(self._P, self._excitation, strict=True)
-            )
+        if state is None:
+            state = self.start(x, reference)
+        ad = state.adaptation or self._nominal_adaptation(x.shape[:-1])
+        last = None if state.filters is None else state.filters.t
+        h = t - last if last is not None and t > last else 0.0
+        theta, motor, P = ad.theta, ad.motor, ad.P
+        if h > 0.0 and ad.direction is not None:
+            d_theta, d_motor = ad.direction
+            theta = np.clip(theta + h * d_theta, *self._theta_box)
+            motor = np.clip(motor + h * d_motor, *self._motor_box)
+            P = tuple(_rank_one_update(Pk, v, h) for Pk, v in zip(P, ad.excitation, strict=True))
         signals = self._identifier_inputs(x)
-        self._advance_filters(signals, h)
-        u = super().step(t, x, reference)
-        self._direction = self._update_direction(x, signals)
-        self._inputs = {**signals, "u": u}
-        return u
+        ident = self._advance_identifier(ad.filters, ad.inputs, signals, h)
+        ad = replace(ad, theta=theta, motor=motor, P=P, filters=ident)
+        u, filters = self._advanced(state.filters, t, x, reference, self._runner(ad))
+        direction, excitation = self._update_direction(x, signals, filters, ad)
+        ad = replace(ad, direction=direction, excitation=excitation, inputs={**signals, "u": u})
+        return u, AdaptiveState(filters, ad)
 
-    def _start_adaptation(self, batch: tuple[int, ...]) -> None:
+    def _prior_for(self, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        n, p = self.model.n, self.regressor.n_params
+        return (
+            np.broadcast_to(self.prior[0], batch + (n, p, p)).copy(),
+            np.broadcast_to(self.prior[1], batch + (n, 2, 2)).copy(),
+        )
+
+    def _nominal_adaptation(self, batch: tuple[int, ...]) -> Adaptation:
         """Estimates and gains at their nominal values for states of batch shape ``batch``."""
         n, p = self.model.n, self.regressor.n_params
-        self._theta = np.broadcast_to(self._theta_nom, batch + (n, p)).copy()
-        self._motor = np.broadcast_to(self._motor_nom, batch + (n, 2)).copy()
-        self._P = (
-            np.broadcast_to(self._P0, batch + (n, p, p)).copy(),
-            np.broadcast_to(self._P0_motor, batch + (n, 2, 2)).copy(),
+        return Adaptation(
+            theta=np.broadcast_to(self.theta_nominal, batch + (n, p)).copy(),
+            motor=np.broadcast_to(self._motor_nom, batch + (n, 2)).copy(),
+            P=self._prior_for(batch),
+            prior=self.prior,
         )
-        self._direction = self._excitation = self._filters = self._inputs = None
 
-    def _chain_model(self) -> EstimatedModel:
-        """The chain runs on the current estimates (the nominal values before a reset)."""
-        theta = self._theta_nom if self._theta is None else self._theta
-        motor = self._motor_nom if self._motor is None else self._motor
-        return EstimatedModel(self.model, self.regressor, theta, motor[..., 0], motor[..., 1])
+    def _estimates(self, ad: Adaptation | None) -> tuple[np.ndarray, np.ndarray]:
+        return (self.theta_nominal, self._motor_nom) if ad is None else (ad.theta, ad.motor)
+
+    def _runner(self, ad: Adaptation) -> Callable:
+        """The DSC step (as ``DscController._run``) on the estimates of ``ad``, on arrays."""
+        n = self.model.n
+        theta, motor = self._estimates(ad)
+        model = EstimatedModel(self.model, self.regressor, theta, motor[..., 0], motor[..., 1])
+        K, J = (list(np.moveaxis(motor[..., k], -1, 0)) for k in (0, 1))
+
+        def run(lead, xs, r, F, Fb, h):
+            def terms(q, qd):
+                D, bias = model.link_terms(stack(q, lead), stack(qd, lead))
+                rows = [[D[..., i, j] for j in range(n)] for i in range(n)]
+                return rows, [bias[..., i] for i in range(n)]
+
+            return self._step(terms, K, J, x=xs, ref=r, F=F, Fb=Fb, h=h)
+
+        return run
 
     def _identifier_inputs(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """The measured signals the identification filters smooth."""
@@ -412,7 +520,7 @@ class AdaptiveDscController(DscController):
         Y_m, Y_b = self.regressor.momentum_regressor(q, qd)
         return {"Y_m": Y_m, "Y_b": Y_b, "deflection": th - q, "thd": thd}
 
-    def _advance_filters(self, signals: dict[str, np.ndarray], h: float) -> None:
+    def _advance_identifier(self, filters, inputs, signals, h: float) -> dict[str, np.ndarray]:
         """Advance ``H = lambda / (s + lambda)`` over ``h`` (s) for every identifier signal.
 
         The filters start at zero, which makes the filtered equations exact for an arm that
@@ -420,41 +528,48 @@ class AdaptiveDscController(DscController):
         mean of its two end samples (no half-sample lag), the torque at its held value; the
         filter is then advanced exactly.
         """
-        if self._filters is None:
-            self._filters = {k: np.zeros_like(v) for k, v in signals.items()}
-            self._filters["u"] = np.zeros_like(signals["thd"])
-            return
-        if h <= 0.0 or self._inputs is None:
-            return
+        if filters is None:
+            filters = {k: np.zeros_like(v) for k, v in signals.items()}
+            filters["u"] = np.zeros_like(signals["thd"])
+            return filters
+        if h <= 0.0 or inputs is None:
+            return filters
         decay = np.exp(-self._lam * h)
-        for k, w in self._filters.items():
-            held = self._inputs[k] if k == "u" else 0.5 * (self._inputs[k] + signals[k])
-            self._filters[k] = held + (w - held) * decay
+        out = {}
+        for k, w in filters.items():
+            held = inputs[k] if k == "u" else 0.5 * (inputs[k] + signals[k])
+            out[k] = held + (w - held) * decay
+        return out
 
-    def _update_direction(self, x: np.ndarray, signals) -> tuple[np.ndarray, np.ndarray]:
-        """``Theta^'`` and ``[K^', J^']`` of the composite law (``docs/adaptive_dsc.md``)."""
-        g, lam, w, kappa = self._g, self._lam, self._filters, self._kappa
+    def _update_direction(
+        self, x: np.ndarray, signals, filters: FilterState, ad: Adaptation
+    ) -> tuple[tuple, tuple]:
+        """``Theta^'``, ``[K^', J^']`` of the composite law and the excitation rows of ``P``.
+
+        See ``docs/adaptive_dsc.md``.
+        """
+        g, lam, w, kappa = self._g, self._lam, ad.filters, self._kappa
         q, qd, th, thd = self.model.split(x)
-        F, Fb = self._F, self._Fb
+        F, Fb = filters.outputs, filters.inputs
         # Link side: the tracking error e2 with the regressor of the chain's step (19) ...
         e2 = F[0] - qd
-        Y = self.regressor.regressor(q, qd, qd, (Fb[0] - F[0]) / self._tau[0] + g["c2"] * e2)
+        Y = self.regressor.regressor(q, qd, qd, (Fb[0] - F[0]) / g["tau1"] + g["c2"] * e2)
         # ... and the prediction error of H[theta - q] = Psi Theta (momentum form, no q'').
         Psi = lam * (signals["Y_m"] - w["Y_m"]) + w["Y_b"]
-        eps = w["deflection"] - np.sum(Psi * self._theta, axis=-1)
+        eps = w["deflection"] - np.sum(Psi * ad.theta, axis=-1)
         v_link = Y * e2[..., :, None] + kappa * Psi * eps[..., :, None]
         # Motor side: e4 with the regressor of the torque law (38) ...
         e4 = F[2] - thd
-        a4 = (Fb[2] - F[2]) / self._tau[2] + g["c4"] * e4  # F3' + c4 e4
+        a4 = (Fb[2] - F[2]) / g["tau3"] + g["c4"] * e4  # F3' + c4 e4
         phi = np.stack([th - q, a4], axis=-1)
         # ... and the prediction error of H[u] = K H[theta - q] + J H[theta''], in N m.
         psi = np.stack([w["deflection"], lam * (thd - w["thd"])], axis=-1)
-        eps_m = w["u"] - np.sum(psi * self._motor, axis=-1)
+        eps_m = w["u"] - np.sum(psi * ad.motor, axis=-1)
         weight = kappa / self._motor_nom[..., 0]  # kappa / K_nom: N m of error as rad of e4
         v_motor = phi * e4[..., None] + (weight * eps_m)[..., None] * psi
-        P_link, P_motor = self._P
-        self._excitation = (np.sqrt(kappa) * Psi, np.sqrt(weight)[..., None] * psi)
-        return _matvec(P_link, v_link), _matvec(P_motor, v_motor)
+        P_link, P_motor = ad.P
+        excitation = (np.sqrt(kappa) * Psi, np.sqrt(weight)[..., None] * psi)
+        return (_matvec(P_link, v_link), _matvec(P_motor, v_motor)), excitation
 
 
 def _matvec(P: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -31,13 +31,25 @@ acceleration, jerk, snap; rows beyond R are taken as zero (DSC-BC uses rows 0-1,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from functools import partial, reduce
+from operator import add
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from sea_controller.taylor import Jet
+from sea_controller.taylor import Series
 from sea_plant import SeaModel
+from sea_plant.codegen import arguments, exp, sign, stack, tanh
+from sea_plant.model import (
+    ModelConstants,
+    ModelKernel,
+    leading_shape,
+    link_acceleration,
+    link_terms,
+    split,
+)
 from sea_plant.params import ParamSpec
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
@@ -198,89 +210,282 @@ class DscGains(BacksteppingGains):
     filter_start: str = "lagged"
 
 
-# -- the formulas of the chain, shared by both controllers (they accept floats or jets) ------------
+# -- the chain of eq. (9)-(40), for any scalar type (floats, arrays, traced values, series) --------
+#: ``terms(q, qd) -> (D, C q' + G)`` of a model, nested lists of scalars: the link side the chain
+#: compensates (the nominal model's :func:`sea_plant.model.link_terms`, or an estimated one).
+LinkTerms = Callable[[list, list], tuple[list, list]]
+
+
 def robust_term(e, kind: str, width: float):
     """Switching term ``s(e)``: ``sgn(e)`` (eq. 19, 38 as printed) or ``tanh(e / width)``."""
-    return np.sign(e) if kind == "sign" else np.tanh(e / width)
+    return sign(e) if kind == "sign" else tanh(e / width)
 
 
-def virtual_link_velocity(ref_pos, ref_vel, q, c1):
-    """``F1b = x1d' + c1 (x1d - q)`` (rad/s), eq. (9)."""
-    return ref_vel + c1 * (ref_pos - q)
+def virtual_link_velocity(ref_pos: list, ref_vel: list, q: list, c1: list) -> list:
+    """``F1b = x1d' + c1 (x1d - q)`` (rad/s), eq. (9), per joint."""
+    return [v + k * (p - qi) for p, v, qi, k in zip(ref_pos, ref_vel, q, c1, strict=True)]
 
 
-def virtual_motor_angle(model: SeaModel, q, qd, dF1, e2, c2, delta_q, kind: str, width: float):
+def virtual_motor_angle(
+    terms: LinkTerms, K: list, q, qd, dF1, e2, c2, delta_q, kind: str, width: float
+) -> list:
     """``F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))`` (rad), eq. (19)/(20)."""
-    D, bias = model.link_terms(q, qd)
-    v = dF1 + c2 * e2
-    torque = (D @ v[..., :, None])[..., 0] + bias + delta_q * robust_term(e2, kind, width)
-    return q + torque / model.K
+    D, bias = terms(q, qd)
+    v = [d + k * e for d, k, e in zip(dF1, c2, e2, strict=True)]
+    n = len(q)
+    torque = [
+        reduce(add, (D[i][j] * v[j] for j in range(n)))
+        + bias[i]
+        + delta_q[i] * robust_term(e2[i], kind, width)
+        for i in range(n)
+    ]
+    return [qi + t / k for qi, t, k in zip(q, torque, K, strict=True)]
 
 
-def motor_torque(model: SeaModel, q, theta, dF3, e4, c4, delta_theta, kind: str, width: float):
+def virtual_motor_velocity(dF2: list, F2: list, theta: list, c3: list) -> list:
+    """``F3b = F2' + c3 (F2 - theta)`` (rad/s), eq. (28)/(30)."""
+    return [d + k * (f - t) for d, k, f, t in zip(dF2, c3, F2, theta, strict=True)]
+
+
+def motor_torque(K: list, J: list, q, theta, dF3, e4, c4, delta_theta, kind: str, width: float):
     """``u = J (F3' + c4 e4) + K (theta - q) + dth s(e4)`` (N m), eq. (38)/(40)."""
-    return (
-        model.J * (dF3 + c4 * e4)
-        + model.K * (theta - q)
-        + delta_theta * robust_term(e4, kind, width)
+    return [
+        J[i] * (dF3[i] + c4[i] * e4[i])
+        + K[i] * (theta[i] - q[i])
+        + delta_theta[i] * robust_term(e4[i], kind, width)
+        for i in range(len(q))
+    ]
+
+
+def _minus(a: list, b: list) -> list:
+    return [x - y for x, y in zip(a, b, strict=True)]
+
+
+def filter_rate(Fb: list, F: list, tau: list) -> list:
+    """``Fi' = (Fib - Fi) / tau_i``, the derivative of the filter ``tau_i Fi' + Fi = Fib``."""
+    return [(b - f) / t for b, f, t in zip(Fb, F, tau, strict=True)]
+
+
+def advance_filters(F: list, Fb: list, tau: list, h) -> list:
+    """``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``: exact over ``h`` s for an input held."""
+    return [b + (f - b) * exp(-h / t) for f, b, t in zip(F, Fb, tau, strict=True)]
+
+
+def dsc_chain(terms: LinkTerms, K, J, g: dict, kind: str, width: float, x, ref, F):
+    """The DSC-BC chain at state ``x`` (4N) with filter outputs ``F = [F1, F2, F3]``.
+
+    ``ref`` holds the reference rows position and velocity (2N). Returns the torque ``u``
+    (N m) and the filter inputs ``[F1b, F2b, F3b]``.
+    """
+    q, qd, th, thd = split(list(x))
+    n = len(q)
+    F1, F2, F3 = F
+    Fb1 = virtual_link_velocity(ref[:n], ref[n : 2 * n], q, g["c1"])
+    dF1 = filter_rate(Fb1, F1, g["tau1"])
+    Fb2 = virtual_motor_angle(
+        terms, K, q, qd, dF1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
+    )
+    Fb3 = virtual_motor_velocity(filter_rate(Fb2, F2, g["tau2"]), F2, th, g["c3"])
+    dF3 = filter_rate(Fb3, F3, g["tau3"])
+    u = motor_torque(K, J, q, th, dF3, _minus(F3, thd), g["c4"], g["delta_theta"], kind, width)
+    return u, [Fb1, Fb2, Fb3]
+
+
+def dsc_step(terms: LinkTerms, K, J, g: dict, kind, width, x, ref, F, Fb=None, h=None) -> list:
+    """One DSC-BC step: the filters advanced over ``h`` s (if given), then :func:`dsc_chain`.
+
+    ``F``, ``Fb`` are the 3N filter outputs and inputs (``F1, F2, F3`` joint by joint).
+    Returns ``u + F + Fb`` (N + 3N + 3N): the torque and the filter state after the step.
+    """
+    n = len(K)
+    if h is not None:
+        taus = g["tau1"] + g["tau2"] + g["tau3"]
+        F = advance_filters(list(F), list(Fb), taus, h)
+    u, inputs = dsc_chain(
+        terms, K, J, g, kind, width, x, ref, [F[i * n : (i + 1) * n] for i in range(3)]
+    )
+    return u + list(F) + [v for row in inputs for v in row]
+
+
+def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, x, ref) -> list:
+    """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, 3N scalars.
+
+    ``ref`` holds the reference rows position to snap (5N). ``lagged`` False (``"input"``):
+    each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)`` (eq. 11, 21,
+    31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a controller started
+    mid-motion drops the feedforward ``Fi'`` (a torque step). ``lagged`` True: one lag behind
+    its input, ``Fi = Fib - tau_i Fib'`` (the first-order steady state of
+    ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once and a restarted
+    controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d' - q')`` is exact.
+    ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 = e2 = 0`` and
+    ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact derivatives from the
+    reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b' - theta')``. Not along
+    the motion the nominal model predicts from ``x``, as BC does: with a model error that
+    prediction is far off (a 98.5 N m peak torque in the paper's +20 % run, against 16 N m).
+    """
+    q, qd, th, thd = split(list(x))
+    n = len(q)
+    rows = [ref[k * n : (k + 1) * n] for k in range(5)]
+    zero = [0.0] * n
+    dFb1 = dFb2 = ddFb2 = dFb3 = zero
+    if lagged:
+        dFb1 = [a + k * (v - w) for a, k, v, w in zip(rows[2], g["c1"], rows[1], qd, strict=True)]
+        pos = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
+        vel = [p.derivative() for p in pos]
+        desired = virtual_motor_angle(
+            terms,
+            K,
+            [p.truncated(2) for p in pos],
+            [v.truncated(2) for v in vel],
+            [v.derivative() for v in vel],
+            [v.truncated(2) * 0.0 for v in vel],
+            g["c2"],
+            g["delta_q"],
+            kind,
+            width,
+        )
+        dFb2, ddFb2 = ([d.derivatives()[k] for d in desired] for k in (1, 2))
+    F1 = [
+        f - t * d
+        for f, t, d in zip(
+            virtual_link_velocity(rows[0], rows[1], q, g["c1"]), g["tau1"], dFb1, strict=True
+        )
+    ]
+    Fb2 = virtual_motor_angle(
+        terms, K, q, qd, dFb1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
+    )
+    F2 = [f - t * d for f, t, d in zip(Fb2, g["tau2"], dFb2, strict=True)]
+    if lagged:
+        dFb3 = virtual_motor_velocity(ddFb2, dFb2, thd, g["c3"])
+    F3 = [
+        f - t * d
+        for f, t, d in zip(
+            virtual_motor_velocity(dFb2, F2, th, g["c3"]), g["tau3"], dFb3, strict=True
+        )
+    ]
+    return F1 + F2 + F3
+
+
+def motor_angle_series(c: ModelConstants, g: dict, kind: str, width: float, x, ref) -> list:
+    """BC's virtual motor angle ``F2b`` (rad) as one order-2 :class:`Series` per joint.
+
+    ``F2b'`` and ``F2b''`` follow the motion the nominal model (constants ``c``) predicts from
+    the measured state ``x`` (link acceleration and jerk from eq. 3: the jerk needs
+    ``theta'`` but not ``u``, so no algebraic loop) and the reference rows position to snap
+    (``ref``, 5N).
+    """
+    q, qd, th, thd = split(list(x))
+    n = len(q)
+    a0 = link_acceleration(c, q, qd, th)
+    moving = [[Series(pair) for pair in zip(a, b, strict=True)] for a, b in ((q, qd), (qd, a0))]
+    a1 = link_acceleration(c, *moving, [Series(p) for p in zip(th, thd, strict=True)])
+    q_jet = [Series.from_derivatives(d) for d in zip(q, qd, a0, [s.c[1] for s in a1], strict=True)]
+    ref_jet = [Series.from_derivatives(ref[i::n]) for i in range(n)]  # order 4
+    F1b = virtual_link_velocity(
+        [r.truncated(3) for r in ref_jet], [r.derivative() for r in ref_jet], q_jet, g["c1"]
+    )
+    qd_jet = [s.derivative() for s in q_jet]  # order 2
+    return virtual_motor_angle(
+        partial(link_terms, c),
+        c.K,
+        [s.truncated(2) for s in q_jet],
+        qd_jet,
+        [f.derivative() for f in F1b],
+        [f.truncated(2) - v for f, v in zip(F1b, qd_jet, strict=True)],
+        g["c2"],
+        g["delta_q"],
+        kind,
+        width,
     )
 
 
-def reference_rows(reference, rows: int, n: int) -> np.ndarray:
-    """First ``rows`` rows of a reference (pos, vel, acc, jerk, snap), zero-padded: (rows, n)."""
+def bc_torque(c: ModelConstants, g: dict, kind: str, width: float, x, ref) -> list:
+    """The BC torque (N m) at state ``x``: the chain with ``Fi = Fib`` and exact derivatives.
+
+    ``ref`` holds the reference rows position to snap (5N); ``F2b``, ``F2b'``, ``F2b''`` come
+    from :func:`motor_angle_series`, ``F3b = F2b' + c3 (F2b - theta)`` and its derivative.
+    """
+    q, _, th, thd = split(list(x))
+    dF3, e4 = [], []
+    for i, F2b in enumerate(motor_angle_series(c, g, kind, width, x, ref)):
+        F2, dF2, ddF2 = F2b.derivatives()
+        F3 = dF2 + g["c3"][i] * (F2 - th[i])  # eq. (28)
+        dF3.append(ddF2 + g["c3"][i] * (dF2 - thd[i]))
+        e4.append(F3 - thd[i])
+    return motor_torque(c.K, c.J, q, th, dF3, e4, g["c4"], g["delta_theta"], kind, width)
+
+
+# -- the controllers: the laws compiled, the state explicit --------------------------------------
+def reference_components(reference, rows: int, n: int) -> list[float]:
+    """The first ``rows`` rows of a reference (pos, vel, acc, jerk, snap), zero-padded, flat.
+
+    Raises ValueError unless the reference has shape (R >= 2, N).
+    """
     ref = np.asarray(reference, dtype=float)
     if ref.ndim != 2 or ref.shape[1] != n or ref.shape[0] < 2:
         raise ValueError(f"reference must have shape (R >= 2, {n}), got {ref.shape}")
-    out = np.zeros((rows, n))
-    k = min(rows, ref.shape[0])
-    out[:k] = ref[:k]
-    return out
+    flat = ref[:rows].ravel().tolist()
+    return flat + [0.0] * (rows * n - len(flat))
 
 
-def start_filters(model: SeaModel, g: dict[str, np.ndarray], gains, x, reference) -> np.ndarray:
-    """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, shape (3, ..., N).
+def _gain_lists(gains: dict[str, np.ndarray]) -> dict[str, list[float]]:
+    return {k: [float(v) for v in a] for k, a in gains.items()}
 
-    ``gains.filter_start``:
 
-    - ``"input"``: each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)``
-      (eq. 11, 21, 31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a
-      controller started mid-motion drops the feedforward ``Fi'`` (a torque step).
-    - ``"lagged"``: one lag behind its input, ``Fi = Fib - tau_i Fib'`` (the first-order
-      steady state of ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once
-      and a restarted controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d'
-      - q')`` is exact. ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 =
-      e2 = 0`` and ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact
-      derivatives from the reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b'
-      - theta')``. Not along the motion the nominal model predicts from ``x``, as BC does: with
-      a model error that prediction is far off (a 98.5 N m peak torque in the paper's +20 %
-      run, against 16 N m).
+class _Law:
+    """What every controller shares: the model, its gains and the explicit state.
 
-    ``g`` holds the per-joint gains with ``tau1..tau3``.
+    ``start(x, reference) -> state`` and ``advance(state, t, x, reference) -> (u, state)`` are
+    pure: a state is an immutable snapshot that can be kept, handed to another controller of
+    the same kind (:meth:`continue_from`) or restored. ``reset`` and ``step`` keep the state
+    in :attr:`state` for callers that run one loop.
     """
-    m, kind, width = model, gains.robust, gains.boundary_width
-    q, qd, th, thd = m.split(np.asarray(x, dtype=float))
-    ref = reference_rows(reference, 5, m.n)
-    lagged = gains.filter_start == "lagged"
-    dFb1 = ref[2] + g["c1"] * (ref[1] - qd) if lagged else np.zeros_like(q)
-    dFb2 = ddFb2 = np.zeros_like(q)
-    if lagged:
-        pos = Jet.from_derivatives(ref)  # order 4
-        vel, acc = pos.derivative(), pos.derivative().derivative()
-        zero = _truncate(vel, 2) * 0.0
-        desired = virtual_motor_angle(
-            m, _truncate(pos, 2), _truncate(vel, 2), acc, zero, g["c2"], g["delta_q"], kind, width
-        )
-        _, dFb2, ddFb2 = desired.derivatives()
-    F = np.zeros((3,) + q.shape)
-    F[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"]) - g["tau1"] * dFb1
-    Fb2 = virtual_motor_angle(m, q, qd, dFb1, F[0] - qd, g["c2"], g["delta_q"], kind, width)
-    F[1] = Fb2 - g["tau2"] * dFb2
-    dFb3 = ddFb2 + g["c3"] * (dFb2 - thd) if lagged else np.zeros_like(q)
-    F[2] = dFb2 + g["c3"] * (F[1] - th) - g["tau3"] * dFb3
-    return F
+
+    name: str
+    #: Reference rows the law uses (position, velocity, acceleration, jerk, snap).
+    reference_rows: int
+
+    def __init__(self, model: SeaModel, gains: BacksteppingGains) -> None:
+        self.model = model
+        self.gains = gains
+        self._g = gains.per_joint(model.n)
+        self._gl = _gain_lists(self._g)
+        self._batched = bool(model.batch_shape)
+        #: The state after the last :meth:`reset` or :meth:`step` (None: not started).
+        self.state = None
+
+    def start(self, x, reference):
+        """The state to start from at the measured state ``x`` and the reference."""
+        raise NotImplementedError
+
+    def advance(self, state, t: float, x, reference) -> tuple[np.ndarray, object]:
+        """Torque (N m) and the next state, for ``state``, the state ``x`` at time ``t`` (s)."""
+        raise NotImplementedError
+
+    def continue_from(self, state):
+        """``state`` of another controller of this kind (other gains), for this one to go on."""
+        return state
+
+    def reset(self, x, reference) -> None:
+        """Start from the measured state ``x`` and the reference: :attr:`state` = :meth:`start`."""
+        self.state = self.start(x, reference)
+
+    def step(self, t: float, x, reference) -> np.ndarray:
+        """Motor torque (N m), shape (..., N), at time ``t`` (s); advances :attr:`state`."""
+        u, self.state = self.advance(self.state, t, x, reference)
+        return u
+
+    def _inputs(self, x, reference) -> tuple[tuple[int, ...], list, list[float]]:
+        """Leading shape, state components and reference components of a step's inputs."""
+        x = np.asarray(x, dtype=float)
+        r = reference_components(reference, self.reference_rows, self.model.n)
+        if x.ndim == 1 and not self._batched:  # one arm: the common case, kept cheap
+            return (), x.tolist(), r
+        lead = leading_shape(self.model.batch_shape, x)
+        return lead, arguments(lead, x)[0], r
 
 
-class BacksteppingController:
+class BacksteppingController(_Law):
     """Conventional backstepping (BC): the chain with exact derivatives of the virtual controls.
 
     Parameters
@@ -292,65 +497,116 @@ class BacksteppingController:
 
     Notes
     -----
-    Stateless apart from the last output; ``reset`` exists for a uniform interface. The
-    derivatives ``F1b'``, ``F2b'``, ``F2b''`` need the reference up to its 4th derivative and
-    ``q''``, ``q'''``, which come from the nominal model at the measured state (``q'''`` needs
-    ``theta'`` only, so no algebraic loop with ``u``). With ``robust="sign"`` the derivative of
-    ``sgn`` is taken as zero (its a.e. value).
+    Stateless: its state is ``None``. The derivatives ``F1b'``, ``F2b'``, ``F2b''`` need the
+    reference up to its 4th derivative and ``q''``, ``q'''``, which come from the nominal model
+    at the measured state (:func:`motor_angle_series`). With ``robust="sign"`` the derivative
+    of ``sgn`` is taken as zero (its a.e. value). The law (:func:`bc_torque`) runs compiled:
+    plain float code for one arm, the same code on numpy arrays for a batch.
     """
 
     name = "bc"
+    reference_rows = 5
 
     def __init__(self, model: SeaModel, gains: BacksteppingGains) -> None:
-        self.model = model
-        self.gains = gains
-        self._g = gains.per_joint(model.n)
-
-    def reset(self, x, reference) -> None:
-        """Nothing to reset: BC has no internal state."""
-
-    def motor_angle_jet(self, x, reference) -> Jet:
-        """Virtual motor angle ``F2b`` (rad) with its first two time derivatives, as a jet.
-
-        ``F2b'`` and ``F2b''`` follow the motion the nominal model predicts from the measured
-        state ``x`` (link acceleration and jerk from eq. 3) and the reference up to its 4th
-        derivative.
-        """
-        m, g, gn = self.model, self._g, self.gains
-        q, qd, th, thd = m.split(np.asarray(x, dtype=float))
-        ref = reference_rows(reference, 5, m.n)
-        a0 = m.link_acceleration(q, qd, th)
-        a1 = m.link_acceleration(Jet([q, qd]), Jet([qd, a0]), Jet([th, thd])).c[1]
-        q_jet = Jet.from_derivatives([q, qd, a0, a1])  # order 3
-        ref_jet = Jet.from_derivatives(ref)  # order 4
-        F1b = virtual_link_velocity(_truncate(ref_jet, 3), ref_jet.derivative(), q_jet, g["c1"])
-        qd_jet = q_jet.derivative()  # order 2
-        return virtual_motor_angle(
-            m,
-            _truncate(q_jet, 2),
-            qd_jet,
-            F1b.derivative(),
-            _truncate(F1b, 2) - qd_jet,
-            g["c2"],
-            g["delta_q"],
-            gn.robust,
-            gn.boundary_width,
+        super().__init__(model, gains)
+        n, g, kind, width = model.n, self._gl, gains.robust, gains.boundary_width
+        self._torque = partial(bc_torque, g=g, kind=kind, width=width)
+        self._kernel = ModelKernel(
+            model.constants,
+            "bc_torque",
+            lambda c, x, r: self._torque(c, x=x, ref=r),
+            {"x": 4 * n, "r": 5 * n},
         )
 
-    def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (N,), for state ``x`` and reference at time ``t`` (s)."""
-        m, g, gn = self.model, self._g, self.gains
-        x = np.asarray(x, dtype=float)
-        q, _, th, thd = m.split(x)
-        F2, dF2, ddF2 = self.motor_angle_jet(x, reference).derivatives()
-        F3 = dF2 + g["c3"] * (F2 - th)
-        dF3 = ddF2 + g["c3"] * (dF2 - thd)
-        return motor_torque(
-            m, q, th, dF3, F3 - thd, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
+    def start(self, x, reference) -> None:
+        """BC has no state: ``None``."""
+        return None
+
+    def advance(self, state, t: float, x, reference) -> tuple[np.ndarray, None]:
+        """Motor torque (N m), shape (..., N), for state ``x`` at time ``t`` (s), and ``None``."""
+        lead, xs, r = self._inputs(x, reference)
+        return stack(self._kernel.for_shape(lead)(xs, r), lead), None
+
+    def motor_angle_derivatives(self, x, reference) -> np.ndarray:
+        """``F2b, F2b', F2b''`` (rad, rad/s, rad/s^2), shape (3, ..., N), at state ``x``."""
+        lead, xs, r = self._inputs(x, reference)
+        series = motor_angle_series(
+            self.model.constants, self._gl, self.gains.robust, self.gains.boundary_width, xs, r
         )
+        return np.stack([stack([s.derivatives()[k] for s in series], lead) for k in range(3)])
+
+    def pack(self, state) -> list:
+        """The state as a flat list of scalars, for a compiled loop: ``[]``."""
+        return []
+
+    def unpack(self, values, t: float) -> None:
+        """Inverse of :meth:`pack`, the last step at ``t`` (s)."""
+        return None
+
+    def traced_step(self, x: list, r: list, state: list, h) -> tuple[list, list]:
+        """One step on traced values (``r`` the 5N reference rows): the torque (N) and ``[]``."""
+        return self._torque(self.model.constants, x=x, ref=r), []
 
 
-class DscController:
+class FilterState(NamedTuple):
+    """The state of the DSC-BC filters after a step: an immutable snapshot.
+
+    Attributes
+    ----------
+    F, Fb : tuple
+        Filter outputs ``F1, F2, F3`` and their inputs ``F1b, F2b, F3b`` at the last step, 3N
+        components each (joint by joint): floats for one arm, arrays of shape ``shape`` for a
+        batch. rad/s, rad, rad/s.
+    t : float or None
+        Time of the last step (s); None before the first (the filters then do not advance).
+    shape : tuple of int
+        Leading (batch) shape of the components, ``()`` for one arm.
+    """
+
+    F: tuple
+    Fb: tuple
+    t: float | None
+    shape: tuple[int, ...] = ()
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """``F1, F2, F3`` as an array (3, ..., N)."""
+        return self._array(self.F)
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """``F1b, F2b, F3b`` as an array (3, ..., N)."""
+        return self._array(self.Fb)
+
+    def _array(self, values) -> np.ndarray:
+        n = len(values) // 3
+        return np.moveaxis(stack(values, self.shape).reshape(self.shape + (3, n)), -2, 0)
+
+    @classmethod
+    def from_arrays(cls, F, Fb, t: float | None) -> FilterState:
+        """A state from filter outputs and inputs of shape (3, ..., N), last stepped at ``t``."""
+        F, Fb = np.broadcast_arrays(np.asarray(F, dtype=float), np.asarray(Fb, dtype=float))
+        lead = F.shape[1:-1]
+        return cls(*(tuple(_filter_components(a, lead)) for a in (F, Fb)), t, lead)
+
+    def for_shape(self, lead: tuple[int, ...]) -> tuple[list, list]:
+        """``F``, ``Fb`` as components of leading shape ``lead`` (broadcast if needed)."""
+        if lead == self.shape:
+            return self.F, self.Fb
+        shape = (3,) + lead + (len(self.F) // 3,)
+        return [
+            _filter_components(np.broadcast_to(a, shape), lead) for a in (self.outputs, self.inputs)
+        ]
+
+
+def _filter_components(a: np.ndarray, lead: tuple[int, ...]) -> list:
+    """Filter array (3, ..., N) -> its 3N components in ``(i, joint)`` order."""
+    if not lead:
+        return a.ravel().tolist()
+    return list(np.ascontiguousarray(np.moveaxis(a, -1, 1)).reshape((-1,) + lead))
+
+
+class DscController(_Law):
     """Dynamic surface control based on backstepping (DSC-BC), eq. (9)-(40).
 
     Parameters
@@ -364,84 +620,118 @@ class DscController:
 
     Notes
     -----
-    The filters are discretised exactly for an input held over the sample (matched
-    exponential, ``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``), advanced at each step over the
-    measured time ``h`` since the previous step. Unlike forward Euler (unstable for
-    ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``) it is stable and free of
-    ringing for every ``tau > 0``, and it is exact for the zero-order-hold signals of a sampled
-    loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's own derivative at the sample instant.
+    The state is a :class:`FilterState`. The filters are discretised exactly for an input
+    held over the sample (matched exponential, ``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``),
+    advanced at each step over the measured time ``h`` since the previous step. Unlike
+    forward Euler (unstable for ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``)
+    it is stable and free of ringing for every ``tau > 0``, and it is exact for the
+    zero-order-hold signals of a sampled loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's
+    own derivative at the sample instant. The step (:func:`dsc_step`) runs compiled: plain
+    float code for one arm, the same code on numpy arrays for a batch.
     """
 
     name = "dsc"
+    reference_rows = 2
 
     def __init__(self, model: SeaModel, gains: DscGains, dt: float = 1e-3) -> None:
-        self.model = model
-        self.gains = gains
+        super().__init__(model, gains)
         self.dt = check_scalar("control_period", dt, 0.0, None, lo_open=True)
-        self._g = gains.per_joint(model.n)
         for name in ("tau1", "tau2", "tau3"):
-            tau = self._g[name]
-            if np.any(tau <= self.dt):
+            if np.any(self._g[name] <= self.dt):
                 raise ParameterError(
                     name, gains.to_dict()[name], f"({self.dt:g}, inf) s: > control period"
                 )
-        self._tau = np.stack([self._g["tau1"], self._g["tau2"], self._g["tau3"]])
-        self._F: np.ndarray | None = None  # filter states F1, F2, F3, shape (3, ..., N)
-        self._Fb: np.ndarray | None = None  # their inputs at the last step
-        self._t: float | None = None
+        n, c = model.n, model.constants
+        self._step = partial(dsc_step, g=self._gl, kind=gains.robust, width=gains.boundary_width)
+
+        def hold(c, x, r, F):
+            return self._step(partial(link_terms, c), c.K, c.J, x=x, ref=r, F=F)
+
+        def advance(c, x, r, F, B, h):
+            return self._step(partial(link_terms, c), c.K, c.J, x=x, ref=r, F=F, Fb=B, h=h)
+
+        x, r, f = 4 * n, 2 * n, 3 * n
+        self._hold = ModelKernel(c, "dsc_hold", hold, {"x": x, "r": r, "F": f})
+        self._advance = ModelKernel(
+            c, "dsc_advance", advance, {"x": x, "r": r, "F": f, "B": f, "h": None}
+        )
+        lagged = gains.filter_start == "lagged"
+
+        def start(c, x, r):
+            g, kind, width = self._gl, gains.robust, gains.boundary_width
+            return start_filters(partial(link_terms, c), c.K, g, kind, width, lagged, x, r)
+
+        self._start = ModelKernel(c, "dsc_start", start, {"x": x, "r": 5 * n})
 
     @property
     def filter_states(self) -> np.ndarray | None:
-        """Current filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s), shape (3, ..., N), or None."""
-        return None if self._F is None else self._F.copy()
+        """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) of :attr:`state`, (3, ..., N)."""
+        return None if self.state is None else self.state.outputs
 
-    def reset(self, x, reference) -> None:
-        """Start the filters for this state and reference (:meth:`_start_filters`)."""
-        x = np.asarray(x, dtype=float)
-        self._start_filters(x, reference)
-        self._t = None
-        self._chain(x, reference_rows(reference, 2, self.model.n))
+    def continue_from(self, state) -> FilterState | None:
+        """``state`` of another DSC-BC controller for this one; of an adaptive one, its filters."""
+        return getattr(state, "filters", state)
 
-    def step(self, t: float, x, reference) -> np.ndarray:
-        """Motor torque (N m), shape (N,), at time ``t`` (s); starts the filters at the first."""
-        x = np.asarray(x, dtype=float)
-        if self._F is None:
-            self._start_filters(x, reference)
-        ref = reference_rows(reference, 2, self.model.n)
-        if self._t is not None and t > self._t:
-            tau = self._tau.reshape((3,) + (1,) * (self._F.ndim - 2) + (self.model.n,))
-            decay = np.exp(-(t - self._t) / tau)
-            self._F = self._Fb + (self._F - self._Fb) * decay
-        self._t = t if self._t is None else max(t, self._t)
-        return self._chain(x, ref)
+    def start(self, x, reference) -> FilterState:
+        """The filters started (``filter_start``, :func:`start_filters`) and their inputs."""
+        return self._started(x, reference, self._run)
 
-    def _start_filters(self, x: np.ndarray, reference) -> None:
-        """Filters started by :func:`start_filters` on the nominal model; their inputs to come."""
-        self._F = start_filters(self.model, self._g, self.gains, x, reference)
-        self._Fb = np.zeros_like(self._F)
+    def advance(self, state: FilterState | None, t: float, x, reference):
+        """Torque (N m), shape (..., N), and the next :class:`FilterState` at time ``t`` (s).
 
-    def _chain_model(self):
-        """The model the chain evaluates: the nominal one (an adaptive subclass: its estimates)."""
-        return self.model
+        ``None`` starts the filters first (:meth:`start`). The filters advance over
+        ``h = t - state.t`` when it is positive; a repeated or earlier time holds them.
+        """
+        return self._advanced(state, t, x, reference, self._run)
 
-    def _chain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Evaluate the chain with the current filter outputs; store the filter inputs."""
-        m, g, gn = self._chain_model(), self._g, self.gains
-        q, qd, th, thd = m.split(x)
-        F, Fb = self._F, self._Fb  # states may carry batch dimensions: filters (3, ..., N)
-        Fb[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"])
-        dF1 = (Fb[0] - F[0]) / self._tau[0]
-        Fb[1] = virtual_motor_angle(
-            m, q, qd, dF1, F[0] - qd, g["c2"], g["delta_q"], gn.robust, gn.boundary_width
+    def _started(self, x, reference, run: Callable) -> FilterState:
+        """:meth:`start` with the chain evaluated by ``run`` (as :meth:`_run`)."""
+        lead, xs, r = self._inputs(x, reference)
+        F = self._start.for_shape(lead)(xs, reference_components(reference, 5, self.model.n))
+        return self._state(lead, run(lead, xs, r, F, None, None), None)
+
+    def _advanced(self, state: FilterState | None, t: float, x, reference, run: Callable):
+        """:meth:`advance` with the chain evaluated by ``run`` (as :meth:`_run`)."""
+        if state is None:
+            state = self._started(x, reference, run)
+        lead, xs, r = self._inputs(x, reference)
+        F, Fb = state.for_shape(lead)
+        h = float(t - state.t) if state.t is not None and t > state.t else None
+        out = run(lead, xs, r, F, Fb, h)
+        t_next = t if state.t is None else max(t, state.t)
+        return stack(out[: self.model.n], lead), self._state(lead, out, t_next)
+
+    def _run(self, lead, xs, r, F, Fb, h) -> list:
+        """:func:`dsc_step` compiled for ``lead``: torque, filter outputs and inputs (7N).
+
+        ``r`` holds the 2N reference components; ``h`` None holds the filters.
+        """
+        if h is None:
+            return self._hold.for_shape(lead)(xs, r, F)
+        return self._advance.for_shape(lead)(xs, r, F, Fb, h)
+
+    def _state(self, lead, out: list, t: float | None) -> FilterState:
+        n = self.model.n
+        return FilterState(tuple(out[n : 4 * n]), tuple(out[4 * n :]), t, lead)
+
+    def pack(self, state: FilterState) -> list:
+        """One arm's state as a flat list of scalars (``F`` then ``Fb``), for a compiled loop."""
+        return list(state.F) + list(state.Fb)
+
+    def unpack(self, values, t: float) -> FilterState:
+        """Inverse of :meth:`pack`, the last step at ``t`` (s)."""
+        f = 3 * self.model.n
+        return FilterState(tuple(values[:f]), tuple(values[f:]), t, ())
+
+    def traced_step(self, x: list, r: list, state: list, h) -> tuple[list, list]:
+        """One step after the first (filters advanced over ``h``), on traced values.
+
+        ``x`` the state (4N), ``r`` the reference rows (2N), ``state`` as :meth:`pack`;
+        returns the torque (N) and the new state.
+        """
+        n, c = self.model.n, self.model.constants
+        f = 3 * n
+        out = self._step(
+            partial(link_terms, c), c.K, c.J, x=x, ref=r, F=state[:f], Fb=state[f:], h=h
         )
-        dF2 = (Fb[1] - F[1]) / self._tau[1]
-        Fb[2] = dF2 + g["c3"] * (F[1] - th)
-        dF3 = (Fb[2] - F[2]) / self._tau[2]
-        return motor_torque(
-            m, q, th, dF3, F[2] - thd, g["c4"], g["delta_theta"], gn.robust, gn.boundary_width
-        )
-
-
-def _truncate(jet: Jet, order: int) -> Jet:
-    """The jet without its coefficients above ``order``."""
-    return Jet(jet.c[: order + 1])
+        return out[:n], out[n:]

@@ -27,7 +27,6 @@ SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 import time
 from array import array
@@ -50,7 +49,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from sea_controller import CONTROLLERS, make_controller
 from sea_controller.adaptive import AdaptiveDscController
-from sea_controller.backstepping import CHOICE_GAINS, DscController
+from sea_controller.backstepping import CHOICE_GAINS
 from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
@@ -235,46 +234,16 @@ def gain_names(kind: str) -> list[str]:
 def carry_over_state(old: object, new: object) -> None:
     """Let ``new`` continue the state of ``old`` (a gain change keeps filters and estimates).
 
-    Copies the DSC filter outputs ``F1..F3``, their held inputs and the time of the last step,
-    so that the next step advances the filters from where ``old`` left them. Between two
-    adaptive controllers it also copies the adaptation state: the estimates (clipped to the
-    projection box of ``new``, whose ``adapt_bound`` may differ), the identification filters,
-    the pending update direction and the least-squares gains, unless the new gains change
-    their initial value (``adapt_gain``, ``adapt_gain_motor`` or ``adapt_bound``), which
-    restarts them there. Nothing to carry for BC, which is stateless.
+    ``new.state = new.continue_from(old.state)``: the DSC filter outputs, their held inputs and
+    the time of the last step, so that the next step advances the filters from where ``old``
+    left them; between two adaptive controllers also the adaptation state (estimates clipped
+    to the projection box of ``new``, least-squares gains restarted if ``new`` starts them
+    elsewhere, see :meth:`~sea_controller.adaptive.AdaptiveDscController.continue_from`).
+    Nothing to carry for BC, which is stateless, or between controllers of different kinds
+    but DSC-BC's filters into an adaptive controller.
     """
-    if isinstance(old, DscController) and isinstance(new, DscController):
-        # DscController has no public setter for its filter states; these three attributes are
-        # its whole state (see DscController.step).
-        new._F = None if old._F is None else old._F.copy()
-        new._Fb = None if old._Fb is None else old._Fb.copy()
-        new._t = old._t
-    if isinstance(old, AdaptiveDscController) and isinstance(new, AdaptiveDscController):
-        _carry_over_adaptation(old, new)
-
-
-def _carry_over_adaptation(old: AdaptiveDscController, new: AdaptiveDscController) -> None:
-    """The adaptation state of ``old`` into ``new`` (see :func:`carry_over_state`)."""
-    # These attributes are the whole adaptation state (see AdaptiveDscController.step); None
-    # (before the first step) makes new start its estimates at the nominal model.
-    if old._theta is None:
-        new._theta = new._motor = new._P = None
-        new._direction = new._excitation = new._filters = new._inputs = None
-        return
-    new._theta = np.clip(old._theta, *new._theta_box)
-    new._motor = np.clip(old._motor, *new._motor_box)
-    same_prior = np.array_equal(old._P0, new._P0) and np.array_equal(old._P0_motor, new._P0_motor)
-    if same_prior:
-        new._P = copy.deepcopy(old._P)
-    else:
-        batch = old._theta.shape[:-2]
-        new._P = tuple(
-            np.broadcast_to(P0, batch + P0.shape[-3:]).copy() for P0 in (new._P0, new._P0_motor)
-        )
-    new._direction = copy.deepcopy(old._direction)
-    new._excitation = copy.deepcopy(old._excitation)
-    new._filters = copy.deepcopy(old._filters)
-    new._inputs = copy.deepcopy(old._inputs)
+    if isinstance(new, type(old)) or isinstance(old, type(new)):
+        new.state = new.continue_from(old.state)
 
 
 class NameIndex:
@@ -313,15 +282,14 @@ class NameIndex:
 
 
 def warmed_up(controller: object, x: np.ndarray, reference: np.ndarray) -> object:
-    """``controller`` after two steps on ``(x, reference)``, its state then set back as it was.
+    """``controller`` after two steps on ``(x, reference)`` from a fresh start, state untouched.
 
     The compiled paths of a controller are built on their first use (1-10 ms each, the first
-    two steps); in the 1 kHz loop that made the first commands late by several periods.
+    two steps); in the 1 kHz loop that made the first commands late by several periods. The
+    steps run on a state of their own (``start``, ``advance``), so ``controller.state`` stays.
     """
-    before = copy.copy(controller)  # the filter states before (None for a fresh DSC)
-    controller.step(0.0, x, reference)
-    controller.step(1e-3, x, reference)
-    carry_over_state(before, controller)
+    _, state = controller.advance(controller.start(x, reference), 0.0, x, reference)
+    controller.advance(state, 1e-3, x, reference)
     return controller
 
 

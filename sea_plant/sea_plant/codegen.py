@@ -1,7 +1,7 @@
 """Straight-line code generation for the fast paths (plain Python; numpy for the batch backend).
 
-The fast model (:mod:`sea_plant.fast_model`) and the fast controllers
-(:mod:`sea_controller.fast`) are written once as ordinary Python on scalars: loops over the
+The model (:mod:`sea_plant.model`) and the control laws (:mod:`sea_controller.backstepping`,
+:mod:`sea_controller.adaptive`) are written once as ordinary Python on scalars: loops over the
 joints, lists for vectors and matrices, ``+ - * /`` and the functions :func:`cos`,
 :func:`sin`, :func:`tanh`, :func:`exp`, :func:`sign` of this module. Running that code a
 single time on :class:`Sym` placeholders records every arithmetic operation on a tape;
@@ -214,15 +214,20 @@ class Sym:
 
 
 def _unary(name: str) -> Callable:
-    fn = BACKENDS["math"][name]
+    fn, array_fn = BACKENDS["math"][name], BACKENDS["numpy"][name]
 
     def apply(v):
-        return fn(float(v)) if isinstance(v, (int, float)) else getattr(v, name)()
+        if type(v) is float or type(v) is int:
+            return fn(v)
+        if isinstance(v, (np.ndarray, np.generic)):
+            return array_fn(v)
+        return getattr(v, name)()
 
     apply.__name__ = name
     apply.__doc__ = (
-        f"``{name}`` of a float (``math``), of a traced :class:`Sym` (recorded) or of any object "
-        f"with a ``{name}()`` method (e.g. a Taylor series)."
+        f"``{name}`` of a float (``math``), of a numpy array or scalar (numpy), of a traced "
+        f":class:`Sym` (recorded) or of any object with a ``{name}()`` method (e.g. a Taylor "
+        "series)."
     )
     return apply
 
@@ -394,18 +399,26 @@ def _total(fn: Callable, fallback: Callable[[], Callable]) -> Callable:
     return total
 
 
-def columns(a: np.ndarray):
-    """Components along the last axis: floats for shape (k,), contiguous (M,) rows for (M, k)."""
-    return a.tolist() if a.ndim == 1 else np.ascontiguousarray(a.T)
+def arguments(lead: tuple[int, ...], *arrays: np.ndarray) -> list:
+    """Each array's components along its last axis, broadcast to the leading shape ``lead``.
 
-
-def stack_columns(values: Sequence, lead: tuple[int, ...]) -> np.ndarray:
-    """Inverse of :func:`columns`: shape ``lead + (len(values),)`` from per-component values.
-
-    A constant among array values (an output that does not depend on the inputs) is broadcast.
+    Floats for ``lead = ()`` (the ``math`` backend), else contiguous arrays of shape ``lead``
+    (the ``numpy`` backend).
     """
     if not lead:
-        return np.array(values)
-    if not all(isinstance(v, np.ndarray) for v in values):
-        values = [np.broadcast_to(v, lead) for v in values]
-    return np.array(values).T
+        return [a.tolist() for a in arrays]
+    return [
+        list(np.moveaxis(np.broadcast_to(a, lead + a.shape[-1:]), -1, 0).copy()) for a in arrays
+    ]
+
+
+def stack(values: Sequence, lead: tuple[int, ...]) -> np.ndarray:
+    """Inverse of :func:`arguments`: shape ``lead + (len(values),)``; constants are broadcast."""
+    if not lead:
+        return np.array(values, dtype=float)
+    return np.stack([np.broadcast_to(v, lead) for v in values], axis=-1)
+
+
+def stack_matrix(rows: Sequence[Sequence], lead: tuple[int, ...]) -> np.ndarray:
+    """Nested lists of components -> array of shape ``lead + (rows, columns)``."""
+    return np.stack([stack(row, lead) for row in rows], axis=-2)

@@ -67,7 +67,6 @@ import numpy as np
 from rclpy.executors import Executor
 
 from sea_plant.actuator_node import ActuatorNode, actuator_decls
-from sea_plant.fast_model import FastSeaModel
 from sea_plant.model import SeaModel
 from sea_plant.params import params_from_values
 from sea_plant.plant_node import sim_decls
@@ -210,7 +209,7 @@ class LoopbackTransport(Transport):
 
     def open(self, dt: float) -> None:
         """Build the integrator for ``dt`` (compiled now, not in the loop); the arm at ``q0``."""
-        self._integrator = FastSeaModel(self.model).integrator(dt, self.substeps)
+        self._integrator = self.model.integrator(dt, self.substeps)
         self._x = self.model.held_state(self.q0)
         self._integrator.step(self._x, np.zeros(self.model.n))
 

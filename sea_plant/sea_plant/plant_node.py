@@ -28,7 +28,6 @@ from sea_plant.actuator_node import (
     ActuatorNode,
     actuator_decls,
 )
-from sea_plant.fast_model import FastSeaModel
 from sea_plant.faults import (
     DEFAULT_COMMAND_DELAY_S,
     DEFAULT_DROP_PROBABILITY,
@@ -283,7 +282,7 @@ class PlantNode(ActuatorNode):
         on_parameter_change(self, fault_decls(), self._set_faults)
         # The compiled RK4 step that `sea sim` (simulation.simulate) integrates with: lockstep
         # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
-        self._integrator = FastSeaModel(self.model).integrator(self.dt, sim["substeps"])
+        self._integrator = self.model.integrator(self.dt, sim["substeps"])
         self._x = self.model.held_state(self._q0)
         # The first call compiles the step (~10-50 ms): done now, not in the 1 kHz loop, where
         # it made the first tick after the first command late by tens of periods.
