@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from arms import ONE_LINK, THREE_LINK
+from oracle import OracleModel
 
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
 
@@ -23,6 +24,33 @@ def model(request) -> SeaModel:
 
 def random_states(model: SeaModel, rng: np.random.Generator, count: int = 20) -> np.ndarray:
     return rng.uniform(-3.0, 3.0, size=(count, 4 * model.n))
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("batch", [False, True])
+def test_terms_equal_the_numpy_oracle(name, batch, rng):
+    """D, C, G, the dynamics and the energy equal the matrix formulation of tests/oracle.py,
+    for one arm (floats) and a batch of three perturbed arms (arrays)."""
+    params = MODELS[name]
+    members = [params.scaled(e) for e in (0.0, 0.1, -0.2)] if batch else params
+    model, oracle = SeaModel(members), OracleModel(members)
+    x = random_states(model, rng, 3)
+    if not batch:
+        x = x[0]
+    u = rng.normal(size=x.shape[:-1] + (model.n,))
+    q, qd = x[..., : model.n], x[..., model.n : 2 * model.n]
+    pairs = [
+        (model.mass_matrix(q), oracle.mass_matrix(q)),
+        (model.coriolis_matrix(q, qd), oracle.coriolis_matrix(q, qd)),
+        (model.gravity(q), oracle.gravity(q)),
+        (model.link_terms(q, qd)[1], oracle.link_terms(q, qd)[1]),
+        (model.dynamics(x, u), oracle.dynamics(x, u)),
+        (model.energy(x), oracle.energy(x)),
+        (model.held_state(q), oracle.held_state(q)),
+    ]
+    for actual, desired in pairs:
+        assert actual.shape == desired.shape
+        np.testing.assert_allclose(actual, desired, rtol=1e-12, atol=1e-12 * np.abs(desired).max())
 
 
 def test_mass_matrix_symmetric_positive_definite(model, rng):

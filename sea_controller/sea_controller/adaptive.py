@@ -38,8 +38,8 @@ adaptation gains it is DSC-BC.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import ClassVar
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -277,8 +277,7 @@ class AdaptiveDscGains(DscGains):
         check_scalar("adapt_bound", self.adapt_bound, 0.0, 1.0, hi_open=True)
 
 
-@dataclass(frozen=True)
-class Adaptation:
+class Adaptation(NamedTuple):
     """The adaptation state of :class:`AdaptiveDscController` after a step (a snapshot).
 
     Attributes
@@ -309,8 +308,7 @@ class Adaptation:
     inputs: dict | None = None
 
 
-@dataclass(frozen=True)
-class AdaptiveState:
+class AdaptiveState(NamedTuple):
     """The state of :class:`AdaptiveDscController`: DSC-BC filters and adaptation.
 
     ``adaptation`` None (a state carried over from DSC-BC) starts the estimates at the
@@ -442,8 +440,7 @@ class AdaptiveDscController(DscController):
         P = ad.P if same_prior else self._prior_for(batch)
         return AdaptiveState(
             state.filters,
-            replace(
-                ad,
+            ad._replace(
                 theta=np.clip(ad.theta, *self._theta_box),
                 motor=np.clip(ad.motor, *self._motor_box),
                 P=P,
@@ -471,10 +468,10 @@ class AdaptiveDscController(DscController):
             P = tuple(_rank_one_update(Pk, v, h) for Pk, v in zip(P, ad.excitation, strict=True))
         signals = self._identifier_inputs(x)
         ident = self._advance_identifier(ad.filters, ad.inputs, signals, h)
-        ad = replace(ad, theta=theta, motor=motor, P=P, filters=ident)
+        ad = ad._replace(theta=theta, motor=motor, P=P, filters=ident)
         u, filters = self._advanced(state.filters, t, x, reference, self._runner(ad))
         direction, excitation = self._update_direction(x, signals, filters, ad)
-        ad = replace(ad, direction=direction, excitation=excitation, inputs={**signals, "u": u})
+        ad = ad._replace(direction=direction, excitation=excitation, inputs={**signals, "u": u})
         return u, AdaptiveState(filters, ad)
 
     def _prior_for(self, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -502,15 +499,21 @@ class AdaptiveDscController(DscController):
         n = self.model.n
         theta, motor = self._estimates(ad)
         model = EstimatedModel(self.model, self.regressor, theta, motor[..., 0], motor[..., 1])
-        K, J = (list(np.moveaxis(motor[..., k], -1, 0)) for k in (0, 1))
+        K, J = (motor[..., k] for k in (0, 1))
 
         def run(lead, xs, r, F, Fb, h):
             def terms(q, qd):
                 D, bias = model.link_terms(stack(q, lead), stack(qd, lead))
+                if not lead:  # one arm: the chain on floats
+                    return D.tolist(), bias.tolist()
                 rows = [[D[..., i, j] for j in range(n)] for i in range(n)]
                 return rows, [bias[..., i] for i in range(n)]
 
-            return self._step(terms, K, J, x=xs, ref=r, F=F, Fb=Fb, h=h)
+            if not lead:
+                return self._step(terms, K.tolist(), J.tolist(), x=xs, ref=r, F=F, Fb=Fb, h=h)
+            K_, J_ = (np.broadcast_to(a, lead + a.shape[-1:]) for a in (K, J))
+            K_, J_ = list(np.moveaxis(K_, -1, 0)), list(np.moveaxis(J_, -1, 0))
+            return self._step(terms, K_, J_, x=xs, ref=r, F=F, Fb=Fb, h=h)
 
         return run
 

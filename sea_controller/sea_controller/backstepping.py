@@ -580,6 +580,8 @@ class FilterState(NamedTuple):
 
     def _array(self, values) -> np.ndarray:
         n = len(values) // 3
+        if not self.shape:
+            return np.array(values, dtype=float).reshape(3, n)
         return np.moveaxis(stack(values, self.shape).reshape(self.shape + (3, n)), -2, 0)
 
     @classmethod
