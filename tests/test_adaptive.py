@@ -377,3 +377,21 @@ def test_adaptive_gain_per_joint_list_and_unknown_gain():
         make_controller("adaptive", SeaParams(), {"adapt_gain": [0.1, 0.2, 0.3]})
     with pytest.raises(ParameterError, match="adapt_rate"):
         make_controller("adaptive", SeaParams(), {"adapt_rate": 1.0})
+
+
+def test_adaptive_state_is_a_snapshot():
+    """A state from a run steps the same twice and after the controller went on (restored)."""
+    plant = SeaModel(SeaParams())
+    ctrl = make_controller("adaptive", SeaParams().scaled(0.2), {"adapt_gain_motor": 1e-3})
+    profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
+    *_, (t, x, _) = drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 60)
+    state, t_next, ref = ctrl.state, t + 1e-3, profile.sample(t + 1e-3)
+    u, after = ctrl.advance(state, t_next, x, ref)
+    again, _ = ctrl.advance(state, t_next, x, ref)
+    np.testing.assert_array_equal(again, u)
+    for k in range(5):  # the controller goes on; the snapshot does not move
+        ctrl.step(t_next + k * 1e-3, x + 1e-3, ref)
+    ctrl.state = state
+    np.testing.assert_array_equal(ctrl.step(t_next, x, ref), u)
+    np.testing.assert_array_equal(ctrl.state.adaptation.theta, after.adaptation.theta)
+    assert not np.array_equal(after.adaptation.theta, state.adaptation.theta)  # it adapted
