@@ -17,6 +17,8 @@ from sea_controller.adaptive import (
 )
 from sea_controller.backstepping import CHOICE_GAINS, DscController, DscGains
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
+from sea_plant.codegen import arguments, stack, stack_matrix
+from sea_plant.model import link_terms
 from sea_trajectory import make_profile
 
 ONE_LINK = SeaParams(
@@ -60,7 +62,10 @@ def test_regressor_equals_the_model(n, rng):
         np.testing.assert_allclose(Y_m @ p, (D @ qd[..., None])[..., 0], atol=1e-12)
         coriolis_t = (np.swapaxes(C, -1, -2) @ qd[..., None])[..., 0]
         np.testing.assert_allclose(Y_b @ p, model.gravity(q) - coriolis_t, atol=1e-12)
-        np.testing.assert_allclose(reg.mass_matrix(p, q), D, atol=1e-12)
+        D_p, bias_p = link_terms(reg.constants(p), *arguments(q.shape[:-1], q, qd))
+        np.testing.assert_allclose(stack_matrix(D_p, q.shape[:-1]), D, atol=1e-12)
+        bias = (C @ qd[..., None])[..., 0] + model.gravity(q)
+        np.testing.assert_allclose(stack(bias_p, q.shape[:-1]), bias, atol=1e-12)
 
 
 def test_regressor_parameters_of_the_paper_arm():

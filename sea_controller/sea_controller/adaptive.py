@@ -31,7 +31,8 @@ stability argument and its assumptions are in ``docs/adaptive_dsc.md``; in short
 
 The filters and the chain are :class:`~sea_controller.backstepping.DscController`'s own
 (:func:`~sea_controller.backstepping.dsc_step`, evaluated on arrays): the controller hands the
-chain the link terms of an :class:`EstimatedModel` instead of the nominal model's. With zero
+chain the link terms of its estimates (:func:`estimated_link_terms`) instead of the nominal
+model's. With zero
 adaptation gains it is DSC-BC.
 """
 
@@ -39,6 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -50,7 +52,7 @@ from sea_controller.backstepping import (
     FilterState,
 )
 from sea_plant import SeaModel, SeaParams
-from sea_plant.codegen import stack
+from sea_plant.model import ModelConstants, link_terms
 from sea_plant.params import ParamSpec
 from sea_plant.validation import check_scalar
 
@@ -194,51 +196,33 @@ class LinkRegressor:
         Y_b = self._scatter(sin_d * phid[..., :, None] * phid[..., None, :], np.cos(phi))
         return Y_m, Y_b
 
-    def mass_matrix(self, p, q) -> np.ndarray:
-        """``D(q)`` of the parameters ``p`` (..., P), shape (..., N, N) (kg m^2)."""
-        p = np.asarray(p, dtype=float)
-        W = np.zeros(p.shape[:-1] + (self.n, self.n))
-        W[..., self._iu, self._ju] = p[..., : self.n_inertial]
-        W[..., self._ju, self._iu] = p[..., : self.n_inertial]
-        _, cos_d, _ = self._angles(q)
-        return self._Lt @ (W * cos_d) @ self._L
+    def constants(self, p) -> ModelConstants:
+        """The model constants of the parameters ``p`` (..., P): leaves floats or arrays (...).
+
+        ``W_ab + delta_ab I_a`` fill ``W`` (the inertias are in its diagonal), ``g w`` is
+        ``gw``; ``K``, ``J`` are left empty (the link side does not use them).
+        """
+        leaves = p.tolist() if p.ndim == 1 else list(np.moveaxis(p, -1, 0))
+        W = [[0.0] * self.n for _ in range(self.n)]
+        for k, (a, b) in enumerate(zip(self._iu.tolist(), self._ju.tolist(), strict=True)):
+            W[a][b] = W[b][a] = leaves[k]
+        return ModelConstants(W, leaves[self.n_inertial :], [0.0] * self.n, [], [])
 
 
-class EstimatedModel:
-    """The model the adaptive chain evaluates: link side from ``Theta^``, motor side ``K^, J^``.
+def estimated_link_terms(rows: list[ModelConstants], K: list, q: list, qd: list):
+    """The link terms ``D^``, ``C^ q' + G^`` the adapted chain compensates (N m).
 
-    It offers what :class:`~sea_controller.backstepping.DscController` asks of a model
-    (``n``, ``split``, ``link_terms``, ``K``, ``J``), so the DSC chain runs unchanged on the
-    estimates. ``link_terms`` returns the link torque ``K^ rows(Y Theta^)`` split into its
-    acceleration and bias parts, so that the chain's ``(D a + bias) / K^`` is
-    ``rows(Y Theta^)``, the adapted virtual motor angle.
-
-    Parameters
-    ----------
-    nominal : SeaModel
-        The nominal model (state layout, N).
-    regressor : LinkRegressor
-        Regressor of the N-link chain.
-    theta, K, J : ndarray
-        Estimates ``Theta^`` (..., N, P), ``K^`` (..., N) (N m/rad), ``J^`` (..., N) (kg m^2).
+    Row i is ``K^_i`` times row i of the model of the parameters ``Theta^_i = p / K_i``
+    (``rows[i]``, :meth:`LinkRegressor.constants`). So the chain's ``(D a + C q' + G) / K^``
+    (eq. 19) is ``rows(Y Theta^)`` row by row: the adapted virtual motor angle, with neither
+    ``K^-1`` of an estimate nor a product of two.
     """
-
-    def __init__(self, nominal: SeaModel, regressor: LinkRegressor, theta, K, J) -> None:
-        self.n = nominal.n
-        self.split = nominal.split
-        self.regressor = regressor
-        self.theta = theta
-        self.K = K
-        self.J = J
-
-    def link_terms(self, q, qd):
-        """``D^`` (..., N, N) and bias (..., N) (N m) with ``D^ a + bias = K^ rows(Y Theta^)``."""
-        # Row i of D^ is K^_i times row i of the inertia matrix of the parameters Theta^_i.
-        D_rows = self.regressor.mass_matrix(self.theta, np.asarray(q)[..., None, :])
-        i = np.arange(self.n)
-        D = self.K[..., :, None] * D_rows[..., i, i, :]
-        Y0 = self.regressor.regressor(q, qd, qd, np.zeros_like(qd))
-        return D, self.K * np.sum(Y0 * self.theta, axis=-1)
+    D, bias = [], []
+    for i, c in enumerate(rows):
+        D_i, bias_i = link_terms(c, q, qd)
+        D.append([K[i] * d for d in D_i[i]])
+        bias.append(K[i] * bias_i[i])
+    return D, bias
 
 
 @dataclass(frozen=True)
@@ -495,25 +479,19 @@ class AdaptiveDscController(DscController):
         return (self.theta_nominal, self._motor_nom) if ad is None else (ad.theta, ad.motor)
 
     def _runner(self, ad: Adaptation) -> Callable:
-        """The DSC step (as ``DscController._run``) on the estimates of ``ad``, on arrays."""
+        """The DSC step (as ``DscController._run``) on the estimates of ``ad``."""
         n = self.model.n
         theta, motor = self._estimates(ad)
-        model = EstimatedModel(self.model, self.regressor, theta, motor[..., 0], motor[..., 1])
-        K, J = (motor[..., k] for k in (0, 1))
 
         def run(lead, xs, r, F, Fb, h):
-            def terms(q, qd):
-                D, bias = model.link_terms(stack(q, lead), stack(qd, lead))
-                if not lead:  # one arm: the chain on floats
-                    return D.tolist(), bias.tolist()
-                rows = [[D[..., i, j] for j in range(n)] for i in range(n)]
-                return rows, [bias[..., i] for i in range(n)]
-
-            if not lead:
-                return self._step(terms, K.tolist(), J.tolist(), x=xs, ref=r, F=F, Fb=Fb, h=h)
-            K_, J_ = (np.broadcast_to(a, lead + a.shape[-1:]) for a in (K, J))
-            K_, J_ = list(np.moveaxis(K_, -1, 0)), list(np.moveaxis(J_, -1, 0))
-            return self._step(terms, K_, J_, x=xs, ref=r, F=F, Fb=Fb, h=h)
+            th, mo = (np.broadcast_to(a, lead + a.shape[-2:]) for a in (theta, motor))
+            rows = [self.regressor.constants(th[..., i, :]) for i in range(n)]
+            K, J = (
+                mo[..., k].tolist() if not lead else list(np.moveaxis(mo[..., k], -1, 0))
+                for k in (0, 1)
+            )
+            terms = partial(estimated_link_terms, rows, K)
+            return self._step(terms, K, J, x=xs, ref=r, F=F, Fb=Fb, h=h)
 
         return run
 
