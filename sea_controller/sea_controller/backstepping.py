@@ -1,4 +1,4 @@
-"""Backstepping (BC) and dynamic surface control based on backstepping (DSC-BC), numpy only.
+"""Backstepping (BC) and dynamic surface control based on backstepping (DSC-BC): the controllers.
 
 Both controllers run the same four-step chain of the paper (section 3, eq. 9-40) on the
 controller's *nominal* model (hats in the paper: ``D^, C^, G^, K^, J^``), which owns its own
@@ -27,29 +27,28 @@ parameters, never the plant's::
 
 The reference is an array of shape (R, N): rows position (rad), velocity (rad/s),
 acceleration, jerk, snap; rows beyond R are taken as zero (DSC-BC uses rows 0-1, BC rows 0-4).
+
+The laws are written once, for any scalar type, in :mod:`sea_controller.laws`; this module
+holds the gains and the controllers, which compile the laws (:mod:`sea_plant.codegen`: plain
+float code for one arm, the same code on numpy arrays for a batch) and keep their state
+explicit: ``start(x, reference) -> state``, ``advance(state, t, x, reference) -> (u, state)``
+(a state is an immutable snapshot), ``continue_from(state)`` for a controller with other
+gains, and ``reset``/``step`` for one loop, which keep it in ``state``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from functools import partial, reduce
-from operator import add
+from functools import partial
 from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from sea_controller.taylor import Series
+from sea_controller.laws import bc_torque, dsc_step, motor_angle_series, start_filters
 from sea_plant import SeaModel
-from sea_plant.codegen import arguments, exp, sign, stack, tanh
-from sea_plant.model import (
-    ModelConstants,
-    ModelKernel,
-    leading_shape,
-    link_acceleration,
-    link_terms,
-    split,
-)
+from sea_plant.codegen import arguments, stack
+from sea_plant.model import ModelKernel, leading_shape, link_terms
 from sea_plant.params import ParamSpec
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
@@ -208,211 +207,6 @@ class DscGains(BacksteppingGains):
     tau2: list[float] | float = 0.003
     tau3: list[float] | float = 0.0017
     filter_start: str = "lagged"
-
-
-# -- the chain of eq. (9)-(40), for any scalar type (floats, arrays, traced values, series) --------
-#: ``terms(q, qd) -> (D, C q' + G)`` of a model, nested lists of scalars: the link side the chain
-#: compensates (the nominal model's :func:`sea_plant.model.link_terms`, or an estimated one).
-LinkTerms = Callable[[list, list], tuple[list, list]]
-
-
-def robust_term(e, kind: str, width: float):
-    """Switching term ``s(e)``: ``sgn(e)`` (eq. 19, 38 as printed) or ``tanh(e / width)``."""
-    return sign(e) if kind == "sign" else tanh(e / width)
-
-
-def virtual_link_velocity(ref_pos: list, ref_vel: list, q: list, c1: list) -> list:
-    """``F1b = x1d' + c1 (x1d - q)`` (rad/s), eq. (9), per joint."""
-    return [v + k * (p - qi) for p, v, qi, k in zip(ref_pos, ref_vel, q, c1, strict=True)]
-
-
-def virtual_motor_angle(
-    terms: LinkTerms, K: list, q, qd, dF1, e2, c2, delta_q, kind: str, width: float
-) -> list:
-    """``F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))`` (rad), eq. (19)/(20)."""
-    D, bias = terms(q, qd)
-    v = [d + k * e for d, k, e in zip(dF1, c2, e2, strict=True)]
-    n = len(q)
-    torque = [
-        reduce(add, (D[i][j] * v[j] for j in range(n)))
-        + bias[i]
-        + delta_q[i] * robust_term(e2[i], kind, width)
-        for i in range(n)
-    ]
-    return [qi + t / k for qi, t, k in zip(q, torque, K, strict=True)]
-
-
-def virtual_motor_velocity(dF2: list, F2: list, theta: list, c3: list) -> list:
-    """``F3b = F2' + c3 (F2 - theta)`` (rad/s), eq. (28)/(30)."""
-    return [d + k * (f - t) for d, k, f, t in zip(dF2, c3, F2, theta, strict=True)]
-
-
-def motor_torque(K: list, J: list, q, theta, dF3, e4, c4, delta_theta, kind: str, width: float):
-    """``u = J (F3' + c4 e4) + K (theta - q) + dth s(e4)`` (N m), eq. (38)/(40)."""
-    return [
-        J[i] * (dF3[i] + c4[i] * e4[i])
-        + K[i] * (theta[i] - q[i])
-        + delta_theta[i] * robust_term(e4[i], kind, width)
-        for i in range(len(q))
-    ]
-
-
-def _minus(a: list, b: list) -> list:
-    return [x - y for x, y in zip(a, b, strict=True)]
-
-
-def filter_rate(Fb: list, F: list, tau: list) -> list:
-    """``Fi' = (Fib - Fi) / tau_i``, the derivative of the filter ``tau_i Fi' + Fi = Fib``."""
-    return [(b - f) / t for b, f, t in zip(Fb, F, tau, strict=True)]
-
-
-def advance_filters(F: list, Fb: list, tau: list, h) -> list:
-    """``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``: exact over ``h`` s for an input held."""
-    return [b + (f - b) * exp(-h / t) for f, b, t in zip(F, Fb, tau, strict=True)]
-
-
-def dsc_chain(terms: LinkTerms, K, J, g: dict, kind: str, width: float, x, ref, F):
-    """The DSC-BC chain at state ``x`` (4N) with filter outputs ``F = [F1, F2, F3]``.
-
-    ``ref`` holds the reference rows position and velocity (2N). Returns the torque ``u``
-    (N m) and the filter inputs ``[F1b, F2b, F3b]``.
-    """
-    q, qd, th, thd = split(list(x))
-    n = len(q)
-    F1, F2, F3 = F
-    Fb1 = virtual_link_velocity(ref[:n], ref[n : 2 * n], q, g["c1"])
-    dF1 = filter_rate(Fb1, F1, g["tau1"])
-    Fb2 = virtual_motor_angle(
-        terms, K, q, qd, dF1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
-    )
-    Fb3 = virtual_motor_velocity(filter_rate(Fb2, F2, g["tau2"]), F2, th, g["c3"])
-    dF3 = filter_rate(Fb3, F3, g["tau3"])
-    u = motor_torque(K, J, q, th, dF3, _minus(F3, thd), g["c4"], g["delta_theta"], kind, width)
-    return u, [Fb1, Fb2, Fb3]
-
-
-def dsc_step(terms: LinkTerms, K, J, g: dict, kind, width, x, ref, F, Fb=None, h=None) -> list:
-    """One DSC-BC step: the filters advanced over ``h`` s (if given), then :func:`dsc_chain`.
-
-    ``F``, ``Fb`` are the 3N filter outputs and inputs (``F1, F2, F3`` joint by joint).
-    Returns ``u + F + Fb`` (N + 3N + 3N): the torque and the filter state after the step.
-    """
-    n = len(K)
-    if h is not None:
-        taus = g["tau1"] + g["tau2"] + g["tau3"]
-        F = advance_filters(list(F), list(Fb), taus, h)
-    u, inputs = dsc_chain(
-        terms, K, J, g, kind, width, x, ref, [F[i * n : (i + 1) * n] for i in range(3)]
-    )
-    return u + list(F) + [v for row in inputs for v in row]
-
-
-def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, x, ref) -> list:
-    """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, 3N scalars.
-
-    ``ref`` holds the reference rows position to snap (5N). ``lagged`` False (``"input"``):
-    each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)`` (eq. 11, 21,
-    31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a controller started
-    mid-motion drops the feedforward ``Fi'`` (a torque step). ``lagged`` True: one lag behind
-    its input, ``Fi = Fib - tau_i Fib'`` (the first-order steady state of
-    ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once and a restarted
-    controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d' - q')`` is exact.
-    ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 = e2 = 0`` and
-    ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact derivatives from the
-    reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b' - theta')``. Not along
-    the motion the nominal model predicts from ``x``, as BC does: with a model error that
-    prediction is far off (a 98.5 N m peak torque in the paper's +20 % run, against 16 N m).
-    """
-    q, qd, th, thd = split(list(x))
-    n = len(q)
-    rows = [ref[k * n : (k + 1) * n] for k in range(5)]
-    zero = [0.0] * n
-    dFb1 = dFb2 = ddFb2 = dFb3 = zero
-    if lagged:
-        dFb1 = [a + k * (v - w) for a, k, v, w in zip(rows[2], g["c1"], rows[1], qd, strict=True)]
-        pos = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
-        vel = [p.derivative() for p in pos]
-        desired = virtual_motor_angle(
-            terms,
-            K,
-            [p.truncated(2) for p in pos],
-            [v.truncated(2) for v in vel],
-            [v.derivative() for v in vel],
-            [v.truncated(2) * 0.0 for v in vel],
-            g["c2"],
-            g["delta_q"],
-            kind,
-            width,
-        )
-        dFb2, ddFb2 = ([d.derivatives()[k] for d in desired] for k in (1, 2))
-    F1 = [
-        f - t * d
-        for f, t, d in zip(
-            virtual_link_velocity(rows[0], rows[1], q, g["c1"]), g["tau1"], dFb1, strict=True
-        )
-    ]
-    Fb2 = virtual_motor_angle(
-        terms, K, q, qd, dFb1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
-    )
-    F2 = [f - t * d for f, t, d in zip(Fb2, g["tau2"], dFb2, strict=True)]
-    if lagged:
-        dFb3 = virtual_motor_velocity(ddFb2, dFb2, thd, g["c3"])
-    F3 = [
-        f - t * d
-        for f, t, d in zip(
-            virtual_motor_velocity(dFb2, F2, th, g["c3"]), g["tau3"], dFb3, strict=True
-        )
-    ]
-    return F1 + F2 + F3
-
-
-def motor_angle_series(c: ModelConstants, g: dict, kind: str, width: float, x, ref) -> list:
-    """BC's virtual motor angle ``F2b`` (rad) as one order-2 :class:`Series` per joint.
-
-    ``F2b'`` and ``F2b''`` follow the motion the nominal model (constants ``c``) predicts from
-    the measured state ``x`` (link acceleration and jerk from eq. 3: the jerk needs
-    ``theta'`` but not ``u``, so no algebraic loop) and the reference rows position to snap
-    (``ref``, 5N).
-    """
-    q, qd, th, thd = split(list(x))
-    n = len(q)
-    a0 = link_acceleration(c, q, qd, th)
-    moving = [[Series(pair) for pair in zip(a, b, strict=True)] for a, b in ((q, qd), (qd, a0))]
-    a1 = link_acceleration(c, *moving, [Series(p) for p in zip(th, thd, strict=True)])
-    q_jet = [Series.from_derivatives(d) for d in zip(q, qd, a0, [s.c[1] for s in a1], strict=True)]
-    ref_jet = [Series.from_derivatives(ref[i::n]) for i in range(n)]  # order 4
-    F1b = virtual_link_velocity(
-        [r.truncated(3) for r in ref_jet], [r.derivative() for r in ref_jet], q_jet, g["c1"]
-    )
-    qd_jet = [s.derivative() for s in q_jet]  # order 2
-    return virtual_motor_angle(
-        partial(link_terms, c),
-        c.K,
-        [s.truncated(2) for s in q_jet],
-        qd_jet,
-        [f.derivative() for f in F1b],
-        [f.truncated(2) - v for f, v in zip(F1b, qd_jet, strict=True)],
-        g["c2"],
-        g["delta_q"],
-        kind,
-        width,
-    )
-
-
-def bc_torque(c: ModelConstants, g: dict, kind: str, width: float, x, ref) -> list:
-    """The BC torque (N m) at state ``x``: the chain with ``Fi = Fib`` and exact derivatives.
-
-    ``ref`` holds the reference rows position to snap (5N); ``F2b``, ``F2b'``, ``F2b''`` come
-    from :func:`motor_angle_series`, ``F3b = F2b' + c3 (F2b - theta)`` and its derivative.
-    """
-    q, _, th, thd = split(list(x))
-    dF3, e4 = [], []
-    for i, F2b in enumerate(motor_angle_series(c, g, kind, width, x, ref)):
-        F2, dF2, ddF2 = F2b.derivatives()
-        F3 = dF2 + g["c3"][i] * (F2 - th[i])  # eq. (28)
-        dF3.append(ddF2 + g["c3"][i] * (dF2 - thd[i]))
-        e4.append(F3 - thd[i])
-    return motor_torque(c.K, c.J, q, th, dF3, e4, g["c4"], g["delta_theta"], kind, width)
 
 
 # -- the controllers: the laws compiled, the state explicit --------------------------------------
