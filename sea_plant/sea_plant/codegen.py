@@ -407,16 +407,22 @@ def arguments(lead: tuple[int, ...], *arrays: np.ndarray) -> list:
     """
     if not lead:
         return [a.tolist() for a in arrays]
-    return [
-        list(np.moveaxis(np.broadcast_to(a, lead + a.shape[-1:]), -1, 0).copy()) for a in arrays
-    ]
+    out = []
+    for a in arrays:
+        if a.shape[:-1] != lead:
+            a = np.broadcast_to(a, lead + a.shape[-1:])
+        out.append(list(np.ascontiguousarray(a.T if a.ndim == 2 else np.moveaxis(a, -1, 0))))
+    return out
 
 
 def stack(values: Sequence, lead: tuple[int, ...]) -> np.ndarray:
     """Inverse of :func:`arguments`: shape ``lead + (len(values),)``; constants are broadcast."""
     if not lead:
         return np.array(values, dtype=float)
-    return np.stack([np.broadcast_to(v, lead) for v in values], axis=-1)
+    if not all(isinstance(v, np.ndarray) and v.shape == lead for v in values):
+        values = [np.broadcast_to(v, lead) for v in values]
+    out = np.array(values)  # (k, ...): its moved-axis view has the components contiguous
+    return out.T if out.ndim == 2 else np.moveaxis(out, 0, -1)
 
 
 def stack_matrix(rows: Sequence[Sequence], lead: tuple[int, ...]) -> np.ndarray:
