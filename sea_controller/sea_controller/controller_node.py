@@ -239,8 +239,8 @@ def carry_over_state(old: object, new: object) -> None:
     left them; between two adaptive controllers also the adaptation state (estimates clipped
     to the projection box of ``new``, least-squares gains restarted if ``new`` starts them
     elsewhere, see :meth:`~sea_controller.adaptive.AdaptiveDscController.continue_from`).
-    Nothing to carry for BC, which is stateless, or between controllers of different kinds
-    but DSC-BC's filters into an adaptive controller.
+    BC is stateless; between DSC-BC and adaptive DSC-BC the filters carry over (either way),
+    between unrelated kinds nothing.
     """
     if isinstance(new, type(old)) or isinstance(old, type(new)):
         new.state = new.continue_from(old.state)
