@@ -1,10 +1,12 @@
-"""Plain-numpy oracle of the model and of BC and DSC-BC: the independent check of the packages.
+"""Plain-numpy oracle of the model, BC, DSC-BC and adaptive DSC-BC: the packages' independent check.
 
 The packages write each equation once, on scalars (``sea_plant.model``,
 ``sea_controller.backstepping``), and compile it. This module writes the same equations a
 second, independent way, on numpy matrices: ``D = L^T M L`` as matrix products, ``np.linalg``
 solves, Taylor-mode derivatives by a numpy-dispatching jet (:class:`Jet`), the chain of
-eq. (9)-(40) on (N,)-vectors. The tests compare the packages against it.
+eq. (9)-(40) on (N,)-vectors, the adaptive chain on a numpy estimated model whose inertia
+matrix comes from the regressor's parameters, and the controllers' state in their attributes.
+The tests compare the packages against it.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from math import factorial
 
 import numpy as np
 
+from sea_controller.adaptive import AdaptiveDscGains
 from sea_controller.backstepping import BacksteppingGains, DscGains
 from sea_plant.params import SeaParams, as_arrays
 from sea_plant.validation import ParameterError, check_scalar
@@ -644,3 +647,365 @@ class OracleDsc:
 def _truncate(jet: Jet, order: int) -> Jet:
     """The jet without its coefficients above ``order``."""
     return Jet(jet.c[: order + 1])
+
+
+# -- adaptive DSC-BC ---------------------------------------------------------------------------
+class OracleRegressor:
+    """The link side of eq. (3) as ``Y(q, q', v, a) p``, linear in the inertial parameters.
+
+    Parameters
+    ----------
+    n : int
+        Number of links N.
+
+    Notes
+    -----
+    With absolute angles ``phi = L q`` (and ``phid = L q'``, ``nu = L v``, ``alpha = L a``) the
+    link torques of ``docs/model.md`` are ``L^T tau_phi`` with::
+
+        tau_phi_r = sum_b W_rb (cos(phi_r - phi_b) alpha_b + sin(phi_r - phi_b) phid_b nu_b)
+                    + I_r alpha_r + g w_r cos(phi_r)
+
+    ``W`` is symmetric and ``I_r`` only appears next to ``W_rr`` (``cos 0 = 1``, ``sin 0 = 0``),
+    so the identifiable parameters are ``p = [W_ab + delta_ab I_a for a <= b (row-major upper
+    triangle), g w_1 .. g w_N]`` (kg m^2, then N m). ``v`` is the velocity the Coriolis matrix
+    multiplies (``v = q'`` in the DSC chain), ``a`` the acceleration ``D`` multiplies.
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._iu, self._ju = np.triu_indices(n)
+        self.n_inertial = self._iu.size
+        #: Number of parameters P = N (N + 1) / 2 + N.
+        self.n_params = self.n_inertial + n
+        self._L = np.tril(np.ones((n, n)))
+        self._Lt = self._L.T.copy()
+        self._Linv = np.linalg.inv(self._L)  # exact: ones on the diagonal, -1 below it
+
+    @property
+    def names(self) -> list[str]:
+        """Parameter names, 1-based: ``W11+I1, W12, ..., gw1, ...``."""
+        w = [
+            f"W{a + 1}{b + 1}" + (f"+I{a + 1}" if a == b else "")
+            for a, b in zip(self._iu, self._ju, strict=True)
+        ]
+        return w + [f"gw{a + 1}" for a in range(self.n)]
+
+    def parameters(self, model: OracleModel) -> np.ndarray:
+        """The parameters ``p`` of a model, shape (P,) (or (M, P) for a batch model).
+
+        At ``q = 0`` every ``cos(phi_a - phi_b)`` is 1, so ``D(0) = L^T (W + diag I) L`` and
+        ``G(0) = L^T g w``: the parameters follow from the model's public terms.
+        """
+        zero = np.zeros(self.n)
+        m0 = self._Linv.T @ model.mass_matrix(zero) @ self._Linv
+        gw = model.gravity(zero) @ self._Linv
+        return np.concatenate([m0[..., self._iu, self._ju], gw], axis=-1)
+
+    def _angles(self, q):
+        phi = np.asarray(q, dtype=float) @ self._Lt
+        diff = phi[..., :, None] - phi[..., None, :]
+        return phi, np.cos(diff), np.sin(diff)
+
+    def _scatter(self, E, gravity) -> np.ndarray:
+        """``L^T Y_phi`` for ``tau_phi_r = sum_b W_rb E[r, b] + g w_r gravity_r``, (..., N, P)."""
+        Y = np.zeros(
+            np.broadcast_shapes(E.shape[:-2], gravity.shape[:-1]) + (self.n, self.n_params)
+        )
+        k = np.arange(self.n_inertial)
+        iu, ju = self._iu, self._ju
+        Y[..., iu, k] = E[..., iu, ju]  # W_ab in row a (with I_a when a = b) ...
+        off = iu != ju
+        Y[..., ju[off], k[off]] += E[..., ju[off], iu[off]]  # ... and W_ba = W_ab in row b
+        r = np.arange(self.n)
+        Y[..., r, self.n_inertial + r] = gravity
+        return self._Lt @ Y
+
+    def regressor(self, q, qd, v, a) -> np.ndarray:
+        """``Y(q, q', v, a)``, shape (..., N, P): ``Y p = D(q) a + C(q, q') v + G(q)`` (N m)."""
+        phi, cos_d, sin_d = self._angles(q)
+        phid, nu, alpha = (np.asarray(z, dtype=float) @ self._Lt for z in (qd, v, a))
+        E = cos_d * alpha[..., None, :] + sin_d * (phid * nu)[..., None, :]
+        return self._scatter(E, np.cos(phi))
+
+    def momentum_regressor(self, q, qd) -> tuple[np.ndarray, np.ndarray]:
+        """``Y_m, Y_b`` (..., N, P) with ``Y_m p = D q'`` and ``Y_b p = G - C^T q'``.
+
+        Since ``D' = C + C^T``, the link side of eq. (3) reads
+        ``d/dt (Y_m p) + Y_b p = K (theta - q)``: linear in ``p`` without the link
+        acceleration, which is what a filtered prediction error needs.
+        """
+        phi, cos_d, sin_d = self._angles(q)
+        phid = np.asarray(qd, dtype=float) @ self._Lt
+        Y_m = self._scatter(cos_d * phid[..., None, :], np.zeros_like(phi))
+        Y_b = self._scatter(sin_d * phid[..., :, None] * phid[..., None, :], np.cos(phi))
+        return Y_m, Y_b
+
+    def mass_matrix(self, p, q) -> np.ndarray:
+        """``D(q)`` of the parameters ``p`` (..., P), shape (..., N, N) (kg m^2)."""
+        p = np.asarray(p, dtype=float)
+        W = np.zeros(p.shape[:-1] + (self.n, self.n))
+        W[..., self._iu, self._ju] = p[..., : self.n_inertial]
+        W[..., self._ju, self._iu] = p[..., : self.n_inertial]
+        _, cos_d, _ = self._angles(q)
+        return self._Lt @ (W * cos_d) @ self._L
+
+
+class OracleEstimatedModel:
+    """The model the adaptive chain evaluates: link side from ``Theta^``, motor side ``K^, J^``.
+
+    It offers what :class:`OracleDsc` asks of a model
+    (``n``, ``split``, ``link_terms``, ``K``, ``J``), so the DSC chain runs unchanged on the
+    estimates. ``link_terms`` returns the link torque ``K^ rows(Y Theta^)`` split into its
+    acceleration and bias parts, so that the chain's ``(D a + bias) / K^`` is
+    ``rows(Y Theta^)``, the adapted virtual motor angle.
+
+    Parameters
+    ----------
+    nominal : OracleModel
+        The nominal model (state layout, N).
+    regressor : OracleRegressor
+        Regressor of the N-link chain.
+    theta, K, J : ndarray
+        Estimates ``Theta^`` (..., N, P), ``K^`` (..., N) (N m/rad), ``J^`` (..., N) (kg m^2).
+    """
+
+    def __init__(self, nominal: OracleModel, regressor: OracleRegressor, theta, K, J) -> None:
+        self.n = nominal.n
+        self.split = nominal.split
+        self.regressor = regressor
+        self.theta = theta
+        self.K = K
+        self.J = J
+
+    def link_terms(self, q, qd):
+        """``D^`` (..., N, N) and bias (..., N) (N m) with ``D^ a + bias = K^ rows(Y Theta^)``."""
+        # Row i of D^ is K^_i times row i of the inertia matrix of the parameters Theta^_i.
+        D_rows = self.regressor.mass_matrix(self.theta, np.asarray(q)[..., None, :])
+        i = np.arange(self.n)
+        D = self.K[..., :, None] * D_rows[..., i, i, :]
+        Y0 = self.regressor.regressor(q, qd, qd, np.zeros_like(qd))
+        return D, self.K * np.sum(Y0 * self.theta, axis=-1)
+
+
+class OracleAdaptive(OracleDsc):
+    """Adaptive DSC-BC: the DSC-BC chain on projected online estimates of the model.
+
+    Parameters
+    ----------
+    model : OracleModel
+        The controller's nominal model: the initial estimates and the centre of the
+        projection box (a batch model gives a batch of controllers).
+    gains : AdaptiveDscGains
+        DSC-BC gains, adaptation gains and projection bound.
+    dt : float
+        Nominal control period (s); every ``tau_i`` must exceed it.
+
+    Notes
+    -----
+    Estimates: ``Theta^`` (link side, ``p / K_i`` for each joint i) and ``K^, J^`` (motor
+    side), see :attr:`estimates`. At each step the controller (1) moves the estimates by the
+    update direction of the previous step times the measured time since it (explicit Euler),
+    clips them to the box and updates the least-squares gains, (2) advances the
+    identification filters, (3) runs the DSC-BC chain on the estimates and (4) computes the
+    next update direction from the chain's errors and the prediction errors. States may
+    carry leading batch dimensions (..., 4N); each batch element has its own estimates.
+    ``reset`` restarts the estimates at the nominal model and the identifier at zero.
+    """
+
+    name = "adaptive"
+
+    def __init__(self, model: OracleModel, gains: AdaptiveDscGains, dt: float = 1e-3) -> None:
+        super().__init__(model, gains, dt)
+        self.regressor = reg = OracleRegressor(model.n)
+        b = gains.adapt_bound
+        # The nominal value of every physical parameter is within +-b of the true one, so the
+        # true one lies in [nominal / (1 + b), nominal / (1 - b)]; Theta_ij = p_j / K_i grows
+        # with every mass, length and inertia and falls with K_i, so the box's corners are the
+        # nominal model scaled to those two ends.
+        s_lo, s_hi = 1.0 / (1.0 + b), 1.0 / (1.0 - b)
+        p_lo, p_nom, p_hi = (
+            reg.parameters(_scaled_model(model, s - 1.0)) for s in (s_lo, 1.0, s_hi)
+        )
+        K, J = model.K, model.J
+        self._theta_nom = p_nom[..., None, :] / K[..., :, None]
+        self._theta_box = (
+            p_lo[..., None, :] / (s_hi * K)[..., :, None],
+            p_hi[..., None, :] / (s_lo * K)[..., :, None],
+        )
+        self._motor_nom = np.stack([K, J], axis=-1)  # (..., N, 2): K_i, J_i
+        self._motor_box = (s_lo * self._motor_nom, s_hi * self._motor_nom)
+        # Initial least-squares gains: adapt_gain times the squared half-width of each box,
+        # a prior as wide as the box (an inertia term and a gravity term then adapt alike).
+        half_theta = 0.5 * (self._theta_box[1] - self._theta_box[0])
+        half_motor = 0.5 * (self._motor_box[1] - self._motor_box[0])
+        self._P0 = _diag(self._g["adapt_gain"][:, None] * half_theta**2)
+        self._P0_motor = _diag(self._g["adapt_gain_motor"][:, None] * half_motor**2)
+        self._kappa = gains.ident_gain
+        self._lam = gains.ident_bandwidth
+        self._theta: np.ndarray | None = None  # Theta^, (..., N, P)
+        self._motor: np.ndarray | None = None  # K^, J^, (..., N, 2)
+        self._P: tuple[np.ndarray, np.ndarray] | None = None  # gains (..., N, P, P), (..., N, 2, 2)
+        self._direction: tuple[np.ndarray, np.ndarray] | None = None
+        self._excitation: tuple[np.ndarray, np.ndarray] | None = None  # rows v: (P^-1)' = v^T v
+        self._filters: dict[str, np.ndarray] | None = None  # identification filter states
+        self._inputs: dict[str, np.ndarray] | None = None  # their inputs at the last step
+
+    @property
+    def estimates(self) -> np.ndarray:
+        """Current estimates ``[Theta^ row by row, K^, J^]``, shape (..., N P + 2 N).
+
+        Names and units in :attr:`estimate_names`; the nominal values before the first step.
+        """
+        theta = self._theta_nom if self._theta is None else self._theta
+        motor = self._motor_nom if self._motor is None else self._motor
+        return _flat(theta, motor)
+
+    @property
+    def estimate_names(self) -> list[str]:
+        """Names of :attr:`estimates`, row by row.
+
+        ``"<p_j>/K<i>"`` is ``Theta_ij`` (kg m^2 or N m, over N m/rad), then come ``K<i>``
+        (N m/rad) and ``J<i>`` (kg m^2).
+        """
+        n = self.model.n
+        theta = [f"{name}/K{i + 1}" for i in range(n) for name in self.regressor.names]
+        return theta + [f"K{i + 1}" for i in range(n)] + [f"J{i + 1}" for i in range(n)]
+
+    @property
+    def estimate_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper projection bounds of :attr:`estimates`, each (..., N P + 2 N)."""
+        lo, hi = (_flat(t, m) for t, m in zip(self._theta_box, self._motor_box, strict=True))
+        return lo, hi
+
+    def reset(self, x, reference) -> None:
+        """Estimates and gains back to nominal, identifier at zero, filters started as DSC-BC's."""
+        x = np.asarray(x, dtype=float)
+        self._start_adaptation(x.shape[:-1])
+        super().reset(x, reference)
+
+    def step(self, t: float, x, reference) -> np.ndarray:
+        """Motor torque (N m), shape (..., N), at time ``t`` (s); resets on the first call.
+
+        A controller that was handed only DSC filter states (``_F``, ``_Fb``, ``_t``, as a
+        gain change does) continues them and starts its estimates at the nominal model.
+        """
+        x = np.asarray(x, dtype=float)
+        if self._theta is None:
+            self._start_adaptation(x.shape[:-1])
+        h = t - self._t if self._t is not None and t > self._t else 0.0
+        if h > 0.0 and self._direction is not None:
+            d_theta, d_motor = self._direction
+            self._theta = np.clip(self._theta + h * d_theta, *self._theta_box)
+            self._motor = np.clip(self._motor + h * d_motor, *self._motor_box)
+            self._P = tuple(
+                _rank_one_update(P, v, h) for P, v in zip(self._P, self._excitation, strict=True)
+            )
+        signals = self._identifier_inputs(x)
+        self._advance_filters(signals, h)
+        u = super().step(t, x, reference)
+        self._direction = self._update_direction(x, signals)
+        self._inputs = {**signals, "u": u}
+        return u
+
+    def _start_adaptation(self, batch: tuple[int, ...]) -> None:
+        """Estimates and gains at their nominal values for states of batch shape ``batch``."""
+        n, p = self.model.n, self.regressor.n_params
+        self._theta = np.broadcast_to(self._theta_nom, batch + (n, p)).copy()
+        self._motor = np.broadcast_to(self._motor_nom, batch + (n, 2)).copy()
+        self._P = (
+            np.broadcast_to(self._P0, batch + (n, p, p)).copy(),
+            np.broadcast_to(self._P0_motor, batch + (n, 2, 2)).copy(),
+        )
+        self._direction = self._excitation = self._filters = self._inputs = None
+
+    def _chain_model(self) -> OracleEstimatedModel:
+        """The chain runs on the current estimates (the nominal values before a reset)."""
+        theta = self._theta_nom if self._theta is None else self._theta
+        motor = self._motor_nom if self._motor is None else self._motor
+        return OracleEstimatedModel(self.model, self.regressor, theta, motor[..., 0], motor[..., 1])
+
+    def _identifier_inputs(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The measured signals the identification filters smooth."""
+        q, qd, th, thd = self.model.split(x)
+        Y_m, Y_b = self.regressor.momentum_regressor(q, qd)
+        return {"Y_m": Y_m, "Y_b": Y_b, "deflection": th - q, "thd": thd}
+
+    def _advance_filters(self, signals: dict[str, np.ndarray], h: float) -> None:
+        """Advance ``H = lambda / (s + lambda)`` over ``h`` (s) for every identifier signal.
+
+        The filters start at zero, which makes the filtered equations exact for an arm that
+        starts at rest (``q' = theta' = 0``). Over a sample a measured signal is held at the
+        mean of its two end samples (no half-sample lag), the torque at its held value; the
+        filter is then advanced exactly.
+        """
+        if self._filters is None:
+            self._filters = {k: np.zeros_like(v) for k, v in signals.items()}
+            self._filters["u"] = np.zeros_like(signals["thd"])
+            return
+        if h <= 0.0 or self._inputs is None:
+            return
+        decay = np.exp(-self._lam * h)
+        for k, w in self._filters.items():
+            held = self._inputs[k] if k == "u" else 0.5 * (self._inputs[k] + signals[k])
+            self._filters[k] = held + (w - held) * decay
+
+    def _update_direction(self, x: np.ndarray, signals) -> tuple[np.ndarray, np.ndarray]:
+        """``Theta^'`` and ``[K^', J^']`` of the composite law (``docs/adaptive_dsc.md``)."""
+        g, lam, w, kappa = self._g, self._lam, self._filters, self._kappa
+        q, qd, th, thd = self.model.split(x)
+        F, Fb = self._F, self._Fb
+        # Link side: the tracking error e2 with the regressor of the chain's step (19) ...
+        e2 = F[0] - qd
+        Y = self.regressor.regressor(q, qd, qd, (Fb[0] - F[0]) / self._tau[0] + g["c2"] * e2)
+        # ... and the prediction error of H[theta - q] = Psi Theta (momentum form, no q'').
+        Psi = lam * (signals["Y_m"] - w["Y_m"]) + w["Y_b"]
+        eps = w["deflection"] - np.sum(Psi * self._theta, axis=-1)
+        v_link = Y * e2[..., :, None] + kappa * Psi * eps[..., :, None]
+        # Motor side: e4 with the regressor of the torque law (38) ...
+        e4 = F[2] - thd
+        a4 = (Fb[2] - F[2]) / self._tau[2] + g["c4"] * e4  # F3' + c4 e4
+        phi = np.stack([th - q, a4], axis=-1)
+        # ... and the prediction error of H[u] = K H[theta - q] + J H[theta''], in N m.
+        psi = np.stack([w["deflection"], lam * (thd - w["thd"])], axis=-1)
+        eps_m = w["u"] - np.sum(psi * self._motor, axis=-1)
+        weight = kappa / self._motor_nom[..., 0]  # kappa / K_nom: N m of error as rad of e4
+        v_motor = phi * e4[..., None] + (weight * eps_m)[..., None] * psi
+        P_link, P_motor = self._P
+        self._excitation = (np.sqrt(kappa) * Psi, np.sqrt(weight)[..., None] * psi)
+        return _matvec(P_link, v_link), _matvec(P_motor, v_motor)
+
+
+def _matvec(P: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``P v`` over the last two axes (…, k, k) x (…, k)."""
+    return np.einsum("...ij,...j->...i", P, v)
+
+
+def _diag(v: np.ndarray) -> np.ndarray:
+    """Diagonal matrices (..., k, k) from their diagonals (..., k)."""
+    return v[..., :, None] * np.eye(v.shape[-1])
+
+
+def _rank_one_update(P: np.ndarray, v: np.ndarray, h: float) -> np.ndarray:
+    """``(P^-1 + h v v^T)^-1`` for every row (Sherman-Morrison), without inverting ``P``.
+
+    The exact increment of ``(P^-1)' = v v^T`` over ``h`` with ``v`` held; it keeps ``P``
+    symmetric positive semi-definite and never increases it.
+    """
+    Pv = _matvec(P, v)
+    denominator = 1.0 + h * np.sum(v * Pv, axis=-1)
+    return P - h * Pv[..., :, None] * Pv[..., None, :] / denominator[..., None, None]
+
+
+def _flat(theta: np.ndarray, motor: np.ndarray) -> np.ndarray:
+    """``[Theta row by row, K, J]`` as one array (..., N P + 2 N)."""
+    flat = theta.reshape(theta.shape[:-2] + (-1,))
+    return np.concatenate([flat, motor[..., 0], motor[..., 1]], axis=-1)
+
+
+def _scaled_model(model: OracleModel, error: float) -> OracleModel:
+    """The model with every physical parameter but J and g scaled by ``1 + error``."""
+    params = model.params
+    if isinstance(params, SeaParams):
+        return OracleModel(params.scaled(error))
+    return OracleModel([p.scaled(error) for p in params])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from arms import THREE_LINK
+from oracle import OracleAdaptive, OracleModel
 
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
@@ -400,3 +401,22 @@ def test_adaptive_state_is_a_snapshot():
     np.testing.assert_array_equal(ctrl.step(t_next, x, ref), u)
     np.testing.assert_array_equal(ctrl.state.adaptation.theta, after.adaptation.theta)
     assert not np.array_equal(after.adaptation.theta, state.adaptation.theta)  # it adapted
+
+
+@pytest.mark.parametrize("params", ARMS, ids=ARM_IDS)
+@pytest.mark.parametrize("batch", [False, True], ids=["one", "batch"])
+def test_adaptive_equals_the_numpy_oracle(params, batch):
+    """Along a closed loop (motor side adapting too) the torques and estimates equal the
+    oracle's (tests/oracle.py), for one nominal model and a batch of three."""
+    plant = SeaModel(params)
+    gains = {"adapt_gain_motor": 1e-3, "filter_start": "lagged"}
+    nominal = [params.scaled(e) for e in (0.2, -0.3, 0.1)] if batch else params.scaled(0.2)
+    ctrl = make_controller("adaptive", nominal, gains)
+    oracle = OracleAdaptive(OracleModel(nominal), AdaptiveDscGains.from_dict(gains), 1e-3)
+    q0 = np.linspace(0.3, -0.2, plant.n)
+    profile = make_profile("nonic", q0, q0 + 0.8, duration=0.3)
+    x0 = np.broadcast_to(plant.held_state(q0), (3, 4 * plant.n)) if batch else plant.held_state(q0)
+    for t, _, (u, u_oracle) in drive(plant, [ctrl, oracle], profile, x0, 300):
+        scale = 1.0 + np.abs(u_oracle).max()
+        np.testing.assert_allclose(u, u_oracle, rtol=0, atol=1e-9 * scale, err_msg=f"t = {t}")
+    np.testing.assert_allclose(ctrl.estimates, oracle.estimates, rtol=1e-9, atol=1e-12)
