@@ -451,13 +451,16 @@ class DscController(_Law):
         self._advance = ModelKernel(
             c, "dsc_advance", advance, {"x": x, "r": r, "F": f, "B": f, "h": None}
         )
-        lagged = gains.filter_start == "lagged"
-
-        def start(c, x, r):
-            g, kind, width = self._gl, gains.robust, gains.boundary_width
-            return start_filters(partial(link_terms, c), c.K, g, kind, width, lagged, x, r)
-
-        self._start = ModelKernel(c, "dsc_start", start, {"x": x, "r": 5 * n})
+        # The start runs once per start: evaluated directly (a compile would cost 1-10 ms).
+        self._start = partial(
+            start_filters,
+            partial(link_terms, c),
+            c.K,
+            self._gl,
+            gains.robust,
+            gains.boundary_width,
+            gains.filter_start == "lagged",
+        )
 
     @property
     def filter_states(self) -> np.ndarray | None:
@@ -483,7 +486,14 @@ class DscController(_Law):
     def _started(self, x, reference, run: Callable) -> FilterState:
         """:meth:`start` with the chain evaluated by ``run`` (as :meth:`_run`)."""
         lead, xs, r = self._inputs(x, reference)
-        F = self._start.for_shape(lead)(xs, reference_components(reference, 5, self.model.n))
+        r5 = reference_components(reference, 5, self.model.n)
+        try:
+            F = self._start(xs, r5)
+        except (ValueError, OverflowError, ZeroDivisionError):
+            # math raises on a diverged state (cos(inf), 1/0): numpy's NaN and inf instead,
+            # as the compiled code gives (sea_plant.codegen)
+            with np.errstate(all="ignore"):
+                F = self._start([np.float64(v) for v in xs], r5)
         return self._state(lead, run(lead, xs, r, F, None, None), None)
 
     def _advanced(self, state: FilterState | None, t: float, x, reference, run: Callable):
