@@ -501,10 +501,13 @@ class DscController(_Law):
         if state is None:
             state = self._started(x, reference, run)
         lead, xs, r = self._inputs(x, reference)
-        F, Fb = state.for_shape(lead)
-        h = float(t - state.t) if state.t is not None and t > state.t else None
-        out = run(lead, xs, r, F, Fb, h)
-        t_next = t if state.t is None else max(t, state.t)
+        F, Fb = (state.F, state.Fb) if lead == state.shape else state.for_shape(lead)
+        last = state.t
+        if last is None:
+            out, t_next = run(lead, xs, r, F, None, None), t
+        else:
+            h = float(t - last) if t > last else None
+            out, t_next = run(lead, xs, r, F, Fb, h), max(t, last)
         return stack(out[: self.model.n], lead), self._state(lead, out, t_next)
 
     def _run(self, lead, xs, r, F, Fb, h) -> list:
