@@ -1,4 +1,4 @@
-"""Recorder node: the SEA closed-loop topics into one MCAP file (a thin adapter over mcap_io).
+"""Recorder node: the SEA closed-loop topics into one MCAP file (a thin adapter over bag_writer).
 
 Run it with ``ros2 run sea_bringup_scripts recorder_node --ros-args -p output:=run.mcap`` or
 ``python -m sea_bringup_scripts.recorder_node --ros-args -p output:=run.mcap``; stop it with
@@ -28,13 +28,22 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
+from sea_bringup_scripts.bag_writer import ChannelCounts, McapRecordWriter
 from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qos
 from sea_plant.validation import ParameterError
 
@@ -75,28 +84,30 @@ _DRAIN_IDLE_S = 0.1
 _DRAIN_MAX_S = 2.0
 
 
-def _duration_dict(d: Duration) -> dict[str, int]:
-    sec, nsec = divmod(d.nanoseconds, 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
+def _qos_time(d: Duration) -> QosTime:
+    return QosTime(*divmod(d.nanoseconds, 1_000_000_000))
 
 
 def qos_to_rosbag2(profile: QoSProfile) -> dict[str, object]:
     """Return a QoS profile as rosbag2 writes it into ``offered_qos_profiles`` (Jazzy).
 
-    Policies are the lower-case rmw names (``keep_last``, ``reliable``, ``volatile``,
-    ``automatic``); durations ``{sec, nsec}``, infinite being ``{9223372036, 854775807}``.
+    The profile becomes a rosbags ``Qos`` (the policies by their rmw names), which rosbags'
+    ``dump_qos_v9`` spells as rosbag2 does: lower-case policy names (``keep_last``,
+    ``reliable``, ``volatile``, ``automatic``), durations ``{sec, nsec}``, infinite being
+    ``{9223372036, 854775807}``.
     """
-    return {
-        "history": profile.history.name.lower(),
-        "depth": profile.depth,
-        "reliability": profile.reliability.name.lower(),
-        "durability": profile.durability.name.lower(),
-        "deadline": _duration_dict(profile.deadline),
-        "lifespan": _duration_dict(profile.lifespan),
-        "liveliness": profile.liveliness.name.lower(),
-        "liveliness_lease_duration": _duration_dict(profile.liveliness_lease_duration),
-        "avoid_ros_namespace_conventions": profile.avoid_ros_namespace_conventions,
-    }
+    qos = Qos(
+        history=QosHistory[profile.history.name],
+        depth=profile.depth,
+        reliability=QosReliability[profile.reliability.name],
+        durability=QosDurability[profile.durability.name],
+        deadline=_qos_time(profile.deadline),
+        lifespan=_qos_time(profile.lifespan),
+        liveliness=QosLiveliness[profile.liveliness.name],
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+    return dict(dump_qos_v9([qos])[0])
 
 
 def topic_type(name: str) -> type:
@@ -170,7 +181,7 @@ class RecorderNode(Node):
 
     Write errors (a full disk, ENOSPC): the recording stops at the first one, with one error
     log line naming the file and the cause; the file is cut to its last complete chunk (readable
-    by :class:`~sea_bringup_scripts.mcap_io.BagReader`); the node keeps running and receiving,
+    by :class:`~sea_bringup_scripts.bag_reader.BagReader`); the node keeps running and receiving,
     so its publishers (the control loop) see a subscriber that keeps acknowledging, and counts
     each message it could not write as ``lost``. At the stop it closes the file (no summary)
     and logs the counts; the process exits with code 1.
