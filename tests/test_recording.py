@@ -65,15 +65,11 @@ from sea_bringup_scripts.bag_types import (
     typestore_for,
 )
 from sea_bringup_scripts.bag_writer import McapRecordWriter
-from sea_bringup_scripts.recorder_node import (
-    DEFAULT_TOPICS,
-    METADATA_NAME,
-    RECORDER_QOS,
-    qos_to_rosbag2,
-)
+from sea_bringup_scripts.recorder_node import RECORDER_QOS, qos_to_rosbag2
+from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
 from sea_bringup_scripts.replay import DEFAULT_QOS, message_class, replay_qos
 from sea_bringup_scripts.run_data import load_run
-from sea_plant.ros_params import LOOP_PUBLISHER_QOS, reliable_qos
+from sea_plant.ros_common import LOOP_PUBLISHER_QOS, reliable_qos
 from sea_plant.validation import ParameterError
 
 # The fixtures ros_domain, ros_env and node_processes.

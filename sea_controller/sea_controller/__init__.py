@@ -18,6 +18,9 @@ CONTROLLERS = {
     "dsc": (DscController, DscGains),
     "adaptive": (AdaptiveDscController, AdaptiveDscGains),
 }
+#: Node name of each controller kind (``ros2 run sea_controller <name>``): the one table of
+#: them, read by the nodes, ``sea run``, the launch file and the analysis.
+NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
 
 
 def make_controller(
@@ -50,5 +53,6 @@ __all__ = [
     "BacksteppingGains",
     "DscController",
     "DscGains",
+    "NODE_NAMES",
     "make_controller",
 ]
