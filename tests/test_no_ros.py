@@ -22,7 +22,7 @@ from sea_bringup_scripts.bag_writer import McapRecordWriter
 CORE_MODULES = [
     "sea_plant",
     "sea_plant.model",
-    "sea_plant.fast_model",
+    "sea_plant.codegen",
     "sea_plant.integrator",
     "sea_plant.params",
     "sea_plant.param_table",
@@ -35,7 +35,8 @@ CORE_MODULES = [
     "sea_trajectory.window_cdr",
     "sea_controller",
     "sea_controller.backstepping",
-    "sea_controller.fast",
+    "sea_controller.laws",
+    "sea_controller.taylor",
     "sea_controller.adaptive",
     "sea_bringup_scripts.config",
     "sea_bringup_scripts.simulation",
