@@ -19,6 +19,26 @@ class Trace(Protocol):
     qd_ref: np.ndarray  #: reference velocities (rad/s), (K, N)
 
 
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (files only, no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` (PNG, 100 dpi; parents created), close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    pyplot().close(fig)
+    return path
+
+
 def joint_figure_paths(path: str | Path, n_joints: int, tag: str = "") -> list[Path]:
     """``fig.png`` -> ``fig[_tag]_joint1.png``, ``fig[_tag]_joint2.png``, ..."""
     path = Path(path)
@@ -33,11 +53,7 @@ def plot_joints(
 
     Returns the paths written (see :func:`joint_figure_paths`).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     n = next(iter(runs.values())).u.shape[1]
     paths = joint_figure_paths(path, n, tag)
     for j, out in enumerate(paths):

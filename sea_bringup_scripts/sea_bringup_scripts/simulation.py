@@ -150,7 +150,7 @@ def simulate(
     xs[0], us[0] = x, u
     x = integ.step(x, u)
     report(1)
-    sample = _compiled_sample(plant, controller, dt, substeps)
+    sample = closed_loop_sample(plant, controller, dt, substeps)
     if sample is not None:  # the rest of the run as one compiled function per sample
         _run_compiled(sample, controller, t, refs, x, xs, us, report)
     else:
@@ -180,7 +180,7 @@ class _Progress:
 COMPILED_MAX_SUBSTEPS = 4
 
 
-def _compiled_sample(plant: SeaModel, controller, dt: float, substeps: int):
+def closed_loop_sample(plant: SeaModel, controller, dt: float, substeps: int):
     """One sample of the closed loop after the first as one compiled function, or None.
 
     For one arm and a fast controller (:mod:`sea_controller.fast`): the controller's

@@ -23,11 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts.cluster import dask_client
 from sea_bringup_scripts.config import (
     CONTROLLER_NODES,
     build_experiment,
@@ -35,6 +37,7 @@ from sea_bringup_scripts.config import (
     physics_params,
     resolve_config,
 )
+from sea_bringup_scripts.plots import pyplot, save_figure
 from sea_bringup_scripts.simulation import batch_metrics, simulate_batch
 from sea_controller import make_controller
 from sea_plant import SeaParams
@@ -116,14 +119,16 @@ def _chunks(samples: int) -> int:
     return -(-samples // CHUNK)
 
 
-def _run_members(exp, kind: str, nominal: list[SeaParams], progress) -> tuple:
-    """Max tracking error (rad) and max |torque| (N m) of each nominal model, inf if diverged.
+def run_members(exp, kind: str, nominal: list[SeaParams], progress=None) -> tuple:
+    """Max tracking error (rad), max |torque| and max torque variation (N m) of each model.
 
-    All members in one :func:`simulate_batch`; a member whose state or torque leaves the
-    finite numbers is marked with infinite maxima (numpy carries its NaN/inf on without
-    touching the others).
+    Each an array of shape (M,), the maximum over the joints (the variation is the total
+    variation ``sum_k |u[k+1] - u[k]|`` of each joint's torque over the run), inf if the run
+    diverged. All members in one :func:`simulate_batch` per :data:`CHUNK`; a member whose
+    state or torque leaves the finite numbers is marked with infinite maxima (numpy carries
+    its NaN/inf on without touching the others).
     """
-    err, torque = [], []
+    err, torque, variation = [], [], []
     for i in range(0, len(nominal), CHUNK):
         controller = make_controller(
             kind, nominal[i : i + CHUNK], exp.controller.gains.to_dict(), exp.dt
@@ -143,7 +148,42 @@ def _run_members(exp, kind: str, nominal: list[SeaParams], progress) -> tuple:
             finite = np.isfinite(run.x).all(axis=(0, 2)) & np.isfinite(run.u).all(axis=(0, 2))
             err += np.where(finite, m["max_abs_error"].max(axis=1), np.inf).tolist()
             torque += np.where(finite, m["max_abs_torque"].max(axis=1), np.inf).tolist()
-    return np.array(err), np.array(torque)
+            tv = m["torque_total_variation"].max(axis=1)
+            variation += np.where(finite, tv, np.inf).tolist()
+    return np.array(err), np.array(torque), np.array(variation)
+
+
+def member_maxima(config: dict, kind: str, duration: float | None, nominal: list) -> tuple:
+    """:func:`run_members` of a share of the models, from the configuration: a Dask task."""
+    return run_members(build_experiment(config, kind, None, duration), kind, nominal)
+
+
+#: Shares of a Monte Carlo per worker of a cluster (a few, so a slow worker is not the tail).
+SHARES_PER_WORKER = 2
+
+
+def _maxima(exp, kind: str, nominal: list, progress, cluster) -> tuple:
+    """Max error and torque of each model: here, or split into shares over ``cluster``.
+
+    ``cluster`` is None or ``(client, config, duration)``: the models are cut into
+    :data:`SHARES_PER_WORKER` shares per worker, each one :func:`member_maxima` task; the
+    maxima come back in model order, the same numbers as a run here.
+    """
+    if cluster is None:
+        return run_members(exp, kind, nominal, progress)[:2]
+    client, config, duration = cluster
+    shares = max(1, SHARES_PER_WORKER * len(client.scheduler_info(n_workers=-1)["workers"]))
+    bounds = np.linspace(0, len(nominal), min(shares, len(nominal)) + 1).astype(int)
+    futures = [
+        client.submit(member_maxima, config, kind, duration, nominal[a:b], pure=False)
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+    parts = []
+    for future, (a, b) in zip(futures, zip(bounds[:-1], bounds[1:], strict=True), strict=True):
+        parts.append(future.result())
+        if progress is not None:
+            progress(_steps(exp) * _chunks(len(nominal)) * (b - a) // len(nominal))
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(2))
 
 
 def _stable(err: np.ndarray, torque: np.ndarray, max_error: float, limit: float | None):
@@ -196,6 +236,7 @@ def run_study(
     torque_limit: float | None = None,
     duration: float | None = None,
     progress: bool = False,
+    client=None,
 ) -> dict:
     """Run the study; returns its settings, per-controller summaries and per-sample values.
 
@@ -222,6 +263,9 @@ def run_study(
         Run length (s); default the configuration's.
     progress : bool
         Show a progress bar per controller (tqdm, on stderr).
+    client : distributed.Client, optional
+        Split each controller's Monte Carlo into shares, one Dask task each, on this client's
+        cluster (:func:`~sea_bringup_scripts.cluster.dask_client`); default: here.
     """
     error = check_scalar("error", error, 0.0, 1.0, hi_open=True)
     samples, max_error, torque_limit = _check_options(samples, max_error, torque_limit)
@@ -233,8 +277,12 @@ def run_study(
     for kind, exp in experiments.items():
         bar = _progress_bar(progress, _steps(exp) * _chunks(samples), kind)
         try:
-            err, torque = _run_members(
-                exp, kind, [p for p, _ in draws], None if bar is None else bar.update
+            err, torque = _maxima(
+                exp,
+                kind,
+                [p for p, _ in draws],
+                None if bar is None else bar.update,
+                None if client is None else (client, config, duration),
             )
         finally:
             if bar is not None:
@@ -284,6 +332,7 @@ def run_sweep(
     torque_limit: float | None = None,
     duration: float | None = None,
     progress: bool = False,
+    client=None,
 ) -> dict:
     """:func:`run_study` at each error level: one batch of ``samples`` models per level.
 
@@ -311,7 +360,13 @@ def run_sweep(
             for kind, exp in experiments.items():
                 if bar is not None:
                     bar.set_description(f"{kind} +-{error:.0%}")
-                err, torque = _run_members(exp, kind, draws, None if bar is None else bar.update)
+                err, torque = _maxima(
+                    exp,
+                    kind,
+                    draws,
+                    None if bar is None else bar.update,
+                    None if client is None else (client, config, duration),
+                )
                 stable = _stable(err, torque, max_error, torque_limit)
                 results[kind].append({"error": error, **summarize(err, torque, stable)})
     finally:
@@ -328,7 +383,7 @@ def plot_study(study: dict, path: str | Path) -> Path:
 
     Diverged runs are off the (log) axes: each curve ends at its stable-or-bounded fraction.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax_e, ax_u) = plt.subplots(1, 2, figsize=(11, 4.5))
     for kind, r in study["results"].items():
         for ax, key in ((ax_e, "max_error_rad"), (ax_u, "max_torque_Nm")):
@@ -345,7 +400,7 @@ def plot_study(study: dict, path: str | Path) -> Path:
         ax.legend(loc="best", fontsize=8)
     s = study["settings"]
     fig.suptitle(f"{s['samples']} models, parameter error +-{s['error']:.0%}, seed {s['seed']}")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_sweep(sweep: dict, path: str | Path) -> Path:
@@ -353,7 +408,7 @@ def plot_sweep(sweep: dict, path: str | Path) -> Path:
 
     A diverged 95th percentile (more than 5 % of runs diverged) is not drawn: its line stops.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax_s, ax_e) = plt.subplots(1, 2, figsize=(11, 4.5), sharex=True)
     levels = 100 * np.array(sweep["settings"]["levels"])
     for kind, rows in sweep["results"].items():
@@ -370,25 +425,7 @@ def plot_sweep(sweep: dict, path: str | Path) -> Path:
         ax.legend(loc="best", fontsize=8)
     s = sweep["settings"]
     fig.suptitle(f"{s['samples']} models per level, seed {s['seed']}")
-    return _save(fig, path)
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    _pyplot().close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _json_value(v):
@@ -504,6 +541,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="run length in s (default: config)")
     parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="split the Monte Carlo over the Dask cluster of this scheduler (tcp://HOST:PORT; "
+        "README, Cluster); default: in this process",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -517,11 +560,16 @@ def main(args: argparse.Namespace) -> int:
         "progress": not args.no_progress,
     }
     config = load_config(config_path)
-    if args.sweep is not None:
-        levels = sweep_levels(args.sweep)
-        study = run_sweep(config, args.controllers, levels, args.samples, args.seed, **options)
-    else:
-        study = run_study(config, args.controllers, args.error, args.samples, args.seed, **options)
+    with ExitStack() as stack:
+        if args.scheduler is not None:
+            options["client"] = stack.enter_context(dask_client(args.scheduler))
+        if args.sweep is not None:
+            levels = sweep_levels(args.sweep)
+            study = run_sweep(config, args.controllers, levels, args.samples, args.seed, **options)
+        else:
+            study = run_study(
+                config, args.controllers, args.error, args.samples, args.seed, **options
+            )
     study["settings"]["config"] = str(config_path)
     print(f"config: {config_path}")
     print(format_table(study))
