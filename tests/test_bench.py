@@ -22,6 +22,7 @@ TINY = {
     "step": ["--iterations", "30"],
     "sim": ["--duration", "0.05", "--repeats", "1"],
     "batch": ["--duration", "0.05", "--plants", "2"],
+    "tune": ["--duration", "0.05", "--tune-trials", "2", "--tune-samples", "1"],
 }
 
 
@@ -32,13 +33,18 @@ def run_bench(argv: list[str], tmp_path) -> list[dict]:
 
 
 def test_issue_benchmarks_are_registered_with_their_keys():
-    assert list(bench.BENCHMARKS) == ["timer", "loop", "step", "sim", "batch", "record"]
+    assert list(bench.BENCHMARKS) == ["timer", "loop", "step", "sim", "batch", "tune", "record"]
     keys = {name: set(b.keys) for name, b in bench.BENCHMARKS.items()}
     assert keys["step"] == {"dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"}
     assert {"realtime_factor", "baseline_realtime_factor"} == keys["sim"]
     assert {"plants", "seconds"} == keys["batch"]
     assert {"rate_hz", "latency_ms_p99", "missed_fraction", "cpu_cores"} <= keys["loop"]
     assert {"messages_per_s", "lost", "read_messages_per_s"} == keys["record"]
+    assert {
+        "in_process_evaluations_per_s",
+        "local_cluster_evaluations_per_s",
+        "two_workers_evaluations_per_s",
+    } == keys["tune"]
 
 
 @pytest.mark.parametrize("name", sorted(TINY))

@@ -192,6 +192,39 @@ def bench_batch(args: argparse.Namespace) -> dict:
     }
 
 
+def bench_tune(args: argparse.Namespace) -> dict:
+    """``sea tune`` evaluations per second: in this process, on the local cluster, on two workers.
+
+    The same tune (DSC-BC on the config, ``--tune-trials`` trials of ``--tune-samples``
+    models at +-20 %, ``--duration`` s runs, one batch of all the trials) on each of: one
+    worker thread in this process, the embedded local cluster (one worker process per core),
+    and a spawned ``dask scheduler`` with two ``dask worker`` processes on loopback. Each
+    from a fresh study; the cluster's start-up is not timed, the tasks' shipping is.
+    """
+    from sea_bringup_scripts import cluster, tune
+
+    config = load_config(args.config)
+    spec = tune.make_spec(config, "dsc", 0.2, args.tune_samples, 0, duration=args.duration)
+    trials = args.tune_trials
+
+    def rate(client, database: str) -> float:
+        storage = f"sqlite:///{database}"
+        start = time.perf_counter()
+        tune.run_tune(spec, trials, client, storage, batch=trials)
+        return trials / (time.perf_counter() - start)
+
+    out = {"trials": trials, "samples": args.tune_samples, "duration_s": spec.duration}
+    with tempfile.TemporaryDirectory() as folder:
+        with cluster.dask_client(workers=1) as client:
+            out["in_process_evaluations_per_s"] = rate(client, f"{folder}/a.db")
+        with cluster.dask_client() as client:
+            out["local_workers"] = len(client.scheduler_info(n_workers=-1)["workers"])
+            out["local_cluster_evaluations_per_s"] = rate(client, f"{folder}/b.db")
+        with cluster.spawned_cluster(2) as spawned, cluster.dask_client(spawned.address) as client:
+            out["two_workers_evaluations_per_s"] = rate(client, f"{folder}/c.db")
+    return out
+
+
 def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tuple[Path, dict]:
     """One ``sea run --mode realtime`` of ``duration`` s into ``folder``; its bag and figures.
 
@@ -375,6 +408,15 @@ def _add_batch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plants", type=_positive_int, default=1000, help="batch: arms at once")
 
 
+def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--tune-trials", type=_positive_int, default=16, help="tune: trials per cluster kind"
+    )
+    parser.add_argument(
+        "--tune-samples", type=_positive_int, default=8, help="tune: models per trial"
+    )
+
+
 #: The benchmarks of ``sea bench``, in the order they run.
 BENCHMARKS: dict[str, Benchmark] = {
     b.name: b
@@ -424,6 +466,17 @@ BENCHMARKS: dict[str, Benchmark] = {
             _add_batch_arguments,
         ),
         Benchmark(
+            "tune",
+            "`sea tune` evaluations per second: in-process, local cluster, two-worker cluster",
+            (
+                "in_process_evaluations_per_s",
+                "local_cluster_evaluations_per_s",
+                "two_workers_evaluations_per_s",
+            ),
+            bench_tune,
+            _add_tune_arguments,
+        ),
+        Benchmark(
             "record",
             "recorder sustained messages/s with none lost, and `sea analyze` decode speed",
             ("messages_per_s", "lost", "read_messages_per_s"),
@@ -450,7 +503,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", help="write the results to this JSON file")
     parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
     parser.add_argument(
-        "--duration", type=float, help="sim, batch: run length in s (default: config, 6 s)"
+        "--duration", type=float, help="sim, batch, tune: run length in s (default: config, 6 s)"
     )
     for b in BENCHMARKS.values():
         if b.add_arguments is not None:

@@ -112,7 +112,8 @@ def _load_tune_config(name: str | None) -> tuple[Path, dict]:
     try:
         return path, load_config(path)
     except yaml.YAMLError as exc:
-        raise ParameterError("config", str(path), f"a YAML parameter file ({exc})") from None
+        where = " ".join(str(exc).split())  # one line: PyYAML's message spans several
+        raise ParameterError("config", str(path), f"a YAML parameter file ({where})") from None
 
 
 def tune_main(args: argparse.Namespace) -> int:
@@ -131,8 +132,11 @@ def tune_main(args: argparse.Namespace) -> int:
         spec = tune.make_spec(
             config, args.controller, args.error, args.samples, args.seed, **options
         )
-    except (KeyError, TypeError) as exc:
-        raise ParameterError("config", str(path), f"a complete run configuration ({exc})") from None
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ParameterError(
+            "config", str(path), f"a complete run configuration ({exc!r})"
+        ) from None
+    tune.check_run_options(args.trials, args.batch, args.sampler)
     storage = args.storage or _default_storage(args)
     if storage.startswith("sqlite:///"):
         Path(storage.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
@@ -152,6 +156,12 @@ def tune_main(args: argparse.Namespace) -> int:
                 batch=args.batch,
                 progress=None if bar is None else bar.update,
             )
+    except KeyboardInterrupt:
+        print(
+            f"sea tune: interrupted; the same command resumes the study in {storage}",
+            file=sys.stderr,
+        )
+        return 130
     finally:
         if bar is not None:
             bar.close()

@@ -10,13 +10,19 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import socket
+import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
 
 from sea_plant.validation import ParameterError
 
 #: Seconds to wait for an existing scheduler to answer.
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 
 
 def local_workers() -> int:
@@ -54,7 +60,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             n_workers=n,
             threads_per_worker=1,
             processes=n > 1,
-            dashboard_address=None,
+            host="127.0.0.1" if n > 1 else None,  # loopback (in-process: inproc://)
+            # the scheduler's HTTP routes always start: on a free port, not 8787 (which a
+            # second cluster on the machine would find taken)
+            dashboard_address=":0",
             silence_logs=logging.ERROR,
         )
         client = Client(cluster)
@@ -83,3 +92,70 @@ def worker_address() -> str:
         return get_worker().address
     except ValueError:  # not in a worker: called directly
         return "local"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` now (the OS picks it)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class SpawnedCluster:
+    """A ``dask scheduler`` and ``dask worker`` processes on this machine (loopback).
+
+    Attributes
+    ----------
+    address : str
+        The scheduler, ``tcp://127.0.0.1:PORT``.
+    scheduler : subprocess.Popen
+        The scheduler process.
+    workers : list of subprocess.Popen
+        One ``dask worker`` process each (``--nworkers 1 --nthreads 1``), each leading its own
+        process group (its nanny and the worker it forks), so :meth:`kill_worker` ends both.
+    """
+
+    address: str
+    scheduler: subprocess.Popen
+    workers: list[subprocess.Popen]
+
+    def kill_worker(self, index: int) -> None:
+        """SIGKILL worker ``index``'s process group: the worker dies as a crashed machine's."""
+        os.killpg(self.workers[index].pid, signal.SIGKILL)
+        self.workers[index].wait()
+
+
+@contextmanager
+def spawned_cluster(n_workers: int, host: str = "127.0.0.1", timeout: float = 60.0):
+    """Start a scheduler and ``n_workers`` worker processes, as a user would; stop them on exit.
+
+    Runs the ``dask`` command of this Python environment with the commands of the README
+    (Cluster), on a free port of ``host``, and waits until every worker has joined.
+    """
+    from distributed import Client
+
+    dask = str(Path(sys.executable).with_name("dask"))  # this environment's `dask` command
+    port = free_port(host)
+    address = f"tcp://{host}:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "start_new_session": True}
+    scheduler = [dask, "scheduler", "--host", host, "--port", str(port)]
+    scheduler += ["--no-dashboard", "--dashboard-address", ":0"]
+    worker = [dask, "worker", address, "--host", host, "--nworkers", "1", "--nthreads", "1"]
+    procs = [subprocess.Popen(scheduler, **quiet)]
+    try:
+        for _ in range(n_workers):
+            procs.append(subprocess.Popen([*worker, "--no-dashboard"], **quiet))
+        with Client(address, timeout=timeout) as client:
+            client.wait_for_workers(n_workers, timeout=timeout)
+        yield SpawnedCluster(address, procs[0], procs[1:])
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()

@@ -33,13 +33,27 @@ def spectral_radius(
 ) -> float:
     """``rho`` of the sampled loop of ``plant`` and ``controller`` held at ``pose`` (rad).
 
+    Parameters as for :func:`linearise`. Returns ``max |eig(df/dz)|`` at the fixed point,
+    ``inf`` if the map leaves the finite numbers there.
+    """
+    _, jac = linearise(plant, controller, pose, dt, substeps)
+    if not np.isfinite(jac).all():
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(jac))))
+
+
+def linearise(
+    plant: SeaModel, controller, pose: Sequence[float], dt: float = 1e-3, substeps: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed point ``z*`` and Jacobian ``A = df/dz (z*)`` of the loop held at ``pose``.
+
     Parameters
     ----------
     plant : SeaModel
         The true plant (one arm).
     controller : Controller
         A fast BC or DSC-BC controller (:mod:`sea_controller.fast`) on its nominal model; it
-        is reset and stepped (its state is left at the fixed point).
+        is reset and stepped, and left at the fixed point (:meth:`loop_state` ``z*[4N:]``).
     pose : sequence of float
         Held reference link angles ``q_r`` (rad), shape (N,).
     dt : float
@@ -49,9 +63,10 @@ def spectral_radius(
 
     Returns
     -------
-    float
-        ``max |eig(df/dz)|`` at the fixed point found by Newton's method from the arm at rest
-        held at ``pose`` by its springs; ``inf`` if the map leaves the finite numbers there.
+    z, A : ndarray, shapes (D,), (D, D)
+        ``z = [x, S]`` found by Newton's method from the arm at rest held at ``pose`` by its
+        springs, and the central-difference Jacobian there (NaN/inf where the map overflows;
+        the last iterate if Newton does not converge).
     """
     n = plant.n
     pose = np.asarray(pose, dtype=float)
@@ -75,15 +90,15 @@ def spectral_radius(
             jac = _jacobian(f, z)
             residual = f(z) - z
             if not (np.isfinite(jac).all() and np.isfinite(residual).all()):
-                return float("inf")
+                break
             if np.max(np.abs(residual)) < NEWTON_TOLERANCE:
                 break
             try:
                 z = z - np.linalg.solve(jac - np.eye(z.size), residual)
             except np.linalg.LinAlgError:  # an eigenvalue at exactly 1: no isolated fixed point
-                return 1.0
-        controller.set_loop_state(z[4 * n :].tolist(), 0.0)
-        return float(np.max(np.abs(np.linalg.eigvals(jac))))
+                break
+    controller.set_loop_state(z[4 * n :].tolist(), 0.0)
+    return z, jac
 
 
 def _jacobian(f, z: np.ndarray) -> np.ndarray:

@@ -72,10 +72,10 @@ class Gain:
 #: The searched gains per controller kind (one value for every joint); tau ranges start at
 #: 1.1 control periods (:func:`search_space`).
 CHAIN = {
-    "c1": Gain(20.0, 500.0),
-    "c2": Gain(20.0, 500.0),
-    "c3": Gain(5.0, 300.0),
-    "c4": Gain(20.0, 600.0),
+    "c1": Gain(5.0, 500.0),
+    "c2": Gain(5.0, 500.0),
+    "c3": Gain(1.0, 300.0),
+    "c4": Gain(10.0, 1000.0),
     "delta_q": Gain(0.0, 1.0, log=False),
     "delta_theta": Gain(0.0, 0.5, log=False),
     "boundary_width": Gain(0.05, 5.0),
@@ -316,12 +316,20 @@ def _clipped(gains: dict, space: dict[str, Gain]) -> dict:
     return out
 
 
+def check_run_options(trials: int, batch: int, sampler: str) -> None:
+    """Raise ParameterError unless ``trials``, ``batch`` >= 1 and ``sampler`` is known."""
+    for name, value in (("trials", trials), ("batch", batch)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ParameterError(name, value, "an integer >= 1")
+    _sampler(sampler, 0)
+
+
 def study_name(spec: TuneSpec) -> str:
     """Name of the stored Optuna study of a tune (one per controller kind)."""
     return f"sea-tune-{spec.controller}"
 
 
-def open_study(spec: TuneSpec, storage: str, sampler: str = "tpe"):
+def open_study(spec: TuneSpec, storage: str):
     """The stored study of ``spec`` (created, or loaded when its settings are the same).
 
     A new study's first trial is the configuration's own gains; trials left running by an
@@ -330,7 +338,6 @@ def open_study(spec: TuneSpec, storage: str, sampler: str = "tpe"):
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    _sampler(sampler, spec.seed)  # validates the name
     try:
         study = optuna.create_study(
             storage=storage, study_name=study_name(spec), direction="minimize", load_if_exists=True
@@ -401,10 +408,8 @@ def run_tune(
     """
     from distributed import as_completed
 
-    for name, value in (("trials", trials), ("batch", batch)):
-        if isinstance(value, bool) or int(value) != value or value < 1:
-            raise ParameterError(name, value, "an integer >= 1")
-    study = open_study(spec, storage, sampler)
+    check_run_options(trials, batch, sampler)
+    study = open_study(spec, storage)
     distributions = _distributions(search_space(spec.controller, _dt(spec)))
     workers, done = [], 0
     while done < trials:
