@@ -44,7 +44,7 @@ def test_every_config_builds_both_controllers():
 
 
 def test_unknown_gain_in_config_is_rejected(tmp_path):
-    text = (config_dir() / "paper.yaml").read_text().replace("c1: 180.0", "c1x: 180.0", 1)
+    text = (config_dir() / "paper.yaml").read_text().replace("    c1: ", "    c1x: ", 1)
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
     with pytest.raises(ParameterError, match="c1x"):

@@ -25,8 +25,9 @@ from sea_controller import make_controller
 KINDS = ["dsc", "bc", "adaptive"]
 SAMPLES = 8
 DURATION = 0.5
-#: At +-60 % error several DSC-BC draws of seed 0 diverge within 0.5 s (the issue's example).
-DIVERGING = {"error": 0.6, "seed": 0}
+#: At +-80 % error 3 of the 8 DSC-BC draws of seed 1 diverge within 0.5 s with paper.yaml's
+#: gains (those of issue 13; the earlier gains diverged on several at +-60 %, seed 0).
+DIVERGING = {"error": 0.8, "seed": 1}
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -133,7 +134,8 @@ def run_cli(tmp_path, *options):
 
 
 def test_cli_study_writes_json_and_png(tmp_path, capsys):
-    options = ["--controllers", "dsc,adaptive", "--error", "0.6", "--seed", "0"]
+    options = ["--controllers", "dsc,adaptive", "--error", str(DIVERGING["error"])]
+    options += ["--seed", str(DIVERGING["seed"])]
     data = run_cli(tmp_path, *options)
     printed = capsys.readouterr().out
     assert "dsc" in printed and "adaptive" in printed
@@ -141,9 +143,9 @@ def test_cli_study_writes_json_and_png(tmp_path, capsys):
     s = data["settings"]
     assert s["stable_definition"] == STABLE_DEFINITION and s["torque_limit_Nm"] is None
     assert (s["error"], s["samples"], s["seed"], s["max_error_rad"]) == (
-        0.6,
+        DIVERGING["error"],
         SAMPLES,
-        0,
+        DIVERGING["seed"],
         DEFAULT_MAX_ERROR_RAD,
     )
     for r in data["results"].values():

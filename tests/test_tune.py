@@ -28,6 +28,9 @@ from sea_plant import SeaModel
 DURATION = 0.3
 SAMPLES = 3
 PNG = b"\x89PNG\r\n\x1a\n"
+#: The hand-tuned gains the docs' example starts from (docs/paper_reproduction.md).
+HAND = {"c1": 180.0, "c2": 170.0, "c3": 36.0, "c4": 215.0, "tau1": 0.015, "tau2": 0.003,
+        "tau3": 0.0017, "delta_q": 0.2, "delta_theta": 0.1, "boundary_width": 0.5}  # fmt: skip
 #: The docs' example of gains that fail the check (docs/paper_reproduction.md): equal gains.
 EQUAL = {
     "c1": 60.0,
@@ -81,9 +84,11 @@ def _kick_growth(config, error, changes, steps=100):
 
 
 def test_sampled_loop_check_matches_the_docs_example(config):
-    # docs/paper_reproduction.md: the paper gains pass at +-20 %, equal gains fail at +20 %
-    assert _radius(config, 0.0) < 0.99 and _radius(config, 0.2) < 0.99
+    # docs/paper_reproduction.md: the hand-tuned gains pass at +-20 %, equal gains fail at +20 %
+    assert _radius(config, 0.0, **HAND) < 0.99 and _radius(config, 0.2, **HAND) < 0.99
     assert _radius(config, 0.2, **EQUAL) > 1.0
+    # and the hand-tuned gains fail at +50 %, where they diverge (docs/robustness.md)
+    assert _radius(config, 0.5, **HAND) > 1.0
 
 
 def test_spectral_radius_predicts_growth_and_decay(config):

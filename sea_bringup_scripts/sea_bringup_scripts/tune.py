@@ -240,9 +240,10 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
     -------
     dict
         ``objective`` (:data:`OBJECTIVE`), ``spectral_radius``, ``rejected``, ``feasible``,
-        ``stable`` (count of the M models), ``samples``, ``mean_error_rad``,
-        ``worst_error_rad``, ``max_torque_Nm``, ``max_variation_Nm`` (maxima over the
-        models, inf if one diverged; None when rejected), ``worker`` (address of the worker
+        ``stable`` and ``passing`` (counts of the M models: stable, meeting every
+        constraint), ``samples``, ``median_error_rad``, ``mean_error_rad``,
+        ``worst_error_rad``, ``max_torque_Nm``, ``max_variation_Nm`` (over the models, inf
+        if one diverged; None when rejected), ``worker`` (address of the worker
         that ran it) and ``seconds`` (its wall time).
     """
     start = time.perf_counter()
@@ -257,6 +258,8 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
             feasible=False,
             objective=REJECTED + min(rho, RADIUS_CAP),
             stable=None,
+            passing=0,
+            median_error_rad=None,
             mean_error_rad=None,
             worst_error_rad=None,
             max_torque_Nm=None,
@@ -278,6 +281,8 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
             feasible=feasible,
             objective=float(err.mean()) if feasible else FAILED + float((~ok).mean()),
             stable=int(stable.sum()),
+            passing=int(ok.sum()),
+            median_error_rad=float(np.median(err)),
             mean_error_rad=float(err.mean()),
             worst_error_rad=float(err.max()),
             max_torque_Nm=float(torque.max()),
@@ -540,54 +545,46 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 
 
 def plot_trials(result: dict, path: str | Path) -> Path:
-    """The trials: mean max error against the sampled loop's spectral radius, front marked.
+    """The trials: error against robustness, the Pareto front marked (PNG).
 
-    Feasible trials (every constraint met) in colour, simulated infeasible ones grey; rejected
-    ones (no simulation) are counted in the legend. The Pareto front is over the feasible
-    trials, minimising both the error and the spectral radius (the robustness: 1 - rho is the
-    margin of the worst checked model and pose).
+    Each simulated trial is a point: the median over the M models of the max tracking error
+    (x, log) against the fraction of the models that meet every constraint (y: stable,
+    torque, variation). Feasible trials (all of them) in colour, the others grey; trials
+    rejected by the sampled-loop check (no simulation) are counted in the legend. The
+    Pareto front: no other trial has both a lower error and a larger fraction.
     """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 5))
     rows = [t["figures"] for t in result["trials"] if t["figures"]]
-    simulated = [f for f in rows if not f["rejected"] and f["mean_error_rad"] is not None]
-    groups = (
-        ([f for f in simulated if not f["feasible"]], "0.7", "a constraint failed"),
-        ([f for f in simulated if f["feasible"]], "tab:blue", "feasible"),
-    )
-    for group, colour, label in groups:
+    simulated = [f for f in rows if not f["rejected"] and f.get("median_error_rad") is not None]
+    points = [(f["median_error_rad"], f["passing"] / f["samples"]) for f in simulated]
+    for feasible, colour, label in (
+        (False, "0.6", "a constraint failed"),
+        (True, "tab:blue", "feasible"),
+    ):
+        group = [p for p, f in zip(points, simulated, strict=True) if f["feasible"] == feasible]
         if group:
-            ax.scatter(
-                [f["mean_error_rad"] for f in group],
-                [f["spectral_radius"] for f in group],
-                s=14,
-                c=colour,
-                label=f"{label} ({len(group)})",
-            )
-    points = [(f["mean_error_rad"], f["spectral_radius"]) for f in groups[1][0]]
+            ax.scatter(*zip(*group, strict=True), s=14, c=colour, label=f"{label} ({len(group)})")
     if points:
-        front = [points[i] for i in pareto_front(points)]
-        ax.plot(
-            [p[0] for p in front], [p[1] for p in front], "o-", c="tab:red", label="Pareto front"
-        )
+        front = [points[i] for i in pareto_front([(x, -y) for x, y in points])]
+        ax.plot(*zip(*front, strict=True), "o-", c="tab:red", mfc="none", label="Pareto front")
+        ax.set_xscale("log")
         best = result["best"]["figures"]
-        if best["feasible"]:
+        if best.get("median_error_rad") is not None:
             ax.plot(
-                best["mean_error_rad"],
-                best["spectral_radius"],
+                best["median_error_rad"],
+                best["passing"] / best["samples"],
                 "*",
                 ms=16,
                 c="gold",
                 mec="k",
-                label="best J",
+                label=f"best J (trial {result['best']['trial']})",
             )
-    if simulated:
-        ax.set_xscale("log")
     ax.plot([], [], " ", label=f"rejected by the sampled-loop check ({len(rows) - len(simulated)})")
-    ax.set_xlabel("mean over the models of max |e| (rad)")
-    ax.set_ylabel("spectral radius of the sampled loop (worst pose and model)")
+    ax.set_xlabel("median over the models of max |e| (rad)")
+    ax.set_ylabel("fraction of the models meeting every constraint")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="lower left", fontsize=8)
     s = result["settings"]
     ax.set_title(
         f"sea tune {s['controller']}: {len(rows)} trials, {s['samples']} models at "
