@@ -224,7 +224,7 @@ def test_sea_tune_writes_a_config_the_other_commands_take(tmp_path, capsys):
         (["--trials", "0"], "'trials': 0"),
         (["--samples", "0"], "'samples': 0"),
         (["--sampler", "grid"], "'sampler': 'grid'"),
-        (["--config", "BROKEN"], "'config'"),
+        (["--config", "BROKEN"], "broken.yaml: not a YAML file"),
         (["--scheduler", "UNREACHABLE"], "'scheduler'"),
     ],
 )

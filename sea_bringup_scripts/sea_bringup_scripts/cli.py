@@ -8,10 +8,9 @@ import os
 import sys
 from pathlib import Path
 
-import yaml
-
-from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study, tune
+from sea_bringup_scripts import analyze, bag, bench, bringup, check_driver, sim, study, tune
 from sea_bringup_scripts.config import load_config, resolve_config
+from sea_bringup_scripts.errors import InputError
 from sea_plant.validation import ParameterError
 
 
@@ -106,21 +105,12 @@ def _default_storage(args: argparse.Namespace) -> str:
     return "sqlite:///sea_tune.optuna.db"
 
 
-def _load_tune_config(name: str | None) -> tuple[Path, dict]:
-    """The configuration's path and contents; a file that does not load is a ParameterError."""
-    path = resolve_config(name)
-    try:
-        return path, load_config(path)
-    except yaml.YAMLError as exc:
-        where = " ".join(str(exc).split())  # one line: PyYAML's message spans several
-        raise ParameterError("config", str(path), f"a YAML parameter file ({where})") from None
-
-
 def tune_main(args: argparse.Namespace) -> int:
     """Run ``sea tune``; returns the exit code."""
     from sea_bringup_scripts.cluster import dask_client
 
-    path, config = _load_tune_config(args.config)
+    path = resolve_config(args.config)
+    config = load_config(path)
     options = {
         "max_error": args.max_error,
         "torque_limit": args.torque_limit,
@@ -133,9 +123,7 @@ def tune_main(args: argparse.Namespace) -> int:
             config, args.controller, args.error, args.samples, args.seed, **options
         )
     except (KeyError, TypeError, AttributeError) as exc:
-        raise ParameterError(
-            "config", str(path), f"a complete run configuration ({exc!r})"
-        ) from None
+        raise InputError(f"{path}: not a complete run configuration ({exc!r})") from None
     tune.check_run_options(args.trials, args.batch, args.sampler)
     storage = args.storage or _default_storage(args)
     if storage.startswith("sqlite:///"):
@@ -208,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     bringup.add_replay_arguments(
         sub.add_parser("replay", help="republish a recorded run on its topics, as recorded")
     )
+    bag.add_arguments(sub.add_parser("bag", help="tools on recorded bags: repair"))
     study.add_arguments(
         sub.add_parser(
             "study", help="Monte Carlo over random model errors (batch simulation, no ROS)"
@@ -236,6 +225,7 @@ COMMANDS = {
     "run": bringup.main,
     "analyze": analyze.main,
     "replay": bringup.replay_main,
+    "bag": bag.main,
     "study": study.main,
     "tune": tune_main,
     "bench": bench.main,
@@ -257,8 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ParameterError, FileNotFoundError) as exc:
-        print(f"sea {args.command}: error: {exc}", file=sys.stderr)
+    except (ParameterError, InputError, FileNotFoundError) as exc:
+        command = " ".join(filter(None, (args.command, getattr(args, "bag_command", None))))
+        print(f"sea {command}: error: {exc}", file=sys.stderr)
         return 2
 
 
