@@ -33,7 +33,16 @@ def run_bench(argv: list[str], tmp_path) -> list[dict]:
 
 
 def test_issue_benchmarks_are_registered_with_their_keys():
-    assert list(bench.BENCHMARKS) == ["timer", "loop", "step", "sim", "batch", "tune", "record"]
+    assert list(bench.BENCHMARKS) == [
+        "timer",
+        "loop",
+        "path",
+        "step",
+        "sim",
+        "batch",
+        "tune",
+        "record",
+    ]
     keys = {name: set(b.keys) for name, b in bench.BENCHMARKS.items()}
     assert keys["step"] == {"dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"}
     assert {"realtime_factor", "baseline_realtime_factor"} == keys["sim"]
