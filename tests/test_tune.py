@@ -159,7 +159,7 @@ def test_second_tune_adds_trials_and_an_interrupted_one_resumes(config, client, 
     assert first["trials"][0]["params"]["c2"] == _gains(config)["c2"]
     # an interrupted tune: a trial asked and never told
     study = optuna.load_study(study_name="sea-tune-dsc", storage=storage)
-    lost = study.ask(tune._distributions(tune.search_space("dsc", 1e-3)))
+    lost = study.ask(tune.distributions(tune.search_space("dsc", 1e-3)))
     second = tune.run_tune(spec, 2, client, storage, batch=2)
     assert second["evaluations"] == 2 and second["trials_stored"] == 5
     complete = _trials(storage)

@@ -292,7 +292,8 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
     return out
 
 
-def _distributions(space: dict[str, Gain]) -> dict:
+def distributions(space: dict[str, Gain]) -> dict:
+    """Optuna's float distributions of a :func:`search_space` (log-uniform where marked)."""
     import optuna
 
     return {
@@ -415,11 +416,11 @@ def run_tune(
 
     check_run_options(trials, batch, sampler)
     study = open_study(spec, storage)
-    distributions = _distributions(search_space(spec.controller, _dt(spec)))
+    space = distributions(search_space(spec.controller, _dt(spec)))
     workers, done = [], 0
     while done < trials:
         study.sampler = _sampler(sampler, spec.seed + len(study.trials))
-        asked = [study.ask(distributions) for _ in range(min(batch, trials - done))]
+        asked = [study.ask(space) for _ in range(min(batch, trials - done))]
         futures = [client.submit(evaluate, spec, t.params, pure=False) for t in asked]
         for _ in as_completed(futures):
             if progress is not None:
