@@ -12,7 +12,6 @@ import yaml
 from sea_bringup_scripts import cli, tune
 from sea_bringup_scripts.cluster import dask_client, free_port
 from sea_bringup_scripts.config import (
-    CONTROLLER_NODES,
     build_experiment,
     load_config,
     physics_params,
@@ -21,7 +20,7 @@ from sea_bringup_scripts.config import (
 from sea_bringup_scripts.sampled_loop import linearise, spectral_radius
 from sea_bringup_scripts.simulation import closed_loop_sample
 from sea_bringup_scripts.study import run_study
-from sea_controller import make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_plant import SeaModel
 
 #: Short runs and few models keep each evaluation well under a second.
@@ -55,7 +54,7 @@ def client():
 
 
 def _gains(config, kind="dsc", **changes):
-    return {**split_controller_params(config[CONTROLLER_NODES[kind]])[1], **changes}
+    return {**split_controller_params(config[NODE_NAMES[kind]])[1], **changes}
 
 
 def _radius(config, error, **changes):

@@ -112,7 +112,7 @@ def trajectory_message(names, stamp, offsets, samples, frame_id=""):
     from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from sea_plant.ros_params import stamp_msg
+    from sea_plant.ros_common import stamp_msg
 
     points = [
         JointTrajectoryPoint(

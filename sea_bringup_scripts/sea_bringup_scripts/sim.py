@@ -13,14 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_bringup_scripts.config import (
-    CONTROLLER_NODES,
-    build_experiment,
-    load_config,
-    resolve_config,
-)
+from sea_bringup_scripts.config import build_experiment, load_config, resolve_config
 from sea_bringup_scripts.metrics import Divergence, divergence, run_metrics
 from sea_bringup_scripts.simulation import LoopFaults, SimResult, simulate
+from sea_controller import NODE_NAMES
 from sea_plant.validation import ParameterError
 from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S, DEFAULT_WINDOW_SAMPLES
 
@@ -79,7 +75,7 @@ def loop_faults(args: argparse.Namespace, config: dict, controller: str) -> Loop
     if not any(probabilities):
         return None
     trajectory = config.get("trajectory_node", {})
-    node = config.get(CONTROLLER_NODES[controller], {})
+    node = config.get(NODE_NAMES[controller], {})
     return LoopFaults(
         *probabilities,
         seed=args.seed,
@@ -106,7 +102,7 @@ def run_case(
     result = simulate(
         exp.plant,
         exp.controller,
-        exp.profile,
+        exp.reference,
         exp.duration,
         exp.x0,
         exp.dt,
@@ -130,7 +126,7 @@ def run_case(
     with np.errstate(over="ignore", invalid="ignore"):
         metrics = run_metrics(result.error, result.u)
     if faults is not None:
-        node = config.get(CONTROLLER_NODES[controller], {})
+        node = config.get(NODE_NAMES[controller], {})
         limits = (float(node.get("torque_limit", 20.0)), float(node.get("torque_rate_limit", 5e3)))
         settings["faults"] = {
             "drop_states": faults.drop_states,

@@ -31,7 +31,6 @@ import numpy as np
 
 from sea_bringup_scripts.cluster import dask_client
 from sea_bringup_scripts.config import (
-    CONTROLLER_NODES,
     build_experiment,
     load_config,
     physics_params,
@@ -39,7 +38,7 @@ from sea_bringup_scripts.config import (
 )
 from sea_bringup_scripts.plots import pyplot, save_figure
 from sea_bringup_scripts.simulation import batch_metrics, simulate_batch
-from sea_controller import make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_plant import SeaParams
 from sea_plant.validation import ParameterError, check_scalar
 
@@ -95,8 +94,8 @@ def _experiments(config: dict, controllers: list[str], duration: float | None) -
     if not controllers:
         raise ParameterError("controllers", controllers, "at least one controller")
     for kind in controllers:
-        if kind not in CONTROLLER_NODES:
-            raise ParameterError("controllers", kind, f"among {sorted(CONTROLLER_NODES)}")
+        if kind not in NODE_NAMES:
+            raise ParameterError("controllers", kind, f"among {sorted(NODE_NAMES)}")
     return {kind: build_experiment(config, kind, None, duration) for kind in controllers}
 
 
@@ -137,7 +136,7 @@ def run_members(exp, kind: str, nominal: list[SeaParams], progress=None) -> tupl
             run = simulate_batch(
                 exp.plant,
                 controller,
-                exp.profile,
+                exp.reference,
                 exp.duration,
                 exp.x0,
                 exp.dt,
@@ -498,7 +497,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controllers",
         type=_controller_list,
-        default=list(CONTROLLER_NODES),
+        default=list(NODE_NAMES),
         help="comma-separated controller kinds among dsc, bc, adaptive (default: all three)",
     )
     parser.add_argument(

@@ -26,7 +26,6 @@ import yaml
 
 from sea_bringup_scripts.cluster import worker_address
 from sea_bringup_scripts.config import (
-    CONTROLLER_NODES,
     build_experiment,
     physics_params,
     split_controller_params,
@@ -34,7 +33,7 @@ from sea_bringup_scripts.config import (
 from sea_bringup_scripts.plots import pyplot, save_figure
 from sea_bringup_scripts.sampled_loop import spectral_radius
 from sea_bringup_scripts.study import DEFAULT_MAX_ERROR_RAD, perturbed_params, run_members
-from sea_controller import DscGains, make_controller
+from sea_controller import NODE_NAMES, DscGains, make_controller
 from sea_plant.validation import ParameterError, check_scalar
 
 #: Default bound of each joint's torque total variation over the run (N m): chattering.
@@ -145,7 +144,7 @@ class TuneSpec:
         gains, which are only the search's first trial).
         """
         d = {k: v for k, v in asdict(self).items() if k != "config"}
-        section = self.config[CONTROLLER_NODES[self.controller]]
+        section = self.config[NODE_NAMES[self.controller]]
         tuned = set(base_gains(self))
         parts = {
             "plant_node": self.config["plant_node"],
@@ -158,7 +157,7 @@ class TuneSpec:
 
 def config_torque_limit(config: dict, kind: str) -> float | None:
     """The torque limit of the configuration: the controller's, else the plant's (N m)."""
-    for section in (CONTROLLER_NODES[kind], "plant_node"):
+    for section in (NODE_NAMES[kind], "plant_node"):
         value = config.get(section, {}).get("torque_limit")
         if value is not None:
             return float(value)
@@ -171,8 +170,8 @@ def make_spec(config: dict, controller: str, error: float, samples: int, seed: i
     ``torque_limit`` defaults to :func:`config_torque_limit`; the other keywords are the
     :class:`TuneSpec` fields.
     """
-    if controller not in CONTROLLER_NODES:
-        raise ParameterError("controller", controller, f"one of {sorted(CONTROLLER_NODES)}")
+    if controller not in NODE_NAMES:
+        raise ParameterError("controller", controller, f"one of {sorted(NODE_NAMES)}")
     error = check_scalar("error", error, 0.0, 1.0, hi_open=True)
     for name, value in (("samples", samples), ("seed", seed)):
         if isinstance(value, bool) or int(value) != value or (name == "samples" and value < 1):
@@ -191,7 +190,7 @@ def make_spec(config: dict, controller: str, error: float, samples: int, seed: i
 
 def base_gains(spec: TuneSpec) -> dict:
     """The configuration's gains of the tuned controller (every key of its section's law)."""
-    return split_controller_params(spec.config[CONTROLLER_NODES[spec.controller]])[1]
+    return split_controller_params(spec.config[NODE_NAMES[spec.controller]])[1]
 
 
 def _check_models(spec: TuneSpec) -> list:
@@ -372,7 +371,7 @@ def open_study(spec: TuneSpec, storage: str):
 
 
 def _dt(spec: TuneSpec) -> float:
-    return split_controller_params(spec.config[CONTROLLER_NODES[spec.controller]])[2]
+    return split_controller_params(spec.config[NODE_NAMES[spec.controller]])[2]
 
 
 def run_tune(
@@ -505,7 +504,7 @@ def write_config(config_path: Path, result: dict, out: Path) -> Path:
     """
     tree = yaml.safe_load(Path(config_path).read_text(encoding="utf-8"))
     s = result["settings"]
-    section = tree[CONTROLLER_NODES[s["controller"]]]["ros__parameters"]
+    section = tree[NODE_NAMES[s["controller"]]]["ros__parameters"]
     for name, value in result["best"]["gains"].items():
         section[name] = (
             float(value)
