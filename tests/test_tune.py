@@ -21,7 +21,9 @@ from sea_bringup_scripts.sampled_loop import linearise, spectral_radius
 from sea_bringup_scripts.simulation import closed_loop_sample
 from sea_bringup_scripts.study import run_study
 from sea_controller import NODE_NAMES, make_controller
+from sea_controller.controller_node import parameter_decls
 from sea_plant import SeaModel
+from sea_plant.param_table import section_values
 
 #: Short runs and few models keep each evaluation well under a second.
 DURATION = 0.3
@@ -208,6 +210,10 @@ def test_sea_tune_writes_a_config_the_other_commands_take(tmp_path, capsys):
     # the same file for a node's --params-file: plain ROS 2 parameter YAML, floats as floats
     tree = yaml.safe_load(text)
     assert all(isinstance(tree["dsc_node"]["ros__parameters"][k], float) for k in ("c1", "tau1"))
+    decls = parameter_decls("dsc")  # every key is one the node declares, every value in range
+    assert set(section) <= {d.name for d in decls}
+    values = section_values(decls, section)
+    assert all(values[k] == v for k, v in result["best"]["gains"].items())
     capsys.readouterr()
     assert cli.main(["sim", "--config", str(out), "--duration", "0.1"]) == 0
     assert cli.main(["study", "--config", str(out), "--controllers", "dsc", "--samples", "2",
