@@ -45,6 +45,11 @@ COMMANDS = {
         "Monte Carlo over random model errors (batch simulation, no ROS)",
         None,
     ),
+    "tune": (
+        "sea_bringup_scripts.tune_cli",
+        "search a controller's gains over random model errors (Optuna on Dask, no ROS)",
+        None,
+    ),
     "bench": ("sea_bringup_scripts.bench", "the performance benchmarks", None),
     "check-driver": (
         "sea_bringup_scripts.check_driver",

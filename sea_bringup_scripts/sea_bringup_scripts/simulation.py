@@ -275,7 +275,7 @@ def simulate(
     xs[0], us[0] = x, u
     x = integ.step(x, u)
     report(1)
-    sample = _compiled_sample(plant, controller, state, dt, substeps) if x.ndim == 1 else None
+    sample = closed_loop_sample(plant, controller, state, dt, substeps) if x.ndim == 1 else None
     if sample is not None:  # the rest of the run as one compiled function per sample
         state = _run_compiled(sample, controller, state, t, refs, x, xs, us, report)
     else:
@@ -368,7 +368,7 @@ class _Progress:
 COMPILED_MAX_SUBSTEPS = 4
 
 
-def _compiled_sample(plant: SeaModel, controller, first, dt: float, substeps: int):
+def closed_loop_sample(plant: SeaModel, controller, first, dt: float, substeps: int):
     """One sample of the closed loop after the first as one compiled function, or None.
 
     For one arm and a controller with a ``traced_step`` (BC, DSC-BC): that step followed by
