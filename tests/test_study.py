@@ -14,8 +14,8 @@ from sea_bringup_scripts.simulation import simulate
 from sea_bringup_scripts.study import (
     DEFAULT_MAX_ERROR_RAD,
     STABLE_DEFINITION,
-    _run_members,
     perturbed_params,
+    run_members,
     run_study,
     run_sweep,
     sweep_levels,
@@ -93,10 +93,12 @@ def test_a_diverging_member_leaves_the_others_alone(config):
     exp = build_experiment(config, "dsc", None, DURATION)
     true = physics_params(config["plant_node"])
     bad, good = true.scaled(2.0), true.scaled(0.1)  # +200 %: DSC-BC's loop gain x 9
-    err, torque = _run_members(exp, "dsc", [bad, good], None)
-    alone_err, alone_torque = _run_members(exp, "dsc", [good], None)
-    assert math.isinf(err[0]) and math.isinf(torque[0])
-    np.testing.assert_allclose([err[1], torque[1]], [alone_err[0], alone_torque[0]], rtol=1e-12)
+    err, torque, tv = run_members(exp, "dsc", [bad, good], None)
+    alone_err, alone_torque, alone_tv = run_members(exp, "dsc", [good], None)
+    assert math.isinf(err[0]) and math.isinf(torque[0]) and math.isinf(tv[0])
+    np.testing.assert_allclose(
+        [err[1], torque[1], tv[1]], [alone_err[0], alone_torque[0], alone_tv[0]], rtol=1e-12
+    )
 
 
 def test_sweep_rows_are_studies_at_each_level(config):
@@ -131,7 +133,8 @@ def run_cli(tmp_path, *options):
 
 
 def test_cli_study_writes_json_and_png(tmp_path, capsys):
-    options = ["--controllers", "dsc,adaptive", "--error", "0.6", "--seed", "0"]
+    options = ["--controllers", "dsc,adaptive", "--error", str(DIVERGING["error"])]
+    options += ["--seed", str(DIVERGING["seed"])]
     data = run_cli(tmp_path, *options)
     printed = capsys.readouterr().out
     assert "dsc" in printed and "adaptive" in printed
@@ -139,9 +142,9 @@ def test_cli_study_writes_json_and_png(tmp_path, capsys):
     s = data["settings"]
     assert s["stable_definition"] == STABLE_DEFINITION and s["torque_limit_Nm"] is None
     assert (s["error"], s["samples"], s["seed"], s["max_error_rad"]) == (
-        0.6,
+        DIVERGING["error"],
         SAMPLES,
-        0,
+        DIVERGING["seed"],
         DEFAULT_MAX_ERROR_RAD,
     )
     for r in data["results"].values():
