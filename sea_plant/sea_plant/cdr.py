@@ -2,7 +2,9 @@
 
 What a ``raw=True`` subscription hands over is decoded here without building a message object:
 the stamp alone (:func:`joint_state_stamp_ns`, 12 bytes read) or the fields the loop uses
-(:func:`decode_joint_state`).
+(:func:`decode_joint_state`). :func:`read_stamped_names` reads the start every message of
+the loop that carries names has (a std_msgs/Header, then a sequence of strings): the
+reference windows' decoder (:mod:`sea_trajectory.window_cdr`) starts with it too.
 """
 
 from __future__ import annotations
@@ -60,13 +62,32 @@ def decode_joint_state(data: bytes) -> JointStateView:
         raise ValueError(f"not a JointState: {exc}") from None
 
 
-def _decode_joint_state(data: bytes) -> JointStateView:
+class StampedNames(NamedTuple):
+    """The start of a message that begins with a std_msgs/Header and a sequence of strings."""
+
+    #: 1 for little-endian CDR, 0 for big-endian.
+    little: int
+    #: ``header.stamp``, ns.
+    stamp_ns: int
+    names: tuple[str, ...]
+    #: Offset of what follows, from the body's start (after the 4-byte encapsulation header).
+    end: int
+
+
+def read_stamped_names(data: bytes) -> StampedNames:
+    """The stamp and the names (JointState ``name``, JointTrajectory ``joint_names``) of a message.
+
+    The layout (OMG CDR, XCDR1 as Fast DDS writes it; alignment from the body's start): stamp
+    ``int32 sec, uint32 nanosec``; ``frame_id`` (skipped) and each name a ``uint32`` length (the
+    terminating NUL included) and the bytes, 4-aligned. Raises ValueError (not plain CDR) or
+    struct.error / UnicodeDecodeError (out of the buffer, not UTF-8).
+    """
     little = _cdr_little(data)
-    u32, end = _CDR_U32[little], "<" if little else ">"
+    u32 = _CDR_U32[little]
     sec, nanosec = _CDR_STAMP[little].unpack_from(data, _CDR_HEADER)
     pos = 8  # body offset after the stamp
     (size,) = u32.unpack_from(data, _CDR_HEADER + pos)
-    pos = _align(pos + 4 + size, 4)  # frame_id skipped
+    pos = align(pos + 4 + size, 4)  # frame_id skipped
     (count,) = u32.unpack_from(data, _CDR_HEADER + pos)
     pos += 4
     names = []
@@ -74,17 +95,23 @@ def _decode_joint_state(data: bytes) -> JointStateView:
         (size,) = u32.unpack_from(data, _CDR_HEADER + pos)
         start = _CDR_HEADER + pos + 4
         names.append(data[start : start + size - 1].decode())
-        pos = _align(pos + 4 + size, 4)
+        pos = align(pos + 4 + size, 4)
+    return StampedNames(little, sec * 1_000_000_000 + nanosec, tuple(names), pos)
+
+
+def _decode_joint_state(data: bytes) -> JointStateView:
+    little, stamp, names, pos = read_stamped_names(data)
+    u32, end = _CDR_U32[little], "<" if little else ">"
     arrays = []
     for _ in range(3):
-        pos = _align(pos, 4)
+        pos = align(pos, 4)
         (count,) = u32.unpack_from(data, _CDR_HEADER + pos)
-        pos = _align(pos + 4, 8) if count else pos + 4
+        pos = align(pos + 4, 8) if count else pos + 4
         arrays.append(struct.unpack_from(f"{end}{count}d", data, _CDR_HEADER + pos))
         pos += 8 * count
     if _CDR_HEADER + pos > len(data):
         raise ValueError("truncated JointState CDR data")
-    return JointStateView(sec * 1_000_000_000 + nanosec, tuple(names), *arrays)
+    return JointStateView(stamp, names, *arrays)
 
 
 def _cdr_little(data: bytes) -> int:
@@ -93,5 +120,6 @@ def _cdr_little(data: bytes) -> int:
     return data[1]
 
 
-def _align(pos: int, size: int) -> int:
+def align(pos: int, size: int) -> int:
+    """``pos`` rounded up to a multiple of ``size`` (CDR alignment of a ``size``-byte field)."""
     return (pos + size - 1) // size * size

@@ -26,6 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sea_plant.cdr import align, read_stamped_names
+
 #: Encapsulation header of little-endian plain CDR: the bytes before the body.
 _LITTLE_CDR = b"\x00\x01\x00\x00"
 _HEADER = 4
@@ -47,10 +49,6 @@ class Window(NamedTuple):
     #: Rows positions, velocities, accelerations of the points asked for (:func:`decode_window`
     #: ``first``), one row per name, zeros where a point has no accelerations: (P', 3, names).
     samples: np.ndarray
-
-
-def _align(pos: int, size: int) -> int:
-    return (pos + size - 1) // size * size
 
 
 def decode_window(data: bytes, first: int = 0) -> Window:
@@ -95,24 +93,9 @@ class _Layout(NamedTuple):
 
 
 def _decode(data: bytes, first: int, layout: bool = False) -> tuple[Window, _Layout | None]:
-    if len(data) < _HEADER + 8 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError(f"not a plain CDR message (header {bytes(data[:4])!r})")
-    little = data[1]
+    little, stamp, names, pos = read_stamped_names(data)
     u32, i32_u32 = _U32[little], _I32_U32[little]
     f64 = np.dtype("<f8" if little else ">f8")
-    sec, nanosec = i32_u32.unpack_from(data, _HEADER)
-    stamp = sec * _NS + nanosec
-    pos = 8
-    (size,) = u32.unpack_from(data, _HEADER + pos)
-    pos = _align(pos + 4 + size, 4)  # frame_id skipped
-    (count,) = u32.unpack_from(data, _HEADER + pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        (size,) = u32.unpack_from(data, _HEADER + pos)
-        start = _HEADER + pos + 4
-        names.append(data[start : start + size - 1].decode())
-        pos = _align(pos + 4 + size, 4)
     n = len(names)
     (points,) = u32.unpack_from(data, _HEADER + pos)
     pos += 4
@@ -123,10 +106,10 @@ def _decode(data: bytes, first: int, layout: bool = False) -> tuple[Window, _Lay
     counts, doubles, time_places = [], np.full((points, 3, n), -1, dtype=np.intp), []
     for k in range(points):
         for field in range(4):  # positions, velocities, accelerations, effort
-            pos = _align(pos, 4)
+            pos = align(pos, 4)
             (count,) = u32.unpack_from(data, _HEADER + pos)
             counts.append((pos // 4, count))
-            pos = _align(pos + 4, 8) if count else pos + 4
+            pos = align(pos + 4, 8) if count else pos + 4
             if field < 3:
                 sizes[k, field] = count
                 if count == n:
@@ -136,14 +119,14 @@ def _decode(data: bytes, first: int, layout: bool = False) -> tuple[Window, _Lay
                 elif (count or field < 2) and k >= first:  # empty accelerations: zeros
                     samples[k - first, field] = np.nan
             pos += 8 * count
-        pos = _align(pos, 4)
+        pos = align(pos, 4)
         sec, nanosec = i32_u32.unpack_from(data, _HEADER + pos)
         time_places.append(pos // 4)
         times[k] = stamp + sec * _NS + nanosec
         pos += 8
     if _HEADER + pos > len(data):
         raise ValueError("truncated JointTrajectory CDR data")
-    window = Window(stamp, tuple(names), times, sizes, samples)
+    window = Window(stamp, names, times, sizes, samples)
     if not layout:
         return window, None
     places = np.array(counts, dtype=np.intp).reshape(-1, 2)
@@ -238,7 +221,7 @@ class WindowEncoder:
         def string(text: str) -> None:  # its length counts the NUL
             raw = text.encode() + b"\x00"
             body.extend(struct.pack("<I", len(raw)) + raw)
-            body.extend(bytes(_align(len(body), 4) - len(body)))
+            body.extend(bytes(align(len(body), 4) - len(body)))
 
         string(frame_id)
         body += struct.pack("<I", n)
@@ -249,13 +232,13 @@ class WindowEncoder:
         for offset in offsets_ns:
             for field in range(4):
                 count = n if field < 3 else 0
-                body += bytes(_align(len(body), 4) - len(body))
+                body += bytes(align(len(body), 4) - len(body))
                 body += struct.pack("<I", count)
                 if count:
-                    body += bytes(_align(len(body), 8) - len(body))
+                    body += bytes(align(len(body), 8) - len(body))
                     places.extend(range(len(body) // 8, len(body) // 8 + n))
                     body += bytes(8 * n)
-            body += bytes(_align(len(body), 4) - len(body))
+            body += bytes(align(len(body), 4) - len(body))
             body += struct.pack("<iI", *divmod(int(offset), _NS))
         self.n = n
         self.points = len(offsets_ns)
