@@ -15,6 +15,11 @@ no_watchdog     keeps applying the last command when commands stop
 wrong_rate      publishes at 100 Hz (stamps 10 ms apart)
 nan_accepted    applies a NaN command (no finite check)
 torque_inactive applies commands while inactive too
+two_commanders  applies the commands of two publishers on torque_command (no single-commander
+                interlock, no ERROR)
+
+A conforming driver (``none``) applies zero torque (its safe torque) and publishes a diagnostics
+status at level ERROR while more than one publisher is matched on ``torque_command``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import sys
 import time
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.utilities import remove_ros_args
@@ -33,7 +39,15 @@ from std_msgs.msg import Float64MultiArray
 
 from sea_plant.ros_params import StopRequest, reliable_qos, stamp_msg
 
-FAULTS = ("none", "wrong_names", "no_watchdog", "wrong_rate", "nan_accepted", "torque_inactive")
+FAULTS = (
+    "none",
+    "wrong_names",
+    "no_watchdog",
+    "wrong_rate",
+    "nan_accepted",
+    "torque_inactive",
+    "two_commanders",
+)
 N = 2
 #: Wall time the process stays up after ``shutdown``, s (see controller_node).
 SHUTDOWN_LINGER_S = 0.2
@@ -56,6 +70,7 @@ class TestDriver(LifecycleNode):
         self.last_command_ns: int | None = None
         self.t0_ns: int | None = None
         self.steps = 0
+        self.reported_ns = 0  # when ERROR was last published
         self.configured = False
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -63,6 +78,7 @@ class TestDriver(LifecycleNode):
         self.subscription = self.create_subscription(
             Float64MultiArray, "torque_command", self._on_command, reliable_qos(10)
         )
+        self.diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", reliable_qos(10))
         self.timer = self.create_timer(1e-3, self._tick)
         self.configured = True
         return TransitionCallbackReturn.SUCCESS
@@ -80,6 +96,7 @@ class TestDriver(LifecycleNode):
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.configured:
             self.destroy_publisher(self.publisher)
+            self.destroy_publisher(self.diagnostics)
             self.destroy_subscription(self.subscription)
             self.destroy_timer(self.timer)
             self.configured = False
@@ -91,15 +108,20 @@ class TestDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        if len(msg.data) != N:
+        if len(msg.data) != N or self._several_commanders():
             return
         if self.fault != "nan_accepted" and not all(math.isfinite(v) for v in msg.data):
             return
         self.command = list(msg.data)
         self.last_command_ns = self.get_clock().now().nanoseconds
 
+    def _several_commanders(self) -> bool:
+        return self.fault != "two_commanders" and self.subscription.get_publisher_count() > 1
+
     def _applied(self, now_ns: int) -> list[float]:
         if not self.active and self.fault != "torque_inactive":
+            return [0.0] * N
+        if self._several_commanders():
             return [0.0] * N
         if self.last_command_ns is None:
             return [0.0] * N
@@ -122,6 +144,12 @@ class TestDriver(LifecycleNode):
             msg.header.stamp = stamp_msg(stamp)
             self.publisher.publish(msg)
             self.steps += 1
+        if now - self.reported_ns > 100_000_000 and self._several_commanders():  # 10 Hz
+            self.reported_ns = now
+            status = DiagnosticStatus(
+                level=DiagnosticStatus.ERROR, name="plant_node", message="two commanders"
+            )
+            self.diagnostics.publish(DiagnosticArray(status=[status]))
 
 
 def main() -> int:

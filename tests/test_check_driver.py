@@ -97,6 +97,7 @@ def test_conforming_test_driver_passes(ros_env, ros_domain, tmp_path):
         ("wrong_rate", "rate", "stamps 100.0 Hz"),
         ("nan_accepted", "rejects_bad_commands", "motor effort [nan, nan]"),
         ("torque_inactive", "deactivate_zero_torque", "expected zero torque [0.0, 0.0]"),
+        ("two_commanders", "single_commander", "while two commanders publish"),
     ],
 )
 def test_broken_driver_fails_the_right_check(ros_env, ros_domain, tmp_path, fault, failing, reason):
@@ -199,6 +200,23 @@ def test_torque_rules_on_recorded_efforts(rng):
         samples(2, 10, 10**6, np.full(2, np.nan)), u, safe, True
     ).passed
     assert "exited" in rules.check_bad_commands(states, u, safe, False).reason
+
+
+def test_single_commander_rule_needs_safe_torque_error_and_recovery(rng):
+    safe = rng.uniform(-1.0, 1.0, 2)
+    states = samples(2, 20, 10**6, safe)
+    assert rules.check_single_commander(states, safe, True, True, True).passed
+    for flags, reason in [
+        ((False, True, True), "no state showed the safe torque"),
+        ((True, False, True), "no diagnostics status at level ERROR"),
+        ((True, True, False), "not applied again"),
+    ]:
+        verdict = rules.check_single_commander(states, safe, *flags)
+        assert not verdict.passed and reason in verdict.reason
+    # A state of the other commander's torque after the first safe one fails.
+    rogue = samples(2, 1, 10**6, -safe)
+    verdict = rules.check_single_commander(states + rogue, safe, True, True, True)
+    assert not verdict.passed and "expected the safe torque" in verdict.reason
 
 
 def test_table_lists_every_check_and_the_count():

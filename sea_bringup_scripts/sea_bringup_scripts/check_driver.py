@@ -62,6 +62,8 @@ CHECKS = {
     "follows_command": "motor effort equals the torque command",
     "rejects_bad_commands": "NaN and wrong-size commands: effort stays finite and safe, node up",
     "watchdog": f"safe torque within command_timeout + {WATCHDOG_MARGIN_S:g} s of the last command",
+    "single_commander": "a second torque_command publisher: safe torque and diagnostics ERROR "
+    "until one remains, then the command again",
     "deactivate_zero_torque": "deactivate -> inactive: zero motor effort, states go on",
     "shutdown": "cleanup, shutdown, process exits 0",
 }
@@ -287,6 +289,38 @@ def check_bad_commands(
                 f"{command.tolist()} and the safe torque {safe.tolist()}",
             )
     return Verdict(name, True, f"{len(samples)} states finite and safe")
+
+
+def check_single_commander(
+    samples: Sequence[Sample],
+    safe: np.ndarray,
+    reached_safe: bool,
+    error_reported: bool,
+    recovered: bool,
+) -> Verdict:
+    """Two commanders: from the first state at ``safe`` on, every state safe; ERROR; recovery.
+
+    ``samples``: the states from the first that showed the safe torque (none if it was never
+    shown) until the second commander left; ``reached_safe``: whether one showed it within the
+    wait; ``error_reported``: whether a diagnostics status at level ERROR came meanwhile;
+    ``recovered``: whether the command was applied again once one commander remained.
+    """
+    name = "single_commander"
+    if not reached_safe:
+        return Verdict(
+            name,
+            False,
+            f"no state showed the safe torque {safe.tolist()} N m while two commanders "
+            "publish on torque_command",
+        )
+    verdict = check_safe(name, samples, safe, "the safe torque", "while two commanders publish")
+    if not verdict.passed:
+        return verdict
+    if not error_reported:
+        return Verdict(name, False, "no diagnostics status at level ERROR with two commanders")
+    if not recovered:
+        return Verdict(name, False, "the command was not applied again once one commander remained")
+    return Verdict(name, True, f"{verdict.reason}, ERROR reported, command applied again after")
 
 
 def not_run(name: str, cause: str) -> Verdict:

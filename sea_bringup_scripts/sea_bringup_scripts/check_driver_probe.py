@@ -13,9 +13,13 @@ hands the recorded ``joint_states`` to the rules of :mod:`sea_bringup_scripts.ch
    parameter, or :data:`~sea_bringup_scripts.check_driver.COMMAND_TIMEOUT_MAX_S`) plus
    :data:`~sea_bringup_scripts.check_driver.WATCHDOG_MARGIN_S` plus :data:`PHASE_S`: the
    safe torque (the driver's ``safe_torque`` parameter, or zeros);
-5. ``u`` again for :data:`PHASE_S`, ``deactivate`` while ``u`` is still sent, :data:`PHASE_S`
+5. ``u`` again; a second publisher on ``torque_command`` (another node of the probe) sends
+   ``-u``: the driver must go to the safe torque (every state from the first at it on, for
+   :data:`PHASE_S`) and publish a diagnostics status at level ERROR; once the second
+   publisher is destroyed, ``u`` must be applied again;
+6. ``u`` again for :data:`PHASE_S`, ``deactivate`` while ``u`` is still sent, :data:`PHASE_S`
    more: zero motor effort, states still published;
-6. ``cleanup``, ``shutdown``: the process exits 0.
+7. ``cleanup``, ``shutdown``: the process exits 0.
 
 Commands go out every :data:`COMMAND_PERIOD_S` (faster than any ``command_timeout`` the
 contract allows); the phases are placed on the states' stamps with the system clock, the ROS
@@ -35,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.srv import GetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -62,6 +67,7 @@ from sea_bringup_scripts.check_driver import (
     check_names,
     check_rate,
     check_safe,
+    check_single_commander,
     check_stamps,
     check_values,
     joint_count,
@@ -79,6 +85,8 @@ COMMAND_PERIOD_S = 0.005
 PHASE_S = 0.3
 #: Longest wait for the states stamped before the end of a phase to arrive, s.
 DRAIN_S = 2.0
+#: Longest wait for an effect the checker provokes (a second commander's match, a trip), s.
+EFFECT_TIMEOUT_S = 2.0
 #: QoS of the probe's joint_states subscription: RELIABLE, depth 1000 (1 s of states: none is
 #: lost while a service call is waited for); of its torque_command publisher: RELIABLE, 10.
 STATE_QOS = reliable_qos(1000)
@@ -119,7 +127,16 @@ class DriverProbe:
         #: own: in the executor's thread, behind 1000 states/s, they came late on a loaded
         #: machine (gaps beyond a 20 ms command_timeout).
         self.payloads: list[list[float]] = []
+        #: A second commander's publisher (another node) and what it sends, or None.
+        self.second: tuple[object, list[float]] | None = None
+        self._second_node = Node("sea_check_driver_second_commander", context=context)
+        #: Arrival times (system clock, ns) of the diagnostics statuses at level ERROR.
+        self.errors: list[int] = []
+        self.node.create_subscription(
+            DiagnosticArray, "diagnostics", self._on_diagnostics, reliable_qos(100)
+        )
         self._sent = 0
+        self._send_lock = threading.Lock()  # a publisher is not destroyed while it publishes
         self._stop = threading.Event()
         self._sender = threading.Thread(target=self._send_loop, daemon=True)
         self._sender.start()
@@ -131,6 +148,10 @@ class DriverProbe:
         except ValueError:  # not a JointState: the values check reports missing states
             return
         self.samples.append(Sample(arrival, *view))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if any(status.level == DiagnosticStatus.ERROR for status in msg.status):
+            self.errors.append(time.time_ns())
 
     def _send_loop(self) -> None:
         deadline = time.monotonic()
@@ -145,9 +166,10 @@ class DriverProbe:
             return
         data = payloads[self._sent % len(payloads)]
         self._sent += 1
-        msg = Float64MultiArray(data=data)
-        msg.layout.dim = [MultiArrayDimension(label="motors", size=len(data), stride=len(data))]
-        self._publisher.publish(msg)
+        self._publisher.publish(_command(data))
+        with self._send_lock:
+            if self.second is not None:
+                self.second[0].publish(_command(self.second[1]))
 
     def _check_alive(self) -> None:
         """Abort a wait (and the sequence) once the driver's process has exited."""
@@ -304,7 +326,14 @@ class DriverProbe:
             late = between(self.samples, stop + _ns(timeout + WATCHDOG_MARGIN_S), end)
             verdicts.append(check_safe("watchdog", late, safe, "the safe torque", after))
 
-        # 5. Deactivate while commands keep coming.
+        # 5. A second commander.
+        self.payloads = [u.tolist()]
+        self._wait_for_effort(u, EFFECT_TIMEOUT_S)
+        verdicts.append(self._second_commander(u, safe))
+        if not self.alive:
+            raise _StopError(f"the driver exited ({self.process.poll()})")
+
+        # 6. Deactivate while commands keep coming.
         self.payloads = [u.tolist()]
         self.spin_for(PHASE_S)
         try:
@@ -327,7 +356,7 @@ class DriverProbe:
         )
         verdicts += [check_names(self.samples), check_values(self.samples)]
 
-        # 6. Cleanup, shutdown, exit.
+        # 7. Cleanup, shutdown, exit.
         try:
             for transition in ("cleanup", "shutdown"):
                 self.lifecycle.change_state(self.target, transition, timeout_s)
@@ -343,13 +372,49 @@ class DriverProbe:
             return
         verdicts.append(Verdict("shutdown", code == 0, f"exit code {code} after shutdown"))
 
+    def _second_commander(self, u: np.ndarray, safe: np.ndarray) -> Verdict:
+        """Phase 5: ``-u`` from a second publisher while ``u`` is sent; then it leaves.
+
+        The second publisher's match takes discovery time, so the phase starts at the first
+        state that shows the safe torque (at most :data:`EFFECT_TIMEOUT_S`).
+        """
+        errors = len(self.errors)
+        publisher = self._second_node.create_publisher(
+            Float64MultiArray, "torque_command", COMMAND_QOS
+        )
+        self.second = (publisher, (-u).tolist())
+        try:
+            seen = len(self.samples)
+            reached = self._wait_for_effort(safe, EFFECT_TIMEOUT_S)
+            first = next(
+                (s for s in self.samples[seen:] if check_follows([s], safe, safe).passed), None
+            )
+            self.spin_for(PHASE_S)
+            end = self._received_until_now()
+        finally:
+            with self._send_lock:
+                self.second = None
+            self._second_node.destroy_publisher(publisher)
+        window = between(self.samples, first.stamp_ns, end) if first is not None else []
+        self.spin_for(SETTLE_S)  # a last ERROR report on its way
+        error_reported = len(self.errors) > errors
+        recovered = self._wait_for_effort(u, EFFECT_TIMEOUT_S)
+        return check_single_commander(window, safe, reached, error_reported, recovered)
+
     def close(self) -> None:
         """Destroy the probe's nodes."""
         self._stop.set()
         self._sender.join()
         self.lifecycle.close()
         self.executor.shutdown()
+        self._second_node.destroy_node()
         self.node.destroy_node()
+
+
+def _command(data: Sequence[float]) -> Float64MultiArray:
+    msg = Float64MultiArray(data=list(data))
+    msg.layout.dim = [MultiArrayDimension(label="motors", size=len(data), stride=len(data))]
+    return msg
 
 
 class _StopError(Exception):

@@ -52,6 +52,7 @@ from sea_plant.ros_params import (
     StopRequest,
     declare_all,
     lifecycle_state,
+    on_parameter_change,
     period_ns,
     reliable_qos,
     stamp_msg,
@@ -60,6 +61,7 @@ from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
     NOT_ACTIVE,
     TRIPPED,
+    CommanderCheck,
     CommandWatchdog,
     TorqueGate,
     TorqueLimiter,
@@ -182,6 +184,15 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "motor (default zeros), each within torque_limit",
         ),
         ParamDecl(
+            "allow_multiple_commanders",
+            False,
+            "false: while more than one publisher is matched on torque_command the node "
+            "applies safe_torque, refuses every command and reports ERROR, until one remains; "
+            "true (settable at run time, for a deliberate hand-over between two controllers): "
+            "commands from all are applied, reported as WARN",
+            read_only=False,
+        ),
+        ParamDecl(
             "autostart",
             True,
             "true: configure and activate at start; false: wait in the lifecycle state "
@@ -211,8 +222,9 @@ class ActuatorNode(LifecycleNode):
       the last period), ``steps``, ``commands`` (received, rejected and ignored included),
       ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
       ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
-      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only);
-      level WARN while tripped.
+      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only),
+      ``commanders``, ``commander_faults``, ``interlocked``; level WARN while tripped, ERROR
+      while several commanders are refused (published at once on each change).
 
     The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
     real-time loop are described in the subclasses' docstrings (the parameters too).
@@ -242,6 +254,12 @@ class ActuatorNode(LifecycleNode):
         limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
         safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
         self._gate = TorqueGate(limiter, CommandWatchdog(settings["command_timeout"], safe))
+        self._gate.commanders = CommanderCheck(settings["allow_multiple_commanders"])
+        on_parameter_change(
+            self,
+            [d for d in actuator_decls(n) if d.name == "allow_multiple_commanders"],
+            self._set_allow_multiple,
+        )
         self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
@@ -454,6 +472,46 @@ class ActuatorNode(LifecycleNode):
         }
 
     # -- torque path ----------------------------------------------------------------------------
+    def _set_allow_multiple(self, values: dict[str, object]) -> None:
+        commanders = self._gate.commanders
+        commanders.allow_multiple = bool(values["allow_multiple_commanders"])
+        self.get_logger().info(
+            f"allow_multiple_commanders {str(commanders.allow_multiple).lower()}"
+        )
+        self._publish_diagnostics()
+
+    def _check_commanders(self) -> None:
+        """Count the publishers matched on torque_command; log and report a change at once.
+
+        The count is the DDS reader's own (``rcl_subscription_get_publisher_count``, ~2 us):
+        the writers whose samples can reach this subscription. A writer is matched before any
+        of its samples is delivered, so a second commander's first command already finds the
+        count at two; the graph's ``count_publishers`` would also count endpoints with an
+        incompatible QoS, which cannot command, and is updated later than the match.
+        """
+        commanders = self._gate.commanders
+        commanders.update(self._command_sub.get_publisher_count())
+        events = commanders.pop_events()
+        for old, new in events:
+            if new > 1 and commanders.blocking:
+                self.get_logger().error(
+                    f"{new} publishers on torque_command: applying the safe torque "
+                    f"{self._gate.watchdog.safe(self.n).tolist()} N m and refusing every "
+                    "command until one remains (allow_multiple_commanders false)"
+                )
+            elif new > 1:
+                self.get_logger().warn(
+                    f"{new} publishers on torque_command: applied as they come "
+                    "(allow_multiple_commanders true)"
+                )
+            else:
+                self.get_logger().info(
+                    f"{new} publisher(s) on torque_command (was {old}): commands are applied "
+                    "again from the next valid one"
+                )
+        if events:
+            self._publish_diagnostics()
+
     def _now_ns(self) -> int:
         """Time of the latest state ``t_k``, ns: the watchdog's clock."""
         return self._stamp0_ns + self.steps * self._dt_ns
@@ -464,11 +522,17 @@ class ActuatorNode(LifecycleNode):
             self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
             self._published_ns = None
         gate = self._gate
+        self._check_commanders()
         reason = gate.receive(msg.data, self._now_ns())
         if reason == NOT_ACTIVE:
             self.get_logger().info(
                 f"ignored torque_command: {reason}, the node is {self.lifecycle_state} "
                 f"({gate.ignored} ignored)",
+                throttle_duration_sec=1.0,
+            )
+        elif reason is not None and gate.interlock() is not None:
+            self.get_logger().warn(
+                f"refused torque_command: {reason} ({gate.interlocked} refused)",
                 throttle_duration_sec=1.0,
             )
         elif reason is not None:
@@ -480,6 +544,7 @@ class ActuatorNode(LifecycleNode):
 
     def _applied_torque(self) -> np.ndarray:
         """The torque to apply over the step from ``t_k`` (logs the watchdog's transitions)."""
+        self._check_commanders()
         u = self._gate.torque(self._now_ns())
         for event in self._gate.watchdog.pop_events():
             silence_ms = (event.time_ns - event.last_ns) * 1e-6
@@ -520,6 +585,20 @@ class ActuatorNode(LifecycleNode):
         if self.mode == "realtime":
             self._published_ns = time.perf_counter_ns()
 
+    def _diagnostic_problems(self) -> tuple[bytes, list[str]]:
+        """The diagnostics level and what is wrong: ERROR for a fault, WARN for a degradation."""
+        gate = self._gate
+        errors, warnings = [], []
+        if gate.commanders.blocking:
+            errors.append(f"{gate.commanders.count} commanders on torque_command: safe torque")
+        elif gate.commanders.several:
+            warnings.append(f"{gate.commanders.count} commanders on torque_command (allowed)")
+        if gate.watchdog.tripped:
+            warnings.append("command watchdog tripped")
+        if errors:
+            return DiagnosticStatus.ERROR, errors + warnings
+        return (DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK), warnings
+
     def _publish_diagnostics(self) -> None:
         if self._diag_pub is None:  # a timer event queued before the cleanup that destroyed it
             return
@@ -529,10 +608,11 @@ class ActuatorNode(LifecycleNode):
         rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
         gate = self._gate
         limiter, tripped = gate.limiter, gate.watchdog.tripped
+        level, problems = self._diagnostic_problems()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
+            level=level,
             name=self.get_name(),
-            message=f"{self.mode}, command watchdog tripped" if tripped else self.mode,
+            message=", ".join([self.mode, *problems]),
             values=[
                 KeyValue(key="lifecycle_state", value=self.lifecycle_state),
                 KeyValue(key="rate_hz", value=f"{rate:.1f}"),
@@ -547,6 +627,9 @@ class ActuatorNode(LifecycleNode):
                 KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
                 KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
                 KeyValue(key="dropped", value=str(gate.faults.dropped)),
+                KeyValue(key="commanders", value=str(gate.commanders.count)),
+                KeyValue(key="commander_faults", value=str(gate.commanders.faults)),
+                KeyValue(key="interlocked", value=str(gate.interlocked)),
             ],
         )
         msg = DiagnosticArray(status=[status])

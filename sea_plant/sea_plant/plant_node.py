@@ -168,7 +168,10 @@ class PlantNode(ActuatorNode):
       (realtime, since the start), ``limited_samples`` (steps the
       limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
       limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
-      dropped by the fault injection); level WARN while tripped.
+      dropped by the fault injection), ``commanders`` (publishers matched on
+      torque_command), ``commander_faults``, ``interlocked`` (commands refused by an
+      interlock); level WARN while tripped, ERROR while several commanders are refused
+      (published at once on each change).
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -254,6 +257,9 @@ class PlantNode(ActuatorNode):
     safe_torque : float list, N m, default zeros (N)
         Torque per motor while the watchdog is tripped, each in
         ``[-torque_limit, torque_limit]``.
+    allow_multiple_commanders : bool, default false, settable at run time
+        False: while more than one publisher is matched on torque_command, the safe torque
+        and every command refused (ERROR); true: all applied (WARN), for a hand-over.
     autostart : bool, default true
         Configure and activate at start; false: wait in ``unconfigured`` for a manager.
     command_delay : float, s, default 0.0, settable at run time

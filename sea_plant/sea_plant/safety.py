@@ -9,7 +9,9 @@ ROS and costs a few microseconds per sample.
 - :class:`CommandWatchdog`: the plant's fallback to a safe torque when no valid command came
   for ``timeout``, with logged transitions.
 - :class:`TorqueGate`: the whole path of a torque command to the motors (checks, brake,
-  watchdog, limits, lifecycle state), shared by the plant node and the driver skeleton.
+  watchdog, limits, lifecycle state, interlocks), shared by the plant node and the driver
+  skeleton.
+- :class:`CommanderCheck`: more than one commander on ``torque_command`` is a fault.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
@@ -380,9 +382,13 @@ class CommandWatchdog:
         """
         if not self._silence.silent(now_ns):
             return u_latest, False
+        return self.safe(np.size(u_latest)), True
+
+    def safe(self, n: int) -> np.ndarray:
+        """The safe torque for ``n`` motors, N m (a new array; zeros by default)."""
         if self.safe_torque is None:
-            return np.zeros_like(u_latest, dtype=float), True
-        return np.broadcast_to(self.safe_torque, np.shape(u_latest)).copy(), True
+            return np.zeros(n)
+        return np.broadcast_to(self.safe_torque, (n,)).copy()
 
     def pop_events(self) -> list[WatchdogEvent]:
         """The transitions since the previous call, oldest first (each is returned once)."""
@@ -391,6 +397,69 @@ class CommandWatchdog:
 
 #: Reason :meth:`TorqueGate.receive` gives for a command that came while not active.
 NOT_ACTIVE = "torque is applied only in the active state"
+
+
+class CommanderCheck:
+    """More than one publisher matched on ``torque_command`` is a fault, unless allowed.
+
+    Two commanders (a second controller, a forgotten ``ros2 topic pub``, a replayed bag) make
+    the actuator apply whichever command came last. The node hands over the number of
+    publishers its command subscription has matched (:meth:`update`, at each step and each
+    command); while more than one is matched and ``allow_multiple`` is false, :attr:`blocking`
+    is True and the gate applies the safe torque and refuses every command.
+
+    Parameters
+    ----------
+    allow_multiple : bool
+        ``allow_multiple_commanders``: True lets several commanders through (a deliberate
+        hand-over); they are still counted and reported.
+
+    Attributes
+    ----------
+    count : int
+        Publishers matched at the last :meth:`update` (0 before the first).
+    faults : int
+        Times the count went from at most one to more than one.
+    events : list of tuple(int, int)
+        ``(old count, new count)`` of each change across one commander, for the node to log
+        once (:meth:`pop_events`).
+    """
+
+    def __init__(self, allow_multiple: bool = False) -> None:
+        self.allow_multiple = bool(allow_multiple)
+        self.count = 0
+        self.faults = 0
+        self.events: list[tuple[int, int]] = []
+
+    @property
+    def several(self) -> bool:
+        """Whether more than one commander is matched."""
+        return self.count > 1
+
+    @property
+    def blocking(self) -> bool:
+        """Whether the commands are refused: several commanders and not allowed."""
+        return self.count > 1 and not self.allow_multiple
+
+    def update(self, count: int) -> None:
+        """Take the number of publishers matched now; a change across one is an event."""
+        if (count > 1) != (self.count > 1):
+            self.events.append((self.count, count))
+            if count > 1:
+                self.faults += 1
+        self.count = count
+
+    def reason(self) -> str:
+        """Why commands are refused (meaningful while :attr:`blocking`)."""
+        return (
+            f"{self.count} publishers on torque_command (one commander allowed; "
+            "allow_multiple_commanders false): applying the safe torque until one remains"
+        )
+
+    def pop_events(self) -> list[tuple[int, int]]:
+        """The changes since the previous call, oldest first (each is returned once)."""
+        events, self.events = self.events, []
+        return events
 
 
 class TorqueGate:
@@ -404,6 +473,13 @@ class TorqueGate:
     drops; none by default) before it becomes the latest one. From construction
     and from each :meth:`deactivate` until the first valid command received while active, the
     brake is engaged: no torque (zeros), the arm held.
+
+    Interlocks: while :attr:`commanders` is blocking (several publishers on
+    ``torque_command``) the watchdog's safe torque is applied (through the limits) and every
+    command is refused, until one commander remains. :meth:`trip` (a joint beyond its limits)
+    engages the brake and refuses every command until the next :meth:`activate`;
+    :meth:`brake` (the plant fell behind its clock) engages the brake until the next valid
+    command. Refused commands are counted in ``interlocked``.
 
     Parameters
     ----------
@@ -422,11 +498,15 @@ class TorqueGate:
         Latest valid command, N m (zeros before the first).
     applied : ndarray, shape (n,)
         Torque returned by the last :meth:`torque` call, N m (zeros while braked).
-    commands, rejected, ignored : int
-        Commands received (all of them), rejected as unusable while active, and ignored
-        because the gate was not active.
+    commands, rejected, ignored, interlocked : int
+        Commands received (all of them), rejected as unusable while active, ignored because
+        the gate was not active, and refused by an interlock.
     faults : CommandFaults
         Fault injection on the valid commands (settable; the default injects nothing).
+    commanders : CommanderCheck
+        The check of the number of commanders (settable; default: one allowed).
+    trip_reason : str or None
+        Why the gate tripped (:meth:`trip`), until the next :meth:`activate`.
     """
 
     def __init__(self, limiter: TorqueLimiter, watchdog: CommandWatchdog) -> None:
@@ -440,11 +520,31 @@ class TorqueGate:
         self.commands = 0
         self.rejected = 0
         self.ignored = 0
+        self.interlocked = 0
         self.faults = CommandFaults()
+        self.commanders = CommanderCheck()
+        self.trip_reason: str | None = None
 
     def activate(self) -> None:
-        """Let valid commands through; the brake stays engaged until the first one."""
+        """Let valid commands through (a trip is cleared); the brake holds until the first."""
         self.active = True
+        self.trip_reason = None
+
+    def brake(self) -> None:
+        """Engage the brake at once (zero torque); the next valid command releases it.
+
+        As after an activation: the limiter forgets its previous torque, delayed commands of
+        the fault injection are dropped.
+        """
+        self.braked = True
+        self.applied = np.zeros(self.n)
+        self.limiter.reset(None)
+        self.faults.clear()
+
+    def trip(self, reason: str) -> None:
+        """Engage the brake and refuse every command until the next :meth:`activate`."""
+        self.trip_reason = reason
+        self.brake()
 
     def deactivate(self) -> None:
         """Engage the brake at once: zero torque, commands ignored until :meth:`activate`.
@@ -453,10 +553,7 @@ class TorqueGate:
         after the next activation is magnitude-limited only, as the very first one.
         """
         self.active = False
-        self.braked = True
-        self.applied = np.zeros(self.n)
-        self.limiter.reset(None)
-        self.faults.clear()
+        self.brake()
 
     def receive(self, u: Sequence[float] | np.ndarray, now_ns: int) -> str | None:
         """Take a command received at ``now_ns`` (ns); None if it will be applied, else why not.
@@ -464,15 +561,21 @@ class TorqueGate:
         Returns
         -------
         str or None
-            :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the reason of
-            :func:`validate_command` (counted in ``rejected``; the latest valid command stays)
-            for an unusable one; None for a valid one, which releases the brake when
-            :attr:`faults` hands it out (at once without a fault; later, or never if dropped).
+            :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the interlock's
+            reason (counted in ``interlocked``) while tripped or with several commanders; the
+            reason of :func:`validate_command` (counted in ``rejected``; the latest valid
+            command stays) for an unusable one; None for a valid one, which releases the brake
+            when :attr:`faults` hands it out (at once without a fault; later, or never if
+            dropped).
         """
         self.commands += 1
         if not self.active:
             self.ignored += 1
             return NOT_ACTIVE
+        interlock = self.interlock()
+        if interlock is not None:
+            self.interlocked += 1
+            return interlock
         reason = validate_command(u, self.n)
         if reason is not None:
             self.rejected += 1
@@ -481,20 +584,34 @@ class TorqueGate:
         self._take_due(now_ns)
         return None
 
+    def interlock(self) -> str | None:
+        """Why commands are refused now (a trip, several commanders), or None."""
+        if self.trip_reason is not None:
+            return f"tripped ({self.trip_reason}); re-activate to clear"
+        if self.commanders.blocking:
+            return self.commanders.reason()
+        return None
+
     def _take_due(self, now_ns: int) -> None:
         """Make the newest command that :attr:`faults` hands out at ``now_ns`` the latest."""
         u = self.faults.take(now_ns)
-        if u is not None:
+        if u is not None and self.interlock() is None:
             self.command = u
             self.braked = False
             self.watchdog.feed(now_ns)
 
     def torque(self, now_ns: int) -> np.ndarray:
-        """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked."""
+        """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked.
+
+        With several commanders (and not allowed) the safe torque, through the limits.
+        """
         if self.active:
             self._take_due(now_ns)
         if not self.braked:
-            u, _ = self.watchdog.command(now_ns, self.command)
+            if self.commanders.blocking:
+                u = self.watchdog.safe(self.n)
+            else:
+                u, _ = self.watchdog.command(now_ns, self.command)
             self.applied = self.limiter.apply(u)
         return self.applied
 

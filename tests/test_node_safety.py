@@ -1,0 +1,169 @@
+"""Faults the plant and the driver skeleton detect themselves (issue 12): interlocks.
+
+- Two commanders: a second publisher on ``torque_command`` makes the node apply the safe
+  torque, refuse every command and report ERROR until one remains
+  (``allow_multiple_commanders`` lets several through, reported as WARN).
+
+Each test runs ``plant_node`` and ``driver_node`` (the same ROS code, sea_plant.actuator_node)
+as processes against an in-process client; the core (:class:`~sea_plant.safety.TorqueGate`
+and its interlocks) is tested without ROS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env
+from std_msgs.msg import Float64MultiArray
+from test_plant_node import HOLD_TIMEOUT, LOOP_QOS, PlantClient, command, motor_efforts
+
+from sea_plant import SeaModel, SeaParams
+from sea_plant.safety import CommanderCheck, CommandWatchdog, TorqueGate, TorqueLimiter
+
+# Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
+__all__ = ["node_processes", "ros_domain", "ros_env"]
+
+#: The executables with plant_node's real-time contract, and their node names.
+NODES = {"sea_plant.plant_node": "plant_node", "sea_plant.driver": "driver_node"}
+ERROR = int.from_bytes(DiagnosticStatus.ERROR, "little")
+WARN = int.from_bytes(DiagnosticStatus.WARN, "little")
+
+
+@pytest.fixture
+def model() -> SeaModel:
+    return SeaModel(SeaParams())
+
+
+@pytest.fixture(params=sorted(NODES), ids=["driver", "plant"])
+def module(request) -> str:
+    return request.param
+
+
+def set_parameter(client: PlantClient, process: NodeProcess, node: str, name: str, value):
+    """Set one parameter of ``node`` through its service; the SetParametersResult."""
+    service = client.node.create_client(SetParameters, f"/{node}/set_parameters")
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    client.wait(service.service_is_ready, process)
+    future = service.call_async(request)
+    client.wait(future.done, process)
+    client.node.destroy_client(service)
+    return future.result().results[0]
+
+
+# -- the core -------------------------------------------------------------------------------------
+def gate(n: int = 2, safe=None) -> TorqueGate:
+    return TorqueGate(TorqueLimiter(100.0, 1e9, 1e-3, n=n), CommandWatchdog(1.0, safe))
+
+
+def test_several_commanders_apply_the_safe_torque_and_refuse_commands_until_one_remains(rng):
+    safe = rng.uniform(-1.0, 1.0, 2)
+    g = gate(safe=safe)
+    g.activate()
+    u = rng.uniform(-5.0, 5.0, 2)
+    g.commanders.update(1)
+    assert g.receive(u, 0) is None
+    np.testing.assert_array_equal(g.torque(0), u)
+    for count in (2, 3):
+        g.commanders.update(count)
+        rogue = rng.uniform(-5.0, 5.0, 2)
+        assert "publishers on torque_command" in g.receive(rogue, 1)
+        np.testing.assert_array_equal(g.torque(1), safe)
+    assert g.interlocked == 2 and g.commanders.faults == 1
+    assert g.commanders.pop_events() == [(1, 2)]  # 2 -> 3 is no new fault
+    g.commanders.update(1)
+    assert g.commanders.pop_events() == [(3, 1)]
+    # The last command before the fault is not applied again: only a new one.
+    assert g.receive(-u, 2) is None
+    np.testing.assert_array_equal(g.torque(2), -u)
+
+
+def test_several_commanders_allowed_pass_every_command(rng):
+    g = gate()
+    g.commanders = CommanderCheck(allow_multiple=True)
+    g.activate()
+    g.commanders.update(2)
+    assert g.commanders.several and not g.commanders.blocking
+    for _ in range(5):
+        u = rng.uniform(-5.0, 5.0, 2)
+        assert g.receive(u, 0) is None
+        np.testing.assert_array_equal(g.torque(0), u)
+
+
+# -- the nodes ------------------------------------------------------------------------------------
+def test_second_commander_gets_the_safe_torque_and_error_until_it_leaves(
+    node_processes, module, model
+):
+    n = model.n
+    u = model.gravity(np.zeros(n)) + np.array([0.5, -0.3])
+    rogue_u = np.array([7.0, -6.0])  # within the limits: only the interlock keeps it out
+    safe = np.array([-1.0, 2.0])
+    node = NODES[module]
+    with rclpy_context() as context:
+        rogue = {"pub": None}
+
+        def answer(_stamp: int, _msg) -> None:
+            client.send(u)
+            if rogue["pub"] is not None:
+                rogue["pub"].publish(command(rogue_u))
+
+        client = PlantClient(context, answer)
+        rogue_node = rclpy.create_node("rogue_commander", context=context)
+        client.executor.add_node(rogue_node)
+        process = node_processes.start(
+            module, [*HOLD_TIMEOUT, "-p", f"safe_torque:={safe.tolist()}"]
+        )
+        client.wait(
+            lambda: (
+                np.array_equal(client.states[max(client.states)].effort[n:], u)
+                if client.states
+                else False
+            ),
+            process,
+        )
+        first_u = max(client.states)
+        rogue["pub"] = rogue_node.create_publisher(Float64MultiArray, "torque_command", LOOP_QOS)
+        # Reported at once (not only at the next 1 Hz report).
+        client.wait(lambda: client.levels and client.levels[-1] == ERROR, process)
+        assert client.last_diagnostics("commanders") == "2"
+        client.wait(
+            lambda: np.array_equal(client.states[max(client.states)].effort[n:], safe), process
+        )
+        blocked_until = max(client.states)
+        # A deliberate hand-over: both commanders' torques are applied, reported as WARN.
+        assert set_parameter(client, process, node, "allow_multiple_commanders", True).successful
+        client.wait(lambda: client.levels[-1] == WARN, process)
+        client.wait(
+            lambda: any(
+                np.array_equal(m.effort[n:], rogue_u)
+                for s, m in client.states.items()
+                if s > blocked_until
+            ),
+            process,
+        )
+        assert set_parameter(client, process, node, "allow_multiple_commanders", False).successful
+        client.wait(lambda: client.levels[-1] == ERROR, process)
+        rogue_node.destroy_publisher(rogue["pub"])
+        rogue["pub"] = None
+        client.wait(lambda: client.last_diagnostics("commanders") == "1", process)
+        assert client.levels[-1] != ERROR
+        client.wait(
+            lambda: np.array_equal(client.states[max(client.states)].effort[n:], u), process
+        )
+        assert process.stop() == 0, process.output()
+        rogue_node.destroy_node()
+        client.close()
+
+    stamps, efforts = motor_efforts(client, n)
+    # While refused, the applied torque goes from u to the safe torque (ramp, between the two)
+    # and never shows the rogue's.
+    refused = (stamps > first_u) & (stamps <= blocked_until)
+    lo, hi = np.minimum(u, safe), np.maximum(u, safe)
+    assert np.all((efforts[refused] >= lo) & (efforts[refused] <= hi))
+    assert not np.any(np.all(efforts[stamps <= blocked_until] == rogue_u, axis=1))
+    output = process.output()
+    assert "2 publishers on torque_command: applying the safe torque" in output
+    assert "commands are applied again" in output
