@@ -17,9 +17,12 @@ nan_accepted    applies a NaN command (no finite check)
 torque_inactive applies commands while inactive too
 two_commanders  applies the commands of two publishers on torque_command (no single-commander
                 interlock, no ERROR)
+no_joint_limits declares the joint trip parameters but never trips
 
 A conforming driver (``none``) applies zero torque (its safe torque) and publishes a diagnostics
-status at level ERROR while more than one publisher is matched on ``torque_command``.
+status at level ERROR while more than one publisher is matched on ``torque_command``; and, once
+a link (always at 0 rad here) is beyond ``joint_position_min/max`` by more than
+``joint_position_margin`` (settable at run time), zero torque and ERROR until re-activated.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ FAULTS = (
     "nan_accepted",
     "torque_inactive",
     "two_commanders",
+    "no_joint_limits",
 )
 N = 2
 #: Wall time the process stays up after ``shutdown``, s (see controller_node).
@@ -72,6 +76,13 @@ class TestDriver(LifecycleNode):
         self.steps = 0
         self.reported_ns = 0  # when ERROR was last published
         self.configured = False
+        for name, default in (
+            ("joint_position_min", [-math.pi]),
+            ("joint_position_max", [math.pi]),
+            ("joint_position_margin", 0.5),
+        ):
+            self.declare_parameter(name, default)
+        self.tripped = False
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.publisher = self.create_publisher(JointState, "joint_states", reliable_qos(1000))
@@ -87,6 +98,7 @@ class TestDriver(LifecycleNode):
         if self.t0_ns is None:  # the clock starts on the first activation
             self.t0_ns = self.get_clock().now().nanoseconds
         self.active = True
+        self.tripped = False
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -121,7 +133,7 @@ class TestDriver(LifecycleNode):
     def _applied(self, now_ns: int) -> list[float]:
         if not self.active and self.fault != "torque_inactive":
             return [0.0] * N
-        if self._several_commanders():
+        if self._several_commanders() or self.tripped:
             return [0.0] * N
         if self.last_command_ns is None:
             return [0.0] * N
@@ -129,9 +141,25 @@ class TestDriver(LifecycleNode):
             return [0.0] * N
         return self.command
 
+    def _beyond_limits(self) -> bool:
+        """Whether the links (at 0 rad) are beyond the trip range."""
+        margin = self.get_parameter("joint_position_margin").value
+        lows, highs = (
+            list(self.get_parameter(f"joint_position_{end}").value) for end in ("min", "max")
+        )
+        lows, highs = (
+            (lows * N if len(lows) == 1 else lows),
+            (highs * N if len(highs) == 1 else highs),
+        )
+        return not all(
+            lo - margin <= 0.0 <= hi + margin for lo, hi in zip(lows, highs, strict=True)
+        )
+
     def _tick(self) -> None:
         if self.t0_ns is None:
             return
+        if self.active and self.fault != "no_joint_limits" and self._beyond_limits():
+            self.tripped = True
         now = self.get_clock().now().nanoseconds
         while self.t0_ns + self.steps * self.dt_ns <= now:
             stamp = self.t0_ns + self.steps * self.dt_ns
@@ -144,7 +172,8 @@ class TestDriver(LifecycleNode):
             msg.header.stamp = stamp_msg(stamp)
             self.publisher.publish(msg)
             self.steps += 1
-        if now - self.reported_ns > 100_000_000 and self._several_commanders():  # 10 Hz
+        faulty = self._several_commanders() or self.tripped
+        if now - self.reported_ns > 100_000_000 and faulty:  # ERROR at 10 Hz
             self.reported_ns = now
             status = DiagnosticStatus(
                 level=DiagnosticStatus.ERROR, name="plant_node", message="two commanders"

@@ -65,12 +65,18 @@ def check_driver(command: list[str], env: dict, domain: int, tmp_path: Path):
     return done.returncode, {c["name"]: (c["passed"], c["reason"]) for c in checks}, output
 
 
+#: The simulated arm hanging at rest (gravity torque zero): the checker's 0.5 N m commands move
+#: it a few hundredths of a radian, where from the horizontal (q0 = 0) it would fall and spin
+#: its second link beyond the joint trip range within 2 s.
+HANGING = ["-p", "initial_position:=[-1.5707963267948966, 0.0]"]
+
+
 @pytest.mark.parametrize(
     "command",
     [
-        ["-m", "sea_plant.plant_node", "--ros-args", "-p", "mode:=realtime"],
+        ["-m", "sea_plant.plant_node", "--ros-args", "-p", "mode:=realtime", *HANGING],
         # The driver skeleton with its loopback device, under plant_node's name.
-        ["-m", "sea_plant.driver", "--ros-args", "-r", "__node:=plant_node"],
+        ["-m", "sea_plant.driver", "--ros-args", "-r", "__node:=plant_node", *HANGING],
     ],
     ids=["plant_node", "driver_node"],
 )
@@ -98,6 +104,7 @@ def test_conforming_test_driver_passes(ros_env, ros_domain, tmp_path):
         ("nan_accepted", "rejects_bad_commands", "motor effort [nan, nan]"),
         ("torque_inactive", "deactivate_zero_torque", "expected zero torque [0.0, 0.0]"),
         ("two_commanders", "single_commander", "while two commanders publish"),
+        ("no_joint_limits", "joint_limits", "with link 1 outside its range"),
     ],
 )
 def test_broken_driver_fails_the_right_check(ros_env, ros_domain, tmp_path, fault, failing, reason):
@@ -217,6 +224,33 @@ def test_single_commander_rule_needs_safe_torque_error_and_recovery(rng):
     rogue = samples(2, 1, 10**6, -safe)
     verdict = rules.check_single_commander(states + rogue, safe, True, True, True)
     assert not verdict.passed and "expected the safe torque" in verdict.reason
+
+
+def test_joint_limit_rule_needs_zero_torque_error_latch_and_recovery(rng):
+    zero = np.zeros(2)
+    states = samples(2, 20, 10**6, zero)
+    assert rules.check_joint_limits(None, states, True, True, states, True).passed
+    moving = samples(2, 20, 10**6, rng.uniform(0.1, 1.0, 2))
+    for args, reason in [
+        (("no joint_position_margin (rule L8)", states, True, True, states, True), "rule L8"),
+        ((None, [], False, True, states, True), "no state showed zero torque"),
+        ((None, states + moving[:1], True, True, states, True), "expected zero torque"),
+        ((None, states, True, False, states, True), "no diagnostics status at level ERROR"),
+        ((None, states, True, True, moving, True), "not latched"),
+        ((None, states, True, True, states, False), "not applied again"),
+    ]:
+        verdict = rules.check_joint_limits(*args)
+        assert not verdict.passed and reason in verdict.reason
+
+
+def test_trip_window_puts_link_1_just_outside_within_the_range(rng):
+    for _ in range(100):
+        q_min, q_max = rng.uniform(-3.0, -0.1, 3), rng.uniform(0.1, 3.0, 3)
+        q = rng.uniform(q_min, q_max)
+        lo, hi = (np.array(v) for v in rules.trip_window(q, q_min, q_max))
+        assert np.all(lo >= q_min) and np.all(hi <= q_max) and np.all(lo < hi)
+        assert not lo[0] <= q[0] <= hi[0]
+        assert np.all((lo[1:] <= q[1:]) & (q[1:] <= hi[1:]))
 
 
 def test_table_lists_every_check_and_the_count():

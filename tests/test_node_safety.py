@@ -3,6 +3,8 @@
 - Two commanders: a second publisher on ``torque_command`` makes the node apply the safe
   torque, refuse every command and report ERROR until one remains
   (``allow_multiple_commanders`` lets several through, reported as WARN).
+- A link beyond its trip range (``joint_position_min/max`` and ``joint_position_margin``):
+  brake, ERROR, commands refused until re-activated; the range narrows at run time only.
 
 Each test runs ``plant_node`` and ``driver_node`` (the same ROS code, sea_plant.actuator_node)
 as processes against an in-process client; the core (:class:`~sea_plant.safety.TorqueGate`
@@ -19,10 +21,26 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, ros_env
 from std_msgs.msg import Float64MultiArray
-from test_plant_node import HOLD_TIMEOUT, LOOP_QOS, PlantClient, command, motor_efforts
+from test_lifecycle_plant import LifecycleClient
+from test_plant_node import (
+    DT_NS,
+    HOLD_TIMEOUT,
+    LOOP_QOS,
+    PlantClient,
+    command,
+    last_motors,
+    motor_efforts,
+)
 
 from sea_plant import SeaModel, SeaParams
-from sea_plant.safety import CommanderCheck, CommandWatchdog, TorqueGate, TorqueLimiter
+from sea_plant.safety import (
+    CommanderCheck,
+    CommandWatchdog,
+    JointLimits,
+    TorqueGate,
+    TorqueLimiter,
+)
+from sea_plant.validation import ParameterError
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -113,8 +131,10 @@ def test_second_commander_gets_the_safe_torque_and_error_until_it_leaves(
         client = PlantClient(context, answer)
         rogue_node = rclpy.create_node("rogue_commander", context=context)
         client.executor.add_node(rogue_node)
+        # The safe torque lets the arm fall: no joint limit in this test.
+        free = ["-p", "joint_position_margin:=1000.0"]
         process = node_processes.start(
-            module, [*HOLD_TIMEOUT, "-p", f"safe_torque:={safe.tolist()}"]
+            module, [*HOLD_TIMEOUT, *free, "-p", f"safe_torque:={safe.tolist()}"]
         )
         client.wait(
             lambda: (
@@ -167,3 +187,117 @@ def test_second_commander_gets_the_safe_torque_and_error_until_it_leaves(
     output = process.output()
     assert "2 publishers on torque_command: applying the safe torque" in output
     assert "commands are applied again" in output
+
+
+# -- joint limits ---------------------------------------------------------------------------------
+def test_joint_limits_trip_beyond_the_margin_only(rng):
+    n = 3
+    q_min = rng.uniform(-3.0, -0.5, n)
+    q_max = rng.uniform(0.5, 3.0, n)
+    margin = float(rng.uniform(0.0, 0.5))
+    limits = JointLimits(q_min.tolist(), q_max.tolist(), margin, n)
+    for _ in range(200):
+        q = rng.uniform(q_min - 2 * margin - 0.1, q_max + 2 * margin + 0.1)
+        outside = (q < q_min - margin) | (q > q_max + margin)
+        reason = limits.error(q)
+        assert (reason is None) == (not outside.any())
+        for i in np.flatnonzero(outside):
+            assert f"joint{i + 1} at" in reason
+    assert limits.error(np.full(n, np.nan)) is not None
+    assert limits.error(q_max + margin) is None  # at the bound: inside
+
+
+def test_joint_limits_narrow_at_run_time_never_beyond_the_start(rng):
+    start = JointLimits([-1.0], [1.0], 0.2, 2)
+    narrow = start.narrowed({"joint_position_max": [0.1, 0.2], "joint_position_margin": 0.0})
+    np.testing.assert_array_equal(narrow.upper, [0.1, 0.2])
+    np.testing.assert_array_equal(narrow.lower, [-1.0, -1.0])
+    back = start.narrowed({"joint_position_max": [1.0], "joint_position_margin": 0.2}, narrow)
+    np.testing.assert_array_equal(back.upper, start.upper)
+    for values in (
+        {"joint_position_max": [1.3]},
+        {"joint_position_min": [-1.0, -1.5]},
+        {"joint_position_margin": 0.3},
+    ):
+        with pytest.raises(ParameterError, match="within the one set at start"):
+            start.narrowed(values, narrow)
+    with pytest.raises(ParameterError, match="joint_position_margin"):
+        start.narrowed({"joint_position_margin": -0.1})
+
+
+def test_tripped_gate_brakes_and_refuses_until_activated(rng):
+    g = gate()
+    g.activate()
+    u = rng.uniform(-5.0, 5.0, 2)
+    assert g.receive(u, 0) is None
+    np.testing.assert_array_equal(g.torque(0), u)
+    g.trip("joint1 beyond")
+    np.testing.assert_array_equal(g.torque(1), np.zeros(2))
+    assert "tripped (joint1 beyond)" in g.receive(u, 2)
+    np.testing.assert_array_equal(g.torque(2), np.zeros(2))
+    g.deactivate()
+    g.activate()
+    assert g.trip_reason is None and g.braked
+    assert g.receive(u, 3) is None
+    np.testing.assert_array_equal(g.torque(3), u)
+
+
+def test_link_beyond_its_limits_trips_until_reactivated(node_processes, module, model):
+    """Narrowed at run time around a held arm, the range leaves it outside: trip, latched."""
+    n = model.n
+    u = model.gravity(np.zeros(n))  # holds the arm at rest at q0 = 0
+    node = NODES[module]
+    start = {"joint_position_min": [-0.05, -3.0], "joint_position_max": [0.05, 3.0]}
+    params = [f"{name}:={value}" for name, value in start.items()]
+    with rclpy_context() as context:
+        client = LifecycleClient(context, node, lambda _stamp, _msg: client.send(u))
+        process = node_processes.start(
+            module,
+            [*HOLD_TIMEOUT, "-p", params[0], "-p", params[1], "-p", "joint_position_margin:=0.0"],
+        )
+        client.wait(
+            lambda: (
+                last_motors(client, n) is not None and np.array_equal(last_motors(client, n), u)
+            ),
+            process,
+        )
+        wider = set_parameter(client, process, node, "joint_position_max", [0.2, 3.0])
+        assert not wider.successful and "within the one set at start" in wider.reason
+        # Link 1 at 0 rad is now below the range's 0.01 rad.
+        assert set_parameter(client, process, node, "joint_position_min", [0.01, -3.0]).successful
+        client.wait(lambda: client.last_diagnostics("tripped") == "true", process)
+        assert client.levels[-1] == ERROR
+        assert client.last_diagnostics("joint_limit_trips") == "1"
+        tripped_at = max(client.states)
+        # The start's range again: the trip stays (latched) while commands keep coming.
+        restored = set_parameter(
+            client, process, node, "joint_position_min", start["joint_position_min"]
+        )
+        assert restored.successful
+        client.wait(lambda: max(client.states) > tripped_at + 200 * DT_NS, process)
+        latched_until = max(client.states)
+        assert client.transition("deactivate", process)
+        assert client.transition("activate", process)
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), process)
+        client.wait(lambda: client.last_diagnostics("tripped") == "false", process)
+        assert client.levels[-1] != ERROR
+        assert process.stop() == 0, process.output()
+        client.close()
+
+    stamps, efforts = motor_efforts(client, n)
+    positions = np.array([client.states[s].position for s in stamps])
+    velocities = np.array([client.states[s].velocity for s in stamps])
+    first_u = np.argmax(np.all(efforts == u, axis=1))
+    braked = first_u + np.argmax(np.all(efforts[first_u:] == 0.0, axis=1))
+    assert braked > first_u
+    # From the state after the one found outside: zero torque, the arm locked where it was.
+    held = (stamps >= stamps[braked]) & (stamps <= latched_until)
+    assert np.count_nonzero(held) > 100
+    np.testing.assert_array_equal(efforts[held], 0.0)
+    np.testing.assert_array_equal(
+        positions[held], np.broadcast_to(positions[braked - 1], positions[held].shape)
+    )
+    np.testing.assert_array_equal(velocities[held], 0.0)
+    output = process.output()
+    assert output.count("joint limit trip at") == 1
+    assert "joint1 at" in output and "refused torque_command: tripped" in output

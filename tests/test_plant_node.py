@@ -50,8 +50,12 @@ DT_NS = 1_000_000
 DT = DT_NS * 1e-9
 # Bounds on hangs (s), not timing requirements.
 RUN_TIMEOUT_S = 60.0
-#: ``command_timeout`` of the tests that hold one command for seconds (no watchdog trip).
-HOLD_TIMEOUT = ["-p", "command_timeout:=3600.0"]
+#: Joint trip range of the real-time tests whose torques do not hold the arm (it runs away
+#: within seconds): too wide to trip. The trip itself is tested in test_node_safety.py.
+FREE_JOINTS = ["-p", "joint_position_margin:=1000000.0"]
+#: ``command_timeout`` of the tests that hold one command for seconds (no watchdog trip), and
+#: their joints free.
+HOLD_TIMEOUT = ["-p", "command_timeout:=3600.0", *FREE_JOINTS]
 
 
 def command(u: np.ndarray) -> Float64MultiArray:
@@ -426,7 +430,13 @@ def test_realtime_watchdog_applies_the_safe_torque_and_recovers(
         client = PlantClient(context, answer)
         plant = node_processes.start(
             MODULE,
-            ["-p", f"command_timeout:={timeout}", "-p", f"safe_torque:={safe.tolist()}"],
+            [
+                "-p",
+                f"command_timeout:={timeout}",
+                "-p",
+                f"safe_torque:={safe.tolist()}",
+                *FREE_JOINTS,
+            ],
         )
         client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
         feeding["on"] = False
@@ -518,7 +528,9 @@ def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, 
     sent = 20
     with rclpy_context() as context:
         client = PlantClient(context)
-        plant = node_processes.start(realtime_module, ["-p", f"stats_output:={stats_file}"])
+        plant = node_processes.start(
+            realtime_module, ["-p", f"stats_output:={stats_file}", *FREE_JOINTS]
+        )
         client.wait_ready(plant)
         n = model.n
         for k in range(sent):
@@ -640,7 +652,8 @@ def test_realtime_all_commands_dropped_trips_the_watchdog(node_processes, model)
     with rclpy_context() as context:
         client = PlantClient(context, lambda _stamp, _msg: client.send(u))
         plant = node_processes.start(
-            MODULE, ["-p", "command_timeout:=0.1", "-p", f"safe_torque:={safe.tolist()}"]
+            MODULE,
+            ["-p", "command_timeout:=0.1", "-p", f"safe_torque:={safe.tolist()}", *FREE_JOINTS],
         )
         client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
         refused = set_parameter(client, plant, "command_drop_probability", 1.5)

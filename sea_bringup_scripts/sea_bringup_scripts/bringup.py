@@ -456,7 +456,15 @@ def ros_context(domain_id: int | None) -> object:
     from rclpy.signals import SignalHandlerOptions
 
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    # No arguments: with None rcl would read this process's command line, and `sea
+    # check-driver -- CMD --ros-args -r __node:=plant_node` renamed the checker's own nodes to
+    # plant_node (their parameter services answered for the driver's).
+    rclpy.init(
+        args=[],
+        context=context,
+        domain_id=domain_id,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
     return context
 
 

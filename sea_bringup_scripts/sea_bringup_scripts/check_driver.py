@@ -64,6 +64,8 @@ CHECKS = {
     "watchdog": f"safe torque within command_timeout + {WATCHDOG_MARGIN_S:g} s of the last command",
     "single_commander": "a second torque_command publisher: safe torque and diagnostics ERROR "
     "until one remains, then the command again",
+    "joint_limits": "a link beyond its trip range (narrowed at run time): zero torque and ERROR, "
+    "latched until re-activated",
     "deactivate_zero_torque": "deactivate -> inactive: zero motor effort, states go on",
     "shutdown": "cleanup, shutdown, process exits 0",
 }
@@ -321,6 +323,71 @@ def check_single_commander(
     if not recovered:
         return Verdict(name, False, "the command was not applied again once one commander remained")
     return Verdict(name, True, f"{verdict.reason}, ERROR reported, command applied again after")
+
+
+#: The driver's joint trip parameters the checker narrows (docs/driver_interface.md, L8).
+LIMIT_PARAMETERS = ("joint_position_min", "joint_position_max", "joint_position_margin")
+
+
+def trip_window(
+    q: np.ndarray, q_min: np.ndarray, q_max: np.ndarray
+) -> tuple[list[float], list[float]]:
+    """Joint limits that leave link 1 (at ``q[0]`` rad) well outside, the others as they are.
+
+    Link 1's bound on its roomier side moves half-way from the link to the far limit, so that
+    the link is outside without moving and cannot get back in while the checker looks (a
+    hanging arm swings a tenth of a radian under the checker's commands); with the margin 0
+    this range lies within ``[q_min, q_max]``.
+    """
+    lo, hi = q_min.astype(float).copy(), q_max.astype(float).copy()
+    if hi[0] - q[0] >= q[0] - lo[0]:
+        lo[0] = 0.5 * (q[0] + hi[0])
+    else:
+        hi[0] = 0.5 * (q[0] + lo[0])
+    return lo.tolist(), hi.tolist()
+
+
+def check_joint_limits(
+    setup_error: str | None,
+    tripped: Sequence[Sample],
+    reached_zero: bool,
+    error_reported: bool,
+    latched: Sequence[Sample],
+    recovered: bool,
+) -> Verdict:
+    """The trip: zero torque from the first zero state on, ERROR, latched, cleared by activation.
+
+    ``setup_error``: why the range could not be narrowed (or None); ``tripped``: the states
+    from the first at zero torque on while narrowed; ``latched``: the states after the start's
+    range was set back, before the re-activation; ``recovered``: whether the command was
+    applied again after deactivate and activate.
+    """
+    name = "joint_limits"
+    if setup_error is not None:
+        return Verdict(name, False, setup_error)
+    if not reached_zero:
+        return Verdict(name, False, "no state showed zero torque with link 1 outside its range")
+    zero = (
+        np.zeros(motor_effort(tripped[0], joint_count(tripped[0].name)).size) if tripped else None
+    )
+    if zero is None:
+        return Verdict(name, False, "no joint_states after the trip")
+    verdict = check_safe(name, tripped, zero, "zero torque", "with link 1 outside its range")
+    if not verdict.passed:
+        return verdict
+    if not error_reported:
+        return Verdict(name, False, "no diagnostics status at level ERROR after the trip")
+    verdict = check_safe(name, latched, zero, "zero torque", "after the range was set back")
+    if not verdict.passed:
+        return Verdict(name, False, f"not latched: {verdict.reason}")
+    if not recovered:
+        return Verdict(name, False, "the command was not applied again after deactivate, activate")
+    return Verdict(
+        name,
+        True,
+        f"zero torque in {len(tripped)} states, ERROR, latched in {len(latched)} states, "
+        "cleared by re-activation",
+    )
 
 
 def not_run(name: str, cause: str) -> Verdict:

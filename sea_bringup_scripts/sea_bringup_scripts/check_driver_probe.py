@@ -17,9 +17,15 @@ hands the recorded ``joint_states`` to the rules of :mod:`sea_bringup_scripts.ch
    ``-u``: the driver must go to the safe torque (every state from the first at it on, for
    :data:`PHASE_S`) and publish a diagnostics status at level ERROR; once the second
    publisher is destroyed, ``u`` must be applied again;
-6. ``u`` again for :data:`PHASE_S`, ``deactivate`` while ``u`` is still sent, :data:`PHASE_S`
+6. ``u`` again; the driver's joint trip range is narrowed at run time (one
+   SetParametersAtomically: link 1's bound just past where it is, margin 0,
+   :func:`~sea_bringup_scripts.check_driver.trip_window`), so the link is outside without
+   moving: zero torque (every state from the first at zero on, :data:`PHASE_S`) and a
+   diagnostics status at level ERROR; the start's range set back, zero torque still
+   (latched) for :data:`PHASE_S`; ``deactivate``, ``activate``: ``u`` applied again;
+7. ``u`` again for :data:`PHASE_S`, ``deactivate`` while ``u`` is still sent, :data:`PHASE_S`
    more: zero motor effort, states still published;
-7. ``cleanup``, ``shutdown``: the process exits 0.
+8. ``cleanup``, ``shutdown``: the process exits 0.
 
 Commands go out every :data:`COMMAND_PERIOD_S` (faster than any ``command_timeout`` the
 contract allows); the phases are placed on the states' stamps with the system clock, the ROS
@@ -40,10 +46,10 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.srv import GetParameters
+from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -56,6 +62,7 @@ from sea_bringup_scripts.bringup import (
 )
 from sea_bringup_scripts.check_driver import (
     COMMAND_TIMEOUT_MAX_S,
+    LIMIT_PARAMETERS,
     SETTLE_S,
     WATCHDOG_MARGIN_S,
     Sample,
@@ -64,6 +71,7 @@ from sea_bringup_scripts.check_driver import (
     between,
     check_bad_commands,
     check_follows,
+    check_joint_limits,
     check_names,
     check_rate,
     check_safe,
@@ -72,6 +80,7 @@ from sea_bringup_scripts.check_driver import (
     check_values,
     joint_count,
     names_error,
+    trip_window,
 )
 from sea_bringup_scripts.lifecycle_client import LifecycleClient, LifecycleError
 from sea_plant.ros_params import decode_joint_state, reliable_qos
@@ -85,6 +94,8 @@ COMMAND_PERIOD_S = 0.005
 PHASE_S = 0.3
 #: Longest wait for the states stamped before the end of a phase to arrive, s.
 DRAIN_S = 2.0
+#: Period of a repeated service request until one is answered, s.
+RETRY_S = 0.5
 #: Longest wait for an effect the checker provokes (a second commander's match, a trip), s.
 EFFECT_TIMEOUT_S = 2.0
 #: QoS of the probe's joint_states subscription: RELIABLE, depth 1000 (1 s of states: none is
@@ -199,14 +210,30 @@ class DriverProbe:
             while not client.service_is_ready() and time.monotonic() < deadline:
                 self.executor.spin_once(timeout_sec=0.01)
             for name in names:  # one by one: an undeclared name empties the whole answer
-                future = client.call_async(GetParameters.Request(names=[name]))
-                while not future.done() and time.monotonic() < deadline:
-                    self.executor.spin_once(timeout_sec=0.01)
-                if future.done() and len(future.result().values) == 1:
+                future = self._answered(client, GetParameters.Request(names=[name]), deadline)
+                if future is not None and len(future.result().values) == 1:
                     values[name] = parameter_value_to_python(future.result().values[0])
             return values
         finally:
             self.node.destroy_client(client)
+
+    def _answered(self, client: object, request: object, deadline: float) -> object | None:
+        """The first answered future of ``request``, re-sent every :data:`RETRY_S`; or None.
+
+        A server drops the response to a client it has not matched yet (the client's side of
+        the match comes first), so one request can stay unanswered for good.
+        """
+        futures: list = []
+        sent = -float("inf")
+        while time.monotonic() < deadline:
+            done = next((f for f in futures if f.done()), None)
+            if done is not None:
+                return done
+            if time.monotonic() - sent > RETRY_S:
+                sent = time.monotonic()
+                futures.append(client.call_async(request))
+            self.executor.spin_once(timeout_sec=0.01)
+        return None
 
     def _received_until_now(self) -> int:
         """Now (system clock, ns), once the states stamped up to now have been received.
@@ -265,7 +292,7 @@ class DriverProbe:
         )
         if state != "unconfigured":
             raise _StopError("the node did not start unconfigured")
-        settings = self.parameters(["command_timeout", "safe_torque"], timeout_s)
+        settings = self.parameters(["command_timeout", "safe_torque", *LIMIT_PARAMETERS], timeout_s)
 
         self._transition(verdicts, "configure", "configure", timeout_s)
         self._transition(verdicts, "activate", "activate", timeout_s)
@@ -333,7 +360,14 @@ class DriverProbe:
         if not self.alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
 
-        # 6. Deactivate while commands keep coming.
+        # 6. A joint beyond its limits.
+        self.payloads = [u.tolist()]
+        self._wait_for_effort(u, EFFECT_TIMEOUT_S)
+        verdicts.append(self._joint_limits(u, settings, timeout_s))
+        if not self.alive:
+            raise _StopError(f"the driver exited ({self.process.poll()})")
+
+        # 7. Deactivate while commands keep coming.
         self.payloads = [u.tolist()]
         self.spin_for(PHASE_S)
         try:
@@ -356,7 +390,7 @@ class DriverProbe:
         )
         verdicts += [check_names(self.samples), check_values(self.samples)]
 
-        # 7. Cleanup, shutdown, exit.
+        # 8. Cleanup, shutdown, exit.
         try:
             for transition in ("cleanup", "shutdown"):
                 self.lifecycle.change_state(self.target, transition, timeout_s)
@@ -400,6 +434,88 @@ class DriverProbe:
         error_reported = len(self.errors) > errors
         recovered = self._wait_for_effort(u, EFFECT_TIMEOUT_S)
         return check_single_commander(window, safe, reached, error_reported, recovered)
+
+    def set_parameters(self, values: dict[str, object], timeout_s: float) -> str | None:
+        """Set ``values`` on the driver in one atomic request; None, or why not."""
+        client = self.node.create_client(
+            SetParametersAtomically, f"{self.target}/set_parameters_atomically"
+        )
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not client.service_is_ready() and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.01)
+            request = SetParametersAtomically.Request(
+                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+            )
+            future = self._answered(client, request, deadline)  # setting twice: the same
+            if future is None:
+                return f"no answer to set_parameters_atomically within {timeout_s:g} s"
+            result = future.result().result
+            return None if result.successful else f"refused: {result.reason}"
+        finally:
+            self.node.destroy_client(client)
+
+    def _joint_limits(self, u: np.ndarray, settings: dict, timeout_s: float) -> Verdict:
+        """Phase 6: link 1 put outside a narrowed range; the trip, latched, cleared."""
+        missing = [name for name in LIMIT_PARAMETERS if settings[name] is None]
+        if missing:
+            return check_joint_limits(
+                f"the driver declares no {', '.join(missing)} (rule L8)",
+                [],
+                False,
+                False,
+                [],
+                False,
+            )
+        n = u.size
+        last = self.samples[-1]
+        q = np.array([last.position[last.name.index(f"joint{i + 1}")] for i in range(n)])
+        start = {
+            name: np.broadcast_to(np.asarray(settings[name], dtype=float), (n,))
+            for name in LIMIT_PARAMETERS[:2]
+        }
+        margin = float(settings["joint_position_margin"])
+        lo, hi = trip_window(q, start["joint_position_min"], start["joint_position_max"])
+        errors = len(self.errors)
+        seen = len(self.samples)
+        refused = self.set_parameters(
+            {"joint_position_min": lo, "joint_position_max": hi, "joint_position_margin": 0.0},
+            timeout_s,
+        )
+        if refused is not None:
+            reason = f"narrowing the range around link 1 at {q[0]:.6g} rad: {refused}"
+            return check_joint_limits(reason, [], False, False, [], False)
+        zero = np.zeros(n)
+        reached = self._wait_for_effort(zero, EFFECT_TIMEOUT_S)
+        first = next(
+            (s for s in self.samples[seen:] if check_follows([s], zero, zero).passed), None
+        )
+        self.spin_for(PHASE_S)
+        end = self._received_until_now()
+        tripped = between(self.samples, first.stamp_ns, end) if first is not None else []
+        error_reported = len(self.errors) > errors
+        refused = self.set_parameters(
+            {
+                "joint_position_min": start["joint_position_min"].tolist(),
+                "joint_position_max": start["joint_position_max"].tolist(),
+                "joint_position_margin": margin,
+            },
+            timeout_s,
+        )
+        if refused is not None:
+            return check_joint_limits(
+                f"setting the range back: {refused}", [], False, False, [], False
+            )
+        restored = time.time_ns()
+        self.spin_for(PHASE_S)
+        latched = between(self.samples, restored + _ns(SETTLE_S), self._received_until_now())
+        try:
+            for transition in ("deactivate", "activate"):
+                self.lifecycle.change_state(self.target, transition, timeout_s)
+        except LifecycleError as exc:
+            return check_joint_limits(f"re-activation: {exc}", [], False, False, [], False)
+        recovered = self._wait_for_effort(u, EFFECT_TIMEOUT_S)
+        return check_joint_limits(None, tripped, reached, error_reported, latched, recovered)
 
     def close(self) -> None:
         """Destroy the probe's nodes."""

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
@@ -51,18 +52,22 @@ from sea_plant.ros_params import (
     ParamDecl,
     StopRequest,
     declare_all,
+    joint_range_decls,
     lifecycle_state,
     on_parameter_change,
     period_ns,
     reliable_qos,
     stamp_msg,
+    validate_value,
 )
 from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
+    DEFAULT_JOINT_POSITION_MARGIN,
     NOT_ACTIVE,
     TRIPPED,
     CommanderCheck,
     CommandWatchdog,
+    JointLimits,
     TorqueGate,
     TorqueLimiter,
 )
@@ -121,6 +126,34 @@ def _seconds(ns: int) -> str:
 def joint_names(n: int) -> list[str]:
     """``joint_states`` names of an N-joint arm: ``joint1..N`` (links), then ``motor1..N``."""
     return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+
+
+def joint_limit_decls() -> list[ParamDecl]:
+    """The joint trip range (:class:`~sea_plant.safety.JointLimits`), narrowed at run time only.
+
+    ``joint_position_min`` / ``joint_position_max`` have the names and defaults of the
+    controller's and the trajectory node's (:func:`~sea_plant.ros_params.joint_range_decls`),
+    so that one file sets the range for all.
+    """
+    trip = (
+        "; a link beyond it by more than joint_position_margin trips the node (brake, ERROR) "
+        "until re-activated; settable at run time within the range set at start"
+    )
+    return [
+        *(
+            d._replace(description=d.description.split("; a reference")[0] + trip, read_only=False)
+            for d in joint_range_decls()
+        ),
+        ParamDecl(
+            "joint_position_margin",
+            DEFAULT_JOINT_POSITION_MARGIN,
+            "how far a link may go beyond joint_position_min/max before the node trips, rad "
+            "(settable at run time within the value set at start)",
+            0.0,
+            None,
+            read_only=False,
+        ),
+    ]
 
 
 def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
@@ -192,6 +225,7 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "commands from all are applied, reported as WARN",
             read_only=False,
         ),
+        *joint_limit_decls(),
         ParamDecl(
             "autostart",
             True,
@@ -260,6 +294,17 @@ class ActuatorNode(LifecycleNode):
             [d for d in actuator_decls(n) if d.name == "allow_multiple_commanders"],
             self._set_allow_multiple,
         )
+        #: The trip range set at start, and the one in force (narrowed at run time).
+        self._start_limits = JointLimits(
+            settings["joint_position_min"],
+            settings["joint_position_max"],
+            settings["joint_position_margin"],
+            n,
+        )
+        self._limits = self._start_limits
+        self._limit_trips = 0
+        self.add_on_set_parameters_callback(self._check_limit_change)
+        self.add_post_set_parameters_callback(self._apply_limit_change)
         self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
@@ -296,6 +341,9 @@ class ActuatorNode(LifecycleNode):
 
     def _on_deactivated(self) -> None:
         """After the brake engaged (deactivate, and shutdown from active)."""
+
+    def _brake_device(self) -> None:
+        """The brake engaged while active (a trip): hold the arm where it is."""
 
     def _start_tick(self) -> None:
         """Realtime: publish the state ``t_0`` when the clock starts."""
@@ -480,6 +528,47 @@ class ActuatorNode(LifecycleNode):
         )
         self._publish_diagnostics()
 
+    def _limit_changes(self, parameters: list) -> dict[str, object]:
+        """The validated new values of the joint limit parameters among ``parameters``."""
+        decls = {d.name: d for d in joint_limit_decls()}
+        ours = [p for p in parameters if p.name in decls]
+        return {p.name: validate_value(decls[p.name], p.value) for p in ours}
+
+    def _check_limit_change(self, parameters: list) -> SetParametersResult:
+        try:
+            values = self._limit_changes(parameters)
+            if values:
+                self._start_limits.narrowed(values, self._limits)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_limit_change(self, parameters: list) -> None:
+        values = self._limit_changes(parameters)
+        if values:
+            self._limits = self._start_limits.narrowed(values, self._limits)
+            limits = self._limits
+            self.get_logger().info(
+                f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
+            )
+
+    def _check_joint_limits(self, q: np.ndarray) -> None:
+        """Trip (brake, ERROR) when a link is beyond its trip range while active."""
+        gate = self._gate
+        if not gate.active or gate.trip_reason is not None:
+            return
+        reason = self._limits.error(q)
+        if reason is None:
+            return
+        gate.trip(reason)
+        self._limit_trips += 1
+        self._brake_device()
+        self.get_logger().error(
+            f"joint limit trip at t = {_seconds(self._now_ns())} s: {reason}; brake engaged, "
+            "commands refused until the node is re-activated (deactivate, activate)"
+        )
+        self._publish_diagnostics()
+
     def _check_commanders(self) -> None:
         """Count the publishers matched on torque_command; log and report a change at once.
 
@@ -584,11 +673,14 @@ class ActuatorNode(LifecycleNode):
         self._state_pub.publish(msg)
         if self.mode == "realtime":
             self._published_ns = time.perf_counter_ns()
+        self._check_joint_limits(q)
 
     def _diagnostic_problems(self) -> tuple[bytes, list[str]]:
         """The diagnostics level and what is wrong: ERROR for a fault, WARN for a degradation."""
         gate = self._gate
         errors, warnings = [], []
+        if gate.trip_reason is not None:
+            errors.append(f"tripped: {gate.trip_reason}")
         if gate.commanders.blocking:
             errors.append(f"{gate.commanders.count} commanders on torque_command: safe torque")
         elif gate.commanders.several:
@@ -630,6 +722,8 @@ class ActuatorNode(LifecycleNode):
                 KeyValue(key="commanders", value=str(gate.commanders.count)),
                 KeyValue(key="commander_faults", value=str(gate.commanders.faults)),
                 KeyValue(key="interlocked", value=str(gate.interlocked)),
+                KeyValue(key="joint_limit_trips", value=str(self._limit_trips)),
+                KeyValue(key="tripped", value=str(gate.trip_reason is not None).lower()),
             ],
         )
         msg = DiagnosticArray(status=[status])

@@ -293,6 +293,9 @@ class DriverNode(ActuatorNode):
     def _on_deactivated(self) -> None:
         self.transport.brake()
 
+    def _brake_device(self) -> None:
+        self.transport.brake()
+
     def _start_tick(self) -> None:
         self._exchange()
 

@@ -170,8 +170,9 @@ class PlantNode(ActuatorNode):
       limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
       dropped by the fault injection), ``commanders`` (publishers matched on
       torque_command), ``commander_faults``, ``interlocked`` (commands refused by an
-      interlock); level WARN while tripped, ERROR while several commanders are refused
-      (published at once on each change).
+      interlock), ``joint_limit_trips``, ``tripped``; level WARN while the watchdog is
+      tripped, ERROR while several commanders are refused and while tripped by a joint
+      limit (published at once on each change).
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -257,6 +258,11 @@ class PlantNode(ActuatorNode):
     safe_torque : float list, N m, default zeros (N)
         Torque per motor while the watchdog is tripped, each in
         ``[-torque_limit, torque_limit]``.
+    joint_position_min, joint_position_max : float list, rad, default [-pi], [pi], settable
+        Joint range (one value for every joint, or one per joint); with
+        ``joint_position_margin`` (rad, default 0.5, settable) the trip range: a link beyond
+        it trips the node (brake, ERROR, commands refused) until re-activated. At run time
+        only within the trip range set at start.
     allow_multiple_commanders : bool, default false, settable at run time
         False: while more than one publisher is matched on torque_command, the safe torque
         and every command refused (ERROR); true: all applied (WARN), for a hand-over.
@@ -323,8 +329,11 @@ class PlantNode(ActuatorNode):
 
     def _on_deactivated(self) -> None:
         """The brake locks the arm where it is; lockstep: the state keeps being re-sent."""
-        self._x = self.model.at_rest(self._x)
+        self._brake_device()
         self._start_hold()
+
+    def _brake_device(self) -> None:
+        self._x = self.model.at_rest(self._x)
 
     def _start_hold(self) -> None:
         """Lockstep: publish (or re-send) the current state until the next applied command."""

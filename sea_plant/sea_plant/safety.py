@@ -16,6 +16,8 @@ ROS and costs a few microseconds per sample.
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
 - :class:`JointRange`: the configured joint position range, and why a reference is outside it.
+- :class:`JointLimits`: the actuator's trip range (the joint range plus a margin), narrowed
+  at run time only.
 
 Times given to the watchdogs are integer nanoseconds (ROS time or a monotonic clock, one clock
 per watchdog); time constants are seconds.
@@ -43,6 +45,12 @@ RECOVERED = "recovered"
 #: zero is for this planar arm a runaway or wrapped angle, not a motion to follow. A real
 #: arm's end stops set it.
 DEFAULT_JOINT_POSITION_LIMIT = math.pi
+#: Default ``joint_position_margin`` of the plant and driver, rad: how far beyond the joint
+#: range (where the controller already refuses references) a link may go before the actuator
+#: trips. Half a radian holds the paper's DSC-BC tracking error (below 1e-4 rad) with room for
+#: any controller that tracks at all, and trips a runaway (8.7 and 31 rad were measured) at
+#: 3.64 rad, within a turn of the zero.
+DEFAULT_JOINT_POSITION_MARGIN = 0.5
 
 
 def array_error(values: Sequence[float] | np.ndarray, size: int, what: str) -> str | None:
@@ -137,6 +145,90 @@ class JointRange:
         """Raise :class:`~sea_plant.validation.ParameterError` naming ``name[i]`` if outside."""
         for i, value in enumerate(np.asarray(q, dtype=float)):
             check_scalar(f"{name}[{i}]", value, self.q_min[i], self.q_max[i])
+
+
+class JointLimits:
+    """The actuator's joint trip: a link beyond ``[q_min_i - margin, q_max_i + margin]`` (rad).
+
+    Parameters
+    ----------
+    q_min, q_max : sequence of float
+        ``joint_position_min`` / ``joint_position_max``, rad, one for every joint or one per
+        joint (checked as :class:`JointRange`).
+    margin : float
+        ``joint_position_margin``, rad, in [0, inf).
+    n : int
+        Number of joints.
+    """
+
+    def __init__(
+        self, q_min: Sequence[float], q_max: Sequence[float], margin: float, n: int
+    ) -> None:
+        self.range = JointRange(q_min, q_max, n)
+        self.margin = check_scalar("joint_position_margin", margin, 0.0, None)
+        self.lower = self.range.q_min - self.margin
+        self.upper = self.range.q_max + self.margin
+
+    def error(self, q: Sequence[float] | np.ndarray) -> str | None:
+        """Why link angles ``q`` (rad, one per joint) trip the actuator, or None.
+
+        A non-finite angle trips too (it is outside every range).
+        """
+        q = np.asarray(q, dtype=float)
+        outside = np.flatnonzero(~((q >= self.lower) & (q <= self.upper)))
+        if outside.size == 0:
+            return None
+        return "; ".join(
+            f"joint{i + 1} at {q[i]:.6g} rad, beyond [{self.lower[i]:.6g}, {self.upper[i]:.6g}] "
+            f"(joint_position_min/max {self.range.q_min[i]:g}/{self.range.q_max[i]:g} "
+            f"and joint_position_margin {self.margin:g})"
+            for i in outside
+        )
+
+    def narrowed(
+        self, values: dict[str, object], current: JointLimits | None = None
+    ) -> JointLimits:
+        """``current`` (default: these) with some of the three parameters changed, within these.
+
+        These limits are the ones set at start; at run time the trip range can only be
+        narrowed within them (a test window, a tighter work cell), and widened back to them.
+
+        Parameters
+        ----------
+        values : dict
+            New values by parameter name (``joint_position_min``, ``joint_position_max``,
+            ``joint_position_margin``; the others are kept from ``current``).
+        current : JointLimits, optional
+            The limits in force.
+
+        Raises
+        ------
+        ParameterError
+            A new value is invalid, or the trip range would leave these limits' on some joint
+            (wider needs a restart with the new values).
+        """
+        current = current or self
+        new = JointLimits(
+            values.get("joint_position_min", current.range.q_min.tolist()),
+            values.get("joint_position_max", current.range.q_max.tolist()),
+            values.get("joint_position_margin", current.margin),
+            self.range.q_min.size,
+        )
+        for name, beyond, bounds in (
+            ("joint_position_min", new.lower < self.lower, self.lower),
+            ("joint_position_max", new.upper > self.upper, self.upper),
+        ):
+            if beyond.any():
+                i = int(np.argmax(beyond))
+                shown = name if name in values else "joint_position_margin"
+                raise ParameterError(
+                    shown,
+                    values[shown],
+                    f"at run time a trip range within the one set at start: joint{i + 1} "
+                    f"{'above' if name.endswith('min') else 'below'} {bounds[i]:.6g} rad "
+                    "(limit and margin)",
+                )
+        return new
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> np.ndarray:
