@@ -5,6 +5,9 @@
   (``allow_multiple_commanders`` lets several through, reported as WARN).
 - A link beyond its trip range (``joint_position_min/max`` and ``joint_position_margin``):
   brake, ERROR, commands refused until re-activated; the range narrows at run time only.
+- A real-time loop that fell behind its clock by more than ``command_timeout`` (a stopped
+  process): brake, the clock re-anchored (the stamps jump to the present), ERROR, and the
+  ``sea run`` warning from its statistics.
 
 Each test runs ``plant_node`` and ``driver_node`` (the same ROS code, sea_plant.actuator_node)
 as processes against an in-process client; the core (:class:`~sea_plant.safety.TorqueGate`
@@ -12,6 +15,10 @@ and its interlocks) is tested without ROS.
 """
 
 from __future__ import annotations
+
+import json
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -23,6 +30,7 @@ from ros_helpers import NodeProcess, node_processes, rclpy_context, ros_domain, 
 from std_msgs.msg import Float64MultiArray
 from test_lifecycle_plant import LifecycleClient
 from test_plant_node import (
+    DT,
     DT_NS,
     HOLD_TIMEOUT,
     LOOP_QOS,
@@ -32,6 +40,7 @@ from test_plant_node import (
     motor_efforts,
 )
 
+from sea_bringup_scripts.bringup import stall_warning
 from sea_plant import SeaModel, SeaParams
 from sea_plant.safety import (
     CommanderCheck,
@@ -39,6 +48,7 @@ from sea_plant.safety import (
     JointLimits,
     TorqueGate,
     TorqueLimiter,
+    stall_periods,
 )
 from sea_plant.validation import ParameterError
 
@@ -48,6 +58,8 @@ __all__ = ["node_processes", "ros_domain", "ros_env"]
 #: The executables with plant_node's real-time contract, and their node names.
 NODES = {"sea_plant.plant_node": "plant_node", "sea_plant.driver": "driver_node"}
 ERROR = int.from_bytes(DiagnosticStatus.ERROR, "little")
+#: How long the stall test stops the node's process, s (25 command_timeouts).
+STOP_S = 0.5
 WARN = int.from_bytes(DiagnosticStatus.WARN, "little")
 
 
@@ -301,3 +313,71 @@ def test_link_beyond_its_limits_trips_until_reactivated(node_processes, module, 
     output = process.output()
     assert output.count("joint limit trip at") == 1
     assert "joint1 at" in output and "refused torque_command: tripped" in output
+
+
+# -- a loop that fell behind its clock ------------------------------------------------------------
+def test_stall_periods_skip_only_beyond_the_timeout(rng):
+    dt, timeout = 1_000_000, 20_000_000
+    for late in rng.integers(0, timeout + 1, 50):
+        assert stall_periods(int(late), dt, timeout) == 0
+    for late in rng.integers(timeout + 1, 10**10, 50):
+        skipped = stall_periods(int(late), dt, timeout)
+        assert skipped * dt <= late < (skipped + 1) * dt  # the next deadline: the latest due
+
+
+def test_stall_warning_names_the_stalls(tmp_path):
+    stats = tmp_path / "plant_stats.json"
+    assert stall_warning(stats) is None  # lockstep: no statistics
+    stats.write_text(json.dumps({"stalls": 0, "skipped_steps": 0, "stall_ms_max": 0.0}))
+    assert stall_warning(stats) is None
+    stats.write_text(json.dumps({"stalls": 2, "skipped_steps": 812, "stall_ms_max": 503.2}))
+    warning = stall_warning(stats)
+    assert "WARNING: the plant fell behind its clock 2 time(s)" in warning
+    assert "503 ms" in warning and "812 periods" in warning
+
+
+def test_stopped_loop_resumes_on_the_clock_with_the_brake(node_processes, module, model, tmp_path):
+    """SIGSTOP for 0.5 s: the stamps jump to the present, brake, ERROR; commands resume."""
+    n = model.n
+    u = model.gravity(np.zeros(n))  # holds the arm at rest
+    stats_file = tmp_path / "stats.json"
+    with rclpy_context() as context:
+        client = PlantClient(context, lambda _stamp, _msg: client.send(u))
+        process = node_processes.start(module, ["-p", f"stats_output:={stats_file}"])
+        client.wait(
+            lambda: (
+                last_motors(client, n) is not None and np.array_equal(last_motors(client, n), u)
+            ),
+            process,
+        )
+        before = max(client.states)
+        process.send(signal.SIGSTOP)
+        time.sleep(STOP_S)
+        process.send(signal.SIGCONT)
+        client.wait(lambda: client.last_diagnostics("stalls") not in (None, "0"), process)
+        assert ERROR in client.levels
+        client.wait(lambda: max(client.states) > before + round(STOP_S * 1e9), process)
+        client.wait(lambda: np.array_equal(last_motors(client, n), u), process)
+        assert process.stop() == 0, process.output()
+        client.close()
+
+    stamps, efforts = motor_efforts(client, n)
+    steps = np.diff(stamps) // DT_NS
+    # The stop: one jump of more than command_timeout, not a burst of late states.
+    jumps = np.flatnonzero(steps > round(0.02 / DT))
+    assert jumps.size >= 1
+    big = jumps[np.argmax(steps[jumps])]
+    assert steps[big] * DT > 0.5 * STOP_S
+    resumed = big + 1 + np.argmax(np.all(efforts[big + 1 :] == u, axis=1))
+    print(
+        f"stopped {STOP_S} s: stamps jumped {steps[big]} periods, {jumps.size} jump(s), "
+        f"the command applied again {resumed - big} states after the jump"
+    )
+    # The first state after it: the brake (zero torque, the arm at rest), then the command.
+    after = client.states[stamps[big + 1]]
+    np.testing.assert_array_equal(efforts[big + 1], 0.0)
+    np.testing.assert_array_equal(after.velocity, 0.0)
+    assert np.any(np.all(efforts[big + 1 :] == u, axis=1))
+    stats = json.loads(stats_file.read_text())
+    assert stats["stalls"] >= 1 and stats["skipped_steps"] >= steps[big] - 1
+    assert "behind the clock" in process.output()

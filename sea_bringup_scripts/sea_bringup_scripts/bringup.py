@@ -303,6 +303,27 @@ def plant_stats_path(bag: str | Path) -> Path:
     return logs_dir(bag) / "plant_stats.json"
 
 
+def stall_warning(stats_path: str | Path) -> str | None:
+    """The warning line of a real-time run whose plant fell behind its clock, or None.
+
+    ``stats_path``: the plant's loop statistics (:func:`plant_stats_path`); none (lockstep,
+    or a plant that did not write them) is no warning.
+    """
+    try:
+        stats = json.loads(Path(stats_path).read_text())
+    except (OSError, ValueError):
+        return None
+    stalls = int(stats.get("stalls", 0))
+    if stalls == 0:
+        return None
+    return (
+        f"sea run: WARNING: the plant fell behind its clock {stalls} time(s) by more than "
+        f"command_timeout (longest {stats.get('stall_ms_max', float('nan')):.0f} ms, "
+        f"{stats.get('skipped_steps', 0)} periods skipped with the brake engaged): the run is "
+        "not the experiment (docs/safety.md, 'A plant that fell behind')"
+    )
+
+
 def run_environment(domain_id: int | None, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """Environment of the node processes.
 
@@ -895,6 +916,7 @@ def main(args: argparse.Namespace) -> int:
     bag = Path(args.bag or default_bag_path(args.controller, args.mode)).resolve()
     log_dir = logs_dir(bag)
     log_dir.mkdir(parents=True, exist_ok=True)
+    plant_stats_path(bag).unlink(missing_ok=True)  # a former run's: no stale stall warning
     specs = run_nodes(args.controller, args.composed)
     managed = managed_nodes(specs)
     commands = {
@@ -953,7 +975,10 @@ def main(args: argparse.Namespace) -> int:
         )
     )
     print_analysis([analyze_bag(bag, duration, args.controller)])
-    return EXIT_FAILED if unclean else 0
+    warning = stall_warning(plant_stats_path(bag))
+    if warning is not None:
+        print(warning, file=sys.stderr)
+    return EXIT_FAILED if unclean or warning else 0
 
 
 def add_replay_arguments(parser: argparse.ArgumentParser) -> None:

@@ -70,6 +70,7 @@ from sea_plant.safety import (
     JointLimits,
     TorqueGate,
     TorqueLimiter,
+    stall_periods,
 )
 from sea_plant.validation import ParameterError, check_vector
 
@@ -181,7 +182,7 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "stats_output",
             "",
             "realtime: JSON file written at the stop with the loop statistics measured at the "
-            "node (state-to-command latency, missed cycles); empty: none",
+            "node (state-to-command latency, missed cycles, stalls); empty: none",
         ),
         ParamDecl(
             "torque_limit",
@@ -322,6 +323,13 @@ class ActuatorNode(LifecycleNode):
         #: at once), and the longest lateness of a tick, s.
         self.late_ticks = 0
         self.lateness_max_s = 0.0
+        #: Realtime: times the loop fell more than command_timeout behind its clock (re-anchored
+        #: with the brake engaged), the periods skipped, the longest such lateness (s), and the
+        #: count at the last diagnostics report.
+        self.stalls = 0
+        self.skipped_steps = 0
+        self.stall_max_s = 0.0
+        self._stalls_reported = 0
         self._wall_s = 0.0  # wall time of the realtime loop, s
         #: Realtime: distribution of the state-to-command latencies, s (see :meth:`_on_command`),
         #: 1 us to 10 s in 1 % bins: bounded memory however long the run.
@@ -471,6 +479,9 @@ class ActuatorNode(LifecycleNode):
             if late > self.dt:
                 self.late_ticks += 1
             self.lateness_max_s = max(self.lateness_max_s, late)
+            skipped = stall_periods(round(late * 1e9), self._dt_ns, self._gate.watchdog.timeout_ns)
+            if skipped:
+                self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
             self._tick()
@@ -478,6 +489,30 @@ class ActuatorNode(LifecycleNode):
         if self.stats_output:
             Path(self.stats_output).write_text(json.dumps(self.loop_statistics()))
         self._linger(executor)
+
+    def _re_anchor(self, skipped: int, late: float) -> None:
+        """The loop fell ``late`` s behind: brake, skip ``skipped`` periods, report at once.
+
+        The clock and the stamps move on by the skipped periods, so the next state is stamped
+        with the present; nothing is integrated or applied over them (the simulated arm held
+        by the brake). The brake releases at the next valid command, as after an activation.
+        """
+        self._clock_start += skipped * self.dt
+        self._stamp0_ns += skipped * self._dt_ns
+        self.stalls += 1
+        self.skipped_steps += skipped
+        self.stall_max_s = max(self.stall_max_s, late)
+        if self._gate.active:
+            self._gate.brake()
+        self._brake_device()
+        self._published_ns = None  # the state before the stall is answered by nobody now
+        self.get_logger().error(
+            f"fell {late * 1e3:.0f} ms behind the clock (longer than command_timeout "
+            f"{self._gate.watchdog.timeout * 1e3:g} ms): brake engaged, {skipped} periods "
+            f"skipped, the next state stamped t = {_seconds(self._now_ns() + self._dt_ns)} s; "
+            "commands are applied again from the next valid one"
+        )
+        self._publish_diagnostics(periodic=False)
 
     def _start_clock(self) -> None:
         """Start the clock ``t_0`` if active and joint_states is matched ``min_subscribers``."""
@@ -494,7 +529,9 @@ class ActuatorNode(LifecycleNode):
     def loop_statistics(self) -> dict[str, float | int]:
         """Realtime loop figures since the configure, measured at the node.
 
-        Keys: ``steps``, ``commands``, ``rejected``, ``missed`` (cycles from the first command
+        Keys: ``steps``, ``commands``, ``rejected``, ``stalls`` (times the loop fell more than
+        ``command_timeout`` behind and was re-anchored), ``skipped_steps``, ``stall_ms_max``,
+        ``missed`` (cycles from the first command
         on whose command came after the next state was due), ``missed_fraction`` (of the steps
         since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
         (state published -> command received, ms, to 0.5 %: :class:`LogHistogram`; NaN without
@@ -508,6 +545,9 @@ class ActuatorNode(LifecycleNode):
             "steps": self.steps,
             "commands": self._gate.commands,
             "rejected": self._gate.rejected,
+            "stalls": self.stalls,
+            "skipped_steps": self.skipped_steps,
+            "stall_ms_max": self.stall_max_s * 1e3,
             "missed": self.missed,
             "missed_fraction": self.missed / cycles if cycles else 0.0,
             "latency_ms_p50": float(p50),
@@ -526,7 +566,7 @@ class ActuatorNode(LifecycleNode):
         self.get_logger().info(
             f"allow_multiple_commanders {str(commanders.allow_multiple).lower()}"
         )
-        self._publish_diagnostics()
+        self._publish_diagnostics(periodic=False)
 
     def _limit_changes(self, parameters: list) -> dict[str, object]:
         """The validated new values of the joint limit parameters among ``parameters``."""
@@ -567,7 +607,7 @@ class ActuatorNode(LifecycleNode):
             f"joint limit trip at t = {_seconds(self._now_ns())} s: {reason}; brake engaged, "
             "commands refused until the node is re-activated (deactivate, activate)"
         )
-        self._publish_diagnostics()
+        self._publish_diagnostics(periodic=False)
 
     def _check_commanders(self) -> None:
         """Count the publishers matched on torque_command; log and report a change at once.
@@ -599,7 +639,7 @@ class ActuatorNode(LifecycleNode):
                     "again from the next valid one"
                 )
         if events:
-            self._publish_diagnostics()
+            self._publish_diagnostics(periodic=False)
 
     def _now_ns(self) -> int:
         """Time of the latest state ``t_k``, ns: the watchdog's clock."""
@@ -681,6 +721,11 @@ class ActuatorNode(LifecycleNode):
         errors, warnings = [], []
         if gate.trip_reason is not None:
             errors.append(f"tripped: {gate.trip_reason}")
+        if self.stalls > self._stalls_reported:
+            errors.append(
+                f"fell behind the clock {self.stalls - self._stalls_reported} time(s) since the "
+                f"last report (longest {self.stall_max_s * 1e3:.0f} ms; brake engaged)"
+            )
         if gate.commanders.blocking:
             errors.append(f"{gate.commanders.count} commanders on torque_command: safe torque")
         elif gate.commanders.several:
@@ -691,7 +736,8 @@ class ActuatorNode(LifecycleNode):
             return DiagnosticStatus.ERROR, errors + warnings
         return (DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK), warnings
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, periodic: bool = True) -> None:
+        """Publish the diagnostics; ``periodic`` False: a report at once, on a fault's change."""
         if self._diag_pub is None:  # a timer event queued before the cleanup that destroyed it
             return
         now, steps = time.monotonic(), self.steps
@@ -724,8 +770,11 @@ class ActuatorNode(LifecycleNode):
                 KeyValue(key="interlocked", value=str(gate.interlocked)),
                 KeyValue(key="joint_limit_trips", value=str(self._limit_trips)),
                 KeyValue(key="tripped", value=str(gate.trip_reason is not None).lower()),
+                KeyValue(key="stalls", value=str(self.stalls)),
             ],
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp_msg(self._now_ns())
         self._diag_pub.publish(msg)
+        if periodic:  # a stall is ERROR in the report made at it and in the next periodic one
+            self._stalls_reported = self.stalls

@@ -202,7 +202,10 @@ class PlantNode(ActuatorNode):
       normally arrives within the period, so it is the one applied, as in lockstep and
       ``sea sim`` (the computing delay, a fraction of a period, is neglected as there); a
       command that arrives after ``t_k`` counts as a missed cycle and the previous one is
-      held one more period. A late tick is caught up at once, so the stamps have no gap.
+      held one more period. A late tick is caught up at once, so the stamps have no gap; a
+      loop more than ``command_timeout`` late (it fell behind: a stopped or starved process)
+      engages the brake and skips the missed periods, so the next stamp is the present
+      (logged, ERROR, ``stalls`` in the statistics; docs/safety.md).
       The plant measures the state-to-command latency: from publishing a state to receiving
       the next command (commands carry no stamp; they are paired by order, the first command
       after a state answering it). The diagnostics report it, and ``stats_output`` names a

@@ -12,6 +12,7 @@ ROS and costs a few microseconds per sample.
   watchdog, limits, lifecycle state, interlocks), shared by the plant node and the driver
   skeleton.
 - :class:`CommanderCheck`: more than one commander on ``torque_command`` is a fault.
+- :func:`stall_periods`: how many periods a real-time loop that fell behind skips.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
@@ -434,6 +435,7 @@ class CommandWatchdog:
     ) -> None:
         self._silence = _Silence("command_timeout", timeout)
         self.timeout = self._silence.timeout
+        self.timeout_ns = self._silence.timeout_ns
         self.safe_torque = None if safe_torque is None else check_vector("safe_torque", safe_torque)
 
     @property
@@ -485,6 +487,30 @@ class CommandWatchdog:
     def pop_events(self) -> list[WatchdogEvent]:
         """The transitions since the previous call, oldest first (each is returned once)."""
         return self._silence.pop_events()
+
+
+def stall_periods(late_ns: int, dt_ns: int, timeout_ns: int) -> int:
+    """Periods a real-time loop skips when it is ``late_ns`` behind a deadline, or 0.
+
+    A loop up to ``timeout_ns`` (the command watchdog's ``command_timeout``) late catches up
+    step by step: its states are late but still usable. Beyond, it fell behind: the states it
+    would catch up with are all older than the watchdogs allow, and on a loaded machine it may
+    never catch up (one such plant stayed 3 s behind and the controller never commanded
+    again). It then skips the whole periods it is late, so that its next deadline is the
+    latest one due, and its stamps jump to the present.
+
+    Parameters
+    ----------
+    late_ns : int
+        Time since the deadline of the next step, ns.
+    dt_ns : int
+        Period, ns, > 0.
+    timeout_ns : int
+        Largest lateness caught up, ns.
+    """
+    if late_ns <= timeout_ns:
+        return 0
+    return late_ns // dt_ns
 
 
 #: Reason :meth:`TorqueGate.receive` gives for a command that came while not active.
