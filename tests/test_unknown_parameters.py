@@ -1,8 +1,10 @@
 """Unknown parameter keys (a YAML file or ``-p``) stop a node at start: one line, exit 2.
 
 rclpy ignores an override that no ``declare_parameter`` reads, so a misspelt key would leave
-the default in force silently; ``ros_params.check_known_parameters`` (called by ``run_node``)
-turns it into the suite's one-line parameter error.
+the default in force silently; ``ros_params.check_known_parameters`` (called by ``run_node``,
+and by the recorder before it makes its file) turns it into the suite's one-line parameter
+error, before the node starts. A missing or unparsable ``--params-file`` stops every entry
+point with one line and exit 2 too, never a traceback (``ros_params.strip_ros_args``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import pytest
 import yaml
 from ros_helpers import REPO, assert_exits_naming_parameter, node_processes, ros_domain, ros_env
 
+from sea_bringup_scripts.recorder_node import RECORDER_DECLS
 from sea_controller.controller_node import NODE_NAMES, parameter_decls
 from sea_plant.driver import LoopbackTransport, driver_decls
 from sea_plant.plant_node import plant_decls
@@ -29,8 +32,22 @@ NODES = [
     ("sea_trajectory.trajectory_node", [], "trajectory_node"),
     ("sea_controller.controller_node", ["--controller", "dsc"], "dsc_node"),
     ("sea_controller.controller_node", ["--controller", "adaptive"], "adaptive_dsc_node"),
+    ("sea_bringup_scripts.recorder_node", [], "sea_recorder"),
+]
+#: The controller autostarts in its constructor, before run_node's check, and parses its
+#: command line with rclpy's remove_ros_args: both in controller_node.py (the lead's; see the
+#: report of branch nodesafety). Strict: these turn into failures once it is fixed.
+CONTROLLER_PENDING = pytest.mark.xfail(
+    strict=True,
+    reason="controller_node.py: check_known_parameters before its autostart, strip_ros_args",
+)
+#: Every entry point, for the --params-file tests: the nodes and the composed loop.
+ENTRY_POINTS = [
+    pytest.param(m, a, n, marks=CONTROLLER_PENDING) if "controller" in m else (m, a, n)
+    for m, a, n in [*NODES, ("sea_bringup_scripts.composed", [], "composed_loop")]
 ]
 DECLS = {
+    "sea_recorder": list(RECORDER_DECLS),
     "plant_node": plant_decls(),
     "driver_node": driver_decls(LoopbackTransport),
     "trajectory_node": trajectory_decls(),
@@ -82,3 +99,68 @@ def test_shipped_configs_have_only_known_keys(config):
     for node, section in yaml.safe_load((CONFIGS / config).read_text()).items():
         declared = {d.name for d in DECLS[node]}
         assert set(keys(section["ros__parameters"])) <= declared, (config, node)
+
+
+def one_line_exit_2(process, timeout: float = RUN_TIMEOUT_S) -> str:
+    """Assert the process exited 2 with one line of output and no traceback; the line."""
+    assert process.popen.wait(timeout=timeout) == 2, process.output()
+    lines = [
+        line
+        for path in (process.stdout_path, process.stderr_path)
+        for line in path.read_text(errors="replace").splitlines()
+    ]
+    assert len(lines) == 1, process.output()
+    assert "Traceback" not in process.output()
+    return lines[0]
+
+
+@pytest.mark.parametrize(("module", "args", "node"), ENTRY_POINTS)
+def test_missing_params_file_exits_2_with_one_line_naming_it(
+    node_processes, tmp_path, module, args, node
+):
+    missing = tmp_path / "no_such_params.yaml"
+    process = start(node_processes, module, args, ["--params-file", str(missing)])
+    line = one_line_exit_2(process)
+    assert f"--params-file {missing}: no such file" in line
+
+
+@pytest.mark.parametrize(("module", "args", "node"), ENTRY_POINTS)
+@pytest.mark.parametrize("text", ["plant_node:\n  ros__parameters: [\n", "\x00\xff\xfe not yaml"])
+def test_unparsable_params_file_exits_2_with_one_line_naming_it(
+    node_processes, tmp_path, module, args, node, text
+):
+    params = tmp_path / "broken.yaml"
+    params.write_bytes(text.encode("latin-1"))
+    process = start(node_processes, module, args, ["--params-file", str(params)])
+    line = one_line_exit_2(process)
+    assert "invalid ROS arguments" in line and str(params) in line
+
+
+#: trajectory_node logs its summary line in its constructor, before run_node's check (one line
+#: too many; trajectory_node.py is the lead's). Strict, as CONTROLLER_PENDING.
+TRAJECTORY_PENDING = pytest.mark.xfail(
+    strict=True, reason="trajectory_node.py: its summary line comes before the check"
+)
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "node"),
+    [
+        pytest.param(*e, marks=CONTROLLER_PENDING)
+        if "controller" in e[0]
+        else pytest.param(*e, marks=TRAJECTORY_PENDING)
+        if "trajectory" in e[0]
+        else e
+        for e in NODES
+    ],
+)
+def test_unknown_key_stops_the_node_before_it_starts(node_processes, tmp_path, module, args, node):
+    """Exit 2 with the one error line and nothing else: no transition, no file."""
+    output = tmp_path / "never.mcap"
+    ros_args = ["-p", "sample_periode:=0.002"]
+    if node == "sea_recorder":
+        ros_args += ["-p", f"output:={output}"]
+    process = start(node_processes, module, args, ros_args)
+    line = one_line_exit_2(process)
+    assert "invalid parameter 'sample_periode'" in line
+    assert not output.exists()

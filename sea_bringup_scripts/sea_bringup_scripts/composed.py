@@ -26,11 +26,10 @@ import argparse
 import sys
 
 from rclpy.node import Node
-from rclpy.utilities import remove_ros_args
 
 from sea_controller.controller_node import NODE_NAMES, ControllerNode
 from sea_plant.plant_node import PlantNode
-from sea_plant.ros_params import make_executor, run_node
+from sea_plant.ros_params import make_executor, run_node, strip_ros_args
 from sea_trajectory.trajectory_node import TrajectoryNode
 
 NAME = "composed_loop"
@@ -79,7 +78,7 @@ def main(args: list[str] | None = None) -> int:
         "in its node's section of a --params-file (see their --help).",
     )
     parser.add_argument("--controller", choices=sorted(NODE_NAMES), default="dsc")
-    kind = parser.parse_args(remove_ros_args(argv)[1:]).controller
+    kind = parser.parse_args(strip_ros_args(NAME, argv)[1:]).controller
     return run_node(NODE_NAMES[kind], lambda: ComposedLoop(kind), ComposedLoop.spin, argv)
 
 

@@ -35,7 +35,13 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_bringup_scripts.mcap_io import ChannelCounts, McapRecordWriter
-from sea_plant.ros_params import ParamDecl, declare_all, parse_help, reliable_qos
+from sea_plant.ros_params import (
+    ParamDecl,
+    check_known_parameters,
+    declare_all,
+    parse_help,
+    reliable_qos,
+)
 from sea_plant.validation import ParameterError
 
 #: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
@@ -179,6 +185,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("sea_recorder", **kwargs)
         values = declare_all(self, RECORDER_DECLS)
+        check_known_parameters(self)  # a misspelt key stops it before the file is made
         output, topics = values["output"], values["topics"]
         chunk_duration = values["chunk_duration"]
         if not output:

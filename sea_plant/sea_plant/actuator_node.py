@@ -268,6 +268,8 @@ class ActuatorNode(LifecycleNode):
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self._configure_error: Exception | None = None
+        #: What the node is, logged by :meth:`_log_start` (set by the subclass).
+        self._summary = node_name
 
     def _declare_actuator(self, n: int, mode: str) -> None:
         """Declare and validate :func:`actuator_decls` for ``n`` joints; build the torque path.
@@ -432,6 +434,11 @@ class ActuatorNode(LifecycleNode):
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._cleanup_device()
         self._clock_start = None
+
+    def _log_start(self) -> None:
+        """The node's summary line, once it runs (after the check of its parameters)."""
+        start = "configures and activates itself" if self.autostart else "waits for configure"
+        self.get_logger().info(f"{self._summary}; {start}")
 
     def _autostart(self) -> None:
         """With ``autostart``: configure and activate now (raise what made configure fail)."""

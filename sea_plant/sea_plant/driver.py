@@ -264,15 +264,13 @@ class DriverNode(ActuatorNode):
         self._opened = False
         #: Measurements not published (not finite, or of the wrong size).
         self.bad_measurements = 0
-        start = "configures and activates itself" if self.autostart else "waits for configure"
-        self.get_logger().info(
-            f"{type(self.transport).__name__}, {n} joints, dt = {self.dt:g} s; {start}"
-        )
+        self._summary = f"{type(self.transport).__name__}, {n} joints, dt = {self.dt:g} s"
 
     def spin(self, executor: Executor) -> None:
         """Run the node in ``executor`` until stopped, the context shuts down, or ``shutdown``."""
         executor.add_node(self)
         try:
+            self._log_start()
             self._autostart()
             self._spin_realtime(executor)
         finally:

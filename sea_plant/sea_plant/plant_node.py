@@ -307,10 +307,9 @@ class PlantNode(ActuatorNode):
         self._hold_timer = None
         self._held_published: float | None = None  # monotonic time of the last hold publish
         self._first_match: float | None = None  # monotonic time of the first matched subscriber
-        start = "configures and activates itself" if self.autostart else "waits for configure"
-        self.get_logger().info(
+        self._summary = (
             f"{self.mode}, {n} joints, dt = {self.dt:g} s, {sim['substeps']} RK4 substep(s), "
-            f"held at q0 = {self._q0.tolist()} rad until the first command; {start}"
+            f"held at q0 = {self._q0.tolist()} rad until the first command"
         )
 
     # -- lifecycle: the simulated arm ------------------------------------------------------------
@@ -352,6 +351,7 @@ class PlantNode(ActuatorNode):
     def spin(self, executor: Executor) -> None:
         """Run the node in ``executor`` until stopped, the context shuts down, or ``shutdown``."""
         executor.add_node(self)
+        self._log_start()
         self._autostart()
         if self.mode == "lockstep":
             spin_until_stopped(executor, self.context, lambda: self.finalized)

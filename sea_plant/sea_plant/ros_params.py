@@ -15,10 +15,12 @@ import argparse
 import difflib
 import gc
 import math
+import re
 import signal
 import struct
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import rclpy
@@ -34,6 +36,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
 )
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -49,6 +52,9 @@ from sea_plant.validation import (
 
 #: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
 EXIT_BAD_PARAMETER = 2
+#: What rcl raises for arguments or a context it cannot make (RCLInvalidROSArgsError and
+#: others derive from it).
+RCLError = rclpy_implementation.RCLError
 
 # Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
 _SPIN_TIMEOUT_S = 0.1
@@ -297,23 +303,62 @@ def help_text(decls: Sequence[ParamDecl]) -> str:
     return "\n".join(lines)
 
 
+def ros_arguments_error(args: Sequence[str]) -> str | None:
+    """Why rcl cannot take the ROS arguments of ``args`` (e.g. a ``--params-file``), or None.
+
+    A missing parameter file is named as such; anything else rcl refuses (a file that is not
+    YAML, or not a parameter file, a malformed ``-p`` or remap) with rcl's own reason, on one
+    line (without the C source locations rcl appends).
+    """
+    from rclpy.utilities import remove_ros_args
+
+    args = list(args)
+    ros = args[args.index("--ros-args") :] if "--ros-args" in args else []
+    for flag, value in zip(ros, ros[1:], strict=False):
+        if flag == "--params-file" and not Path(value).is_file():
+            return f"--params-file {value}: no such file"
+    try:
+        remove_ros_args(args)
+    except RCLError as exc:
+        reason = re.sub(r",? at /[^,]*:\d+", "", str(exc)).strip()
+        return reason.removeprefix("Failed to parse ROS arguments: ")
+    return None
+
+
+def strip_ros_args(prog: str, args: Sequence[str] | None) -> list[str]:
+    """The command line ``args`` (``sys.argv`` if None) without its ROS arguments.
+
+    ROS arguments that rcl cannot take (:func:`ros_arguments_error`: a missing or unparsable
+    ``--params-file``) stop the program here, before anything starts: one line
+    ``<prog>: invalid ROS arguments: <reason>`` on stderr, exit code
+    :data:`EXIT_BAD_PARAMETER`, never a traceback.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    args = list(sys.argv if args is None else args)
+    reason = ros_arguments_error(args)
+    if reason is not None:
+        print(f"{prog}: invalid ROS arguments: {reason}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_PARAMETER)
+    return remove_ros_args(args)
+
+
 def parse_help(
     prog: str, description: str, decls: Sequence[ParamDecl], args: Sequence[str] | None
 ) -> None:
     """Answer ``--help`` (exit 0) before ROS starts; reject unknown non-ROS arguments (exit 2).
 
     ``args`` is the full command line (program name first), ``sys.argv`` if None; the ROS
-    arguments (``--ros-args ...``) are left to rclpy.
+    arguments (``--ros-args ...``) are left to rclpy, once they are known to parse
+    (:func:`strip_ros_args`: a bad ``--params-file`` exits 2 with one line).
     """
-    from rclpy.utilities import remove_ros_args
-
     parser = argparse.ArgumentParser(
         prog=prog,
         description=description,
         epilog=help_text(decls),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.parse_args(remove_ros_args(list(sys.argv if args is None else args))[1:])
+    parser.parse_args(strip_ros_args(prog, args)[1:])
 
 
 def period_ns(name: str, seconds: float) -> int:
@@ -488,7 +533,11 @@ def run_node(
     not declare (:func:`check_known_parameters`). ``make_node`` may also build a composition
     of nodes run by one ``spin``: an object with ``destroy_node()`` and a ``nodes`` list.
     """
-    rclpy.init(args=None if args is None else list(args))
+    try:
+        rclpy.init(args=None if args is None else list(args))
+    except RCLError as exc:  # ROS arguments rcl refuses (strip_ros_args checks them first)
+        print(f"{name}: invalid ROS arguments: {exc}", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
     node = None
     try:
         node = make_node()
