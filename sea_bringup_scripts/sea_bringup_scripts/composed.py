@@ -27,9 +27,11 @@ import sys
 
 from rclpy.node import Node
 
-from sea_controller.controller_node import NODE_NAMES, ControllerNode
+from sea_controller import NODE_NAMES
+from sea_controller.controller_node import ControllerNode
 from sea_plant.plant_node import PlantNode
-from sea_plant.ros_params import make_executor, run_node, strip_ros_args
+from sea_plant.ros_common import make_executor, run_node
+from sea_plant.ros_params import strip_ros_args
 from sea_trajectory.trajectory_node import TrajectoryNode
 
 NAME = "composed_loop"
