@@ -453,7 +453,7 @@ def test_realtime_watchdog_applies_the_safe_torque_and_recovers(
 
     output = plant.output()
     trips, recoveries = logged_times(output, "tripped"), logged_times(output, "recovered")
-    assert tripped_level == 1  # DiagnosticStatus.WARN
+    assert tripped_level == 1, client.diagnostics  # WARN (ERROR: a stall, a second commander)
     # One trip per silence; a test client stalled for command_timeout under load adds a trip
     # (logged, maybe after the last diagnostics), the watchdog doing its job.
     assert trips and len(trips) - 1 <= len(recoveries) <= len(trips)
