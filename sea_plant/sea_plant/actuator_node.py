@@ -255,8 +255,17 @@ class ActuatorNode(LifecycleNode):
       ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
       ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
       ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only),
-      ``commanders``, ``commander_faults``, ``interlocked``; level WARN while tripped, ERROR
-      while several commanders are refused (published at once on each change).
+      ``commanders``, ``commander_faults``, ``interlocked``, ``joint_limit_trips``,
+      ``tripped``, ``stalls``; level WARN while the watchdog is tripped, ERROR while several
+      commanders are refused, while tripped by a joint limit, and in the reports at and after
+      a stall of the real-time loop (each change also published at once).
+
+    Interlocks (docs/safety.md): more than one publisher matched on ``torque_command``
+    (unless ``allow_multiple_commanders``): the safe torque, commands refused, until one
+    remains; a link beyond ``joint_position_min/max`` plus ``joint_position_margin``: the
+    brake, commands refused, until the next activation; the real-time loop more than
+    ``command_timeout`` behind its clock: the brake until the next valid command, the missed
+    periods skipped.
 
     The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
     real-time loop are described in the subclasses' docstrings (the parameters too).
