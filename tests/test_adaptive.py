@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from arms import THREE_LINK
+from oracle import OracleAdaptive, OracleModel
 
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
@@ -17,6 +18,8 @@ from sea_controller.adaptive import (
 )
 from sea_controller.backstepping import CHOICE_GAINS, DscController, DscGains
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
+from sea_plant.codegen import arguments, stack, stack_matrix
+from sea_plant.model import link_terms
 from sea_trajectory import make_profile
 
 ONE_LINK = SeaParams(
@@ -60,7 +63,10 @@ def test_regressor_equals_the_model(n, rng):
         np.testing.assert_allclose(Y_m @ p, (D @ qd[..., None])[..., 0], atol=1e-12)
         coriolis_t = (np.swapaxes(C, -1, -2) @ qd[..., None])[..., 0]
         np.testing.assert_allclose(Y_b @ p, model.gravity(q) - coriolis_t, atol=1e-12)
-        np.testing.assert_allclose(reg.mass_matrix(p, q), D, atol=1e-12)
+        D_p, bias_p = link_terms(reg.constants(p), *arguments(q.shape[:-1], q, qd))
+        np.testing.assert_allclose(stack_matrix(D_p, q.shape[:-1]), D, atol=1e-12)
+        bias = (C @ qd[..., None])[..., 0] + model.gravity(q)
+        np.testing.assert_allclose(stack(bias_p, q.shape[:-1]), bias, atol=1e-12)
 
 
 def test_regressor_parameters_of_the_paper_arm():
@@ -174,14 +180,16 @@ def test_prediction_error_vanishes_at_the_true_parameters():
     profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
     worst_true, worst_nominal, worst_motor, scale, scale_u = 0.0, 0.0, 0.0, 0.0, 0.0
     for _, x, _ in drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 2500):
-        w = ctrl._filters  # the identifier's filter states after this step
+        w = ctrl.state.adaptation.filters  # the identifier's filter states after this step
         s = ctrl._identifier_inputs(x)
-        Psi = ctrl._lam * (s["Y_m"] - w["Y_m"]) + w["Y_b"]
+        Psi = ctrl.gains.ident_bandwidth * (s["Y_m"] - w["Y_m"]) + w["Y_b"]
         worst_true = max(worst_true, np.abs(w["deflection"] - np.sum(Psi * theta_true, -1)).max())
         worst_nominal = max(
-            worst_nominal, np.abs(w["deflection"] - np.sum(Psi * ctrl._theta_nom, -1)).max()
+            worst_nominal, np.abs(w["deflection"] - np.sum(Psi * ctrl.theta_nominal, -1)).max()
         )
-        psi = np.stack([w["deflection"], ctrl._lam * (s["thd"] - w["thd"])], axis=-1)
+        psi = np.stack(
+            [w["deflection"], ctrl.gains.ident_bandwidth * (s["thd"] - w["thd"])], axis=-1
+        )
         worst_motor = max(worst_motor, np.abs(w["u"] - np.sum(psi * motor_true, axis=-1)).max())
         scale = max(scale, np.abs(w["deflection"]).max())
         scale_u = max(scale_u, np.abs(w["u"]).max())
@@ -197,7 +205,7 @@ def test_least_squares_gain_never_increases(rng):
     profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
     previous = None
     for k, _ in enumerate(drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 800)):
-        current = tuple(P.copy() for P in ctrl._P)
+        current = ctrl.state.adaptation.P
         for P in current:
             np.testing.assert_allclose(P, np.swapaxes(P, -1, -2), rtol=1e-9, atol=1e-18)
             scale = np.abs(P).max()
@@ -327,7 +335,7 @@ def test_carried_filter_states_continue_and_estimates_restart():
     handed = make_controller("adaptive", nominal, {"adapt_gain": 0.05})
     dsc = DscController(SeaModel(nominal), DscGains())
     for c in (handed, dsc):
-        c._F, c._Fb, c._t = running.filter_states, running._Fb.copy(), running._t
+        c.state = c.continue_from(running.state.filters)
     u = handed.step(t_next, x, ref)
     np.testing.assert_allclose(u, dsc.step(t_next, x, ref), rtol=1e-10, atol=1e-10)
     np.testing.assert_array_equal(
@@ -375,3 +383,40 @@ def test_adaptive_gain_per_joint_list_and_unknown_gain():
         make_controller("adaptive", SeaParams(), {"adapt_gain": [0.1, 0.2, 0.3]})
     with pytest.raises(ParameterError, match="adapt_rate"):
         make_controller("adaptive", SeaParams(), {"adapt_rate": 1.0})
+
+
+def test_adaptive_state_is_a_snapshot():
+    """A state from a run steps the same twice and after the controller went on (restored)."""
+    plant = SeaModel(SeaParams())
+    ctrl = make_controller("adaptive", SeaParams().scaled(0.2), {"adapt_gain_motor": 1e-3})
+    profile = make_profile("lspb", [0.0, 0.0], [2.4, 2.6])
+    *_, (t, x, _) = drive(plant, [ctrl], profile, plant.held_state([0.0, 0.0]), 60)
+    state, t_next, ref = ctrl.state, t + 1e-3, profile.sample(t + 1e-3)
+    u, after = ctrl.advance(state, t_next, x, ref)
+    again, _ = ctrl.advance(state, t_next, x, ref)
+    np.testing.assert_array_equal(again, u)
+    for k in range(5):  # the controller goes on; the snapshot does not move
+        ctrl.step(t_next + k * 1e-3, x + 1e-3, ref)
+    ctrl.state = state
+    np.testing.assert_array_equal(ctrl.step(t_next, x, ref), u)
+    np.testing.assert_array_equal(ctrl.state.adaptation.theta, after.adaptation.theta)
+    assert not np.array_equal(after.adaptation.theta, state.adaptation.theta)  # it adapted
+
+
+@pytest.mark.parametrize("params", ARMS, ids=ARM_IDS)
+@pytest.mark.parametrize("batch", [False, True], ids=["one", "batch"])
+def test_adaptive_equals_the_numpy_oracle(params, batch):
+    """Along a closed loop (motor side adapting too) the torques and estimates equal the
+    oracle's (tests/oracle.py), for one nominal model and a batch of three."""
+    plant = SeaModel(params)
+    gains = {"adapt_gain_motor": 1e-3, "filter_start": "lagged"}
+    nominal = [params.scaled(e) for e in (0.2, -0.3, 0.1)] if batch else params.scaled(0.2)
+    ctrl = make_controller("adaptive", nominal, gains)
+    oracle = OracleAdaptive(OracleModel(nominal), AdaptiveDscGains.from_dict(gains), 1e-3)
+    q0 = np.linspace(0.3, -0.2, plant.n)
+    profile = make_profile("nonic", q0, q0 + 0.8, duration=0.3)
+    x0 = np.broadcast_to(plant.held_state(q0), (3, 4 * plant.n)) if batch else plant.held_state(q0)
+    for t, _, (u, u_oracle) in drive(plant, [ctrl, oracle], profile, x0, 300):
+        scale = 1.0 + np.abs(u_oracle).max()
+        np.testing.assert_allclose(u, u_oracle, rtol=0, atol=1e-9 * scale, err_msg=f"t = {t}")
+    np.testing.assert_allclose(ctrl.estimates, oracle.estimates, rtol=1e-9, atol=1e-12)

@@ -97,21 +97,15 @@ def time_steps(controller, states: np.ndarray, refs: np.ndarray, dt: float, coun
 
 
 def bench_step(args: argparse.Namespace) -> dict:
-    """Controller compute time per step, DSC-BC and BC (and their reference implementations)."""
+    """Controller compute time per step, DSC-BC and BC (compiled)."""
     config = load_config(args.config)
     result = {}
     for kind in ("dsc", "bc"):
         exp = build_experiment(config, kind)
         run = simulate(exp.plant, exp.controller, exp.reference, 1.0, exp.x0, exp.dt)
-        gains = exp.controller.gains.to_dict()
-        reference_count = max(10, args.iterations // 20)
-        for suffix, fast, count in (
-            ("", True, args.iterations),
-            ("_reference", False, reference_count),
-        ):
-            ctrl = make_controller(kind, exp.nominal, gains, exp.dt, fast=fast)
-            p50, p99 = _percentiles_us(time_steps(ctrl, run.x, run.reference, exp.dt, count))
-            result[f"{kind}{suffix}_us_p50"], result[f"{kind}{suffix}_us_p99"] = p50, p99
+        ctrl = make_controller(kind, exp.nominal, exp.controller.gains.to_dict(), exp.dt)
+        p50, p99 = _percentiles_us(time_steps(ctrl, run.x, run.reference, exp.dt, args.iterations))
+        result[f"{kind}_us_p50"], result[f"{kind}_us_p99"] = p50, p99
     result["iterations"] = args.iterations
     return result
 
@@ -141,7 +135,6 @@ def bench_path(args: argparse.Namespace) -> dict:
     from trajectory_msgs.msg import JointTrajectory
 
     from sea_plant.cdr import decode_joint_state
-    from sea_plant.fast_model import FastSeaModel
     from sea_plant.safety import TorqueLimiter
     from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, ReferenceTrack
     from sea_trajectory.window_cdr import WindowDecoder, WindowEncoder
@@ -160,7 +153,7 @@ def bench_path(args: argparse.Namespace) -> dict:
     encoder, decoder = WindowEncoder(names[:n], offsets), WindowDecoder()
     windows = [encoder.encode(k * period, rows[k : k + width]) for k in range(len(rows) - width)]
     window_msg = deserialize_message(windows[0], JointTrajectory)
-    integrator = FastSeaModel(exp.plant).integrator(exp.dt, exp.substeps)
+    integrator = exp.plant.integrator(exp.dt, exp.substeps)
     controller, limiter = exp.controller, TorqueLimiter(150.0, 1e5, exp.dt, n=n)
     controller.reset(states[0], run.reference[0])
     track = ReferenceTrack(n)
@@ -288,6 +281,39 @@ def bench_batch(args: argparse.Namespace) -> dict:
         "controller": "dsc",
         "plant_steps_per_s": steps / seconds,
     }
+
+
+def bench_tune(args: argparse.Namespace) -> dict:
+    """``sea tune`` evaluations per second: in this process, on the local cluster, on two workers.
+
+    The same tune (DSC-BC on the config, ``--tune-trials`` trials of ``--tune-samples``
+    models at +-20 %, ``--duration`` s runs, one batch of all the trials) on each of: one
+    worker thread in this process, the embedded local cluster (one worker process per core),
+    and a spawned ``dask scheduler`` with two ``dask worker`` processes on loopback. Each
+    from a fresh study; the cluster's start-up is not timed, the tasks' shipping is.
+    """
+    from sea_bringup_scripts import cluster, tune
+
+    config = load_config(args.config)
+    spec = tune.make_spec(config, "dsc", 0.2, args.tune_samples, 0, duration=args.duration)
+    trials = args.tune_trials
+
+    def rate(client, database: str) -> float:
+        storage = f"sqlite:///{database}"
+        start = time.perf_counter()
+        tune.run_tune(spec, trials, client, storage, batch=trials)
+        return trials / (time.perf_counter() - start)
+
+    out = {"trials": trials, "samples": args.tune_samples, "duration_s": spec.duration}
+    with tempfile.TemporaryDirectory() as folder:
+        with cluster.dask_client(workers=1) as client:
+            out["in_process_evaluations_per_s"] = rate(client, f"{folder}/a.db")
+        with cluster.dask_client() as client:
+            out["local_workers"] = len(client.scheduler_info(n_workers=-1)["workers"])
+            out["local_cluster_evaluations_per_s"] = rate(client, f"{folder}/b.db")
+        with cluster.spawned_cluster(2) as spawned, cluster.dask_client(spawned.address) as client:
+            out["two_workers_evaluations_per_s"] = rate(client, f"{folder}/c.db")
+    return out
 
 
 def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tuple[Path, dict]:
@@ -488,6 +514,15 @@ def _add_batch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plants", type=_positive_int, default=1000, help="batch: arms at once")
 
 
+def _add_tune_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--tune-trials", type=_positive_int, default=16, help="tune: trials per cluster kind"
+    )
+    parser.add_argument(
+        "--tune-samples", type=_positive_int, default=8, help="tune: models per trial"
+    )
+
+
 #: The benchmarks of ``sea bench``, in the order they run.
 BENCHMARKS: dict[str, Benchmark] = {
     b.name: b
@@ -532,7 +567,7 @@ BENCHMARKS: dict[str, Benchmark] = {
         ),
         Benchmark(
             "step",
-            "controller compute time per step (compiled; *_reference: the clear implementation)",
+            "controller compute time per step (compiled)",
             ("dsc_us_p50", "dsc_us_p99", "bc_us_p50", "bc_us_p99"),
             bench_step,
             _add_step_arguments,
@@ -550,6 +585,17 @@ BENCHMARKS: dict[str, Benchmark] = {
             ("plants", "seconds"),
             bench_batch,
             _add_batch_arguments,
+        ),
+        Benchmark(
+            "tune",
+            "`sea tune` evaluations per second: in-process, local cluster, two-worker cluster",
+            (
+                "in_process_evaluations_per_s",
+                "local_cluster_evaluations_per_s",
+                "two_workers_evaluations_per_s",
+            ),
+            bench_tune,
+            _add_tune_arguments,
         ),
         Benchmark(
             "record",
@@ -578,7 +624,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", help="write the results to this JSON file")
     parser.add_argument("--config", help="parameter YAML (default: paper.yaml)")
     parser.add_argument(
-        "--duration", type=float, help="sim, batch: run length in s (default: config, 6 s)"
+        "--duration", type=float, help="sim, batch, tune: run length in s (default: config, 6 s)"
     )
     for b in BENCHMARKS.values():
         if b.add_arguments is not None:
