@@ -15,6 +15,14 @@ no_watchdog     keeps applying the last command when commands stop
 wrong_rate      publishes at 100 Hz (stamps 10 ms apart)
 nan_accepted    applies a NaN command (no finite check)
 torque_inactive applies commands while inactive too
+two_commanders  applies the commands of two publishers on torque_command (no single-commander
+                interlock, no ERROR)
+no_joint_limits declares the joint trip parameters but never trips
+
+A conforming driver (``none``) applies zero torque (its safe torque) and publishes a diagnostics
+status at level ERROR while more than one publisher is matched on ``torque_command``; and, once
+a link (always at 0 rad here) is beyond ``joint_position_min/max`` by more than
+``joint_position_margin`` (settable at run time), zero torque and ERROR until re-activated.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import sys
 import time
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.utilities import remove_ros_args
@@ -33,7 +42,16 @@ from std_msgs.msg import Float64MultiArray
 
 from sea_plant.ros_common import StopRequest, reliable_qos, stamp_msg
 
-FAULTS = ("none", "wrong_names", "no_watchdog", "wrong_rate", "nan_accepted", "torque_inactive")
+FAULTS = (
+    "none",
+    "wrong_names",
+    "no_watchdog",
+    "wrong_rate",
+    "nan_accepted",
+    "torque_inactive",
+    "two_commanders",
+    "no_joint_limits",
+)
 N = 2
 #: Wall time the process stays up after ``shutdown``, s (see controller_node).
 SHUTDOWN_LINGER_S = 0.2
@@ -56,13 +74,22 @@ class TestDriver(LifecycleNode):
         self.last_command_ns: int | None = None
         self.t0_ns: int | None = None
         self.steps = 0
+        self.reported_ns = 0  # when ERROR was last published
         self.configured = False
+        for name, default in (
+            ("joint_position_min", [-math.pi]),
+            ("joint_position_max", [math.pi]),
+            ("joint_position_margin", 0.5),
+        ):
+            self.declare_parameter(name, default)
+        self.tripped = False
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.publisher = self.create_publisher(JointState, "joint_states", reliable_qos(1000))
         self.subscription = self.create_subscription(
             Float64MultiArray, "torque_command", self._on_command, reliable_qos(10)
         )
+        self.diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", reliable_qos(10))
         self.timer = self.create_timer(1e-3, self._tick)
         self.configured = True
         return TransitionCallbackReturn.SUCCESS
@@ -71,6 +98,7 @@ class TestDriver(LifecycleNode):
         if self.t0_ns is None:  # the clock starts on the first activation
             self.t0_ns = self.get_clock().now().nanoseconds
         self.active = True
+        self.tripped = False
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -80,6 +108,7 @@ class TestDriver(LifecycleNode):
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.configured:
             self.destroy_publisher(self.publisher)
+            self.destroy_publisher(self.diagnostics)
             self.destroy_subscription(self.subscription)
             self.destroy_timer(self.timer)
             self.configured = False
@@ -91,15 +120,20 @@ class TestDriver(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        if len(msg.data) != N:
+        if len(msg.data) != N or self._several_commanders():
             return
         if self.fault != "nan_accepted" and not all(math.isfinite(v) for v in msg.data):
             return
         self.command = list(msg.data)
         self.last_command_ns = self.get_clock().now().nanoseconds
 
+    def _several_commanders(self) -> bool:
+        return self.fault != "two_commanders" and self.subscription.get_publisher_count() > 1
+
     def _applied(self, now_ns: int) -> list[float]:
         if not self.active and self.fault != "torque_inactive":
+            return [0.0] * N
+        if self._several_commanders() or self.tripped:
             return [0.0] * N
         if self.last_command_ns is None:
             return [0.0] * N
@@ -107,9 +141,25 @@ class TestDriver(LifecycleNode):
             return [0.0] * N
         return self.command
 
+    def _beyond_limits(self) -> bool:
+        """Whether the links (at 0 rad) are beyond the trip range."""
+        margin = self.get_parameter("joint_position_margin").value
+        lows, highs = (
+            list(self.get_parameter(f"joint_position_{end}").value) for end in ("min", "max")
+        )
+        lows, highs = (
+            (lows * N if len(lows) == 1 else lows),
+            (highs * N if len(highs) == 1 else highs),
+        )
+        return not all(
+            lo - margin <= 0.0 <= hi + margin for lo, hi in zip(lows, highs, strict=True)
+        )
+
     def _tick(self) -> None:
         if self.t0_ns is None:
             return
+        if self.active and self.fault != "no_joint_limits" and self._beyond_limits():
+            self.tripped = True
         now = self.get_clock().now().nanoseconds
         while self.t0_ns + self.steps * self.dt_ns <= now:
             stamp = self.t0_ns + self.steps * self.dt_ns
@@ -122,6 +172,13 @@ class TestDriver(LifecycleNode):
             msg.header.stamp = stamp_msg(stamp)
             self.publisher.publish(msg)
             self.steps += 1
+        faulty = self._several_commanders() or self.tripped
+        if now - self.reported_ns > 100_000_000 and faulty:  # ERROR at 10 Hz
+            self.reported_ns = now
+            status = DiagnosticStatus(
+                level=DiagnosticStatus.ERROR, name="plant_node", message="two commanders"
+            )
+            self.diagnostics.publish(DiagnosticArray(status=[status]))
 
 
 def main() -> int:

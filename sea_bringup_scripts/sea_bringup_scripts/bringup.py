@@ -62,6 +62,7 @@ from sea_bringup_scripts.plan import (
     default_bag_path,
     make_run_folders,
     plan_run,
+    plant_stats_path,
     process_command,
     run_environment,
     run_stats_path,
@@ -129,6 +130,7 @@ def main(args: argparse.Namespace) -> int:
         check_scalar("domain-id", args.domain_id, 0, 232)
     bag = Path(args.bag or default_bag_path(args.controller, args.mode)).resolve()
     log_dir = make_run_folders(bag)
+    plant_stats_path(bag).unlink(missing_ok=True)  # a former run's: no stale stall warning
     plan = plan_run(args.controller, args.mode, bag, composed=args.composed, namespace=namespace)
     if namespace:  # the nodes read it as the offline run did (plain sections apply there)
         config_path = namespaced_config(config_path, log_dir / "config.yaml")
@@ -187,9 +189,35 @@ def main(args: argparse.Namespace) -> int:
     )
     analysis = analyze_bag(bag, duration, args.controller)
     print_analysis([analysis])
+    stalled = None
     if args.mode == "realtime":  # lockstep equals sea sim: only real time can fall short
         print_realtime_warnings(analysis, config, duration)
-    return EXIT_FAILED if unclean else 0
+        stalled = stall_warning(plant_stats_path(bag))
+        if stalled is not None:
+            print(stalled, file=sys.stderr)
+    return EXIT_FAILED if unclean or stalled else 0
+
+
+def stall_warning(stats_path: str | Path) -> str | None:
+    """The warning line of a real-time run whose plant fell behind its clock, or None.
+
+    ``stats_path``: the plant's loop statistics (:func:`plant_stats_path`); none (a plant
+    that did not write them) is no warning. Such a run exits 1: the plant braked and skipped
+    periods (docs/safety.md, "A plant that fell behind its clock").
+    """
+    try:
+        stats = json.loads(Path(stats_path).read_text())
+    except (OSError, ValueError):
+        return None
+    stalls = int(stats.get("stalls", 0))
+    if stalls == 0:
+        return None
+    return (
+        f"sea run: WARNING: the plant fell behind its clock {stalls} time(s) by more than "
+        f"command_timeout (longest {stats.get('stall_ms_max', float('nan')):.0f} ms, "
+        f"{stats.get('skipped_steps', 0)} periods skipped with the brake engaged): the run is "
+        "not the experiment (docs/safety.md, 'A plant that fell behind its clock')"
+    )
 
 
 def print_realtime_warnings(analysis: BagAnalysis, config: dict, duration: float) -> None:

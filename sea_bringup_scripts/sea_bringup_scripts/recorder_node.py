@@ -47,7 +47,7 @@ from sea_bringup_scripts.bag_writer import ChannelCounts, McapRecordWriter
 from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
 from sea_plant.param_table import ParamDecl
 from sea_plant.ros_common import make_executor, reliable_qos
-from sea_plant.ros_params import declare_all, parse_help
+from sea_plant.ros_params import check_known_parameters, declare_all, parse_help
 from sea_plant.validation import ParameterError
 
 #: Subscription QoS of every recorded topic. RELIABLE so that no message offered by the loop's
@@ -182,6 +182,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: object) -> None:
         super().__init__("sea_recorder", **kwargs)
         values = declare_all(self, RECORDER_DECLS)
+        check_known_parameters(self)  # a misspelt key stops it before the file is made
         output, topics = values["output"], values["topics"]
         chunk_duration = values["chunk_duration"]
         if not output:

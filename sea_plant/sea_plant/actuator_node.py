@@ -40,13 +40,14 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.param_table import ParamDecl
+from sea_plant.param_table import ParamDecl, joint_range_decls, validate_value
 from sea_plant.ros_common import (
     LOOP_PUBLISHER_QOS,
     StopRequest,
@@ -55,14 +56,18 @@ from sea_plant.ros_common import (
     reliable_qos,
     stamp_msg,
 )
-from sea_plant.ros_params import declare_all
+from sea_plant.ros_params import declare_all, on_parameter_change
 from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
+    DEFAULT_JOINT_POSITION_MARGIN,
     NOT_ACTIVE,
     TRIPPED,
+    CommanderCheck,
     CommandWatchdog,
+    JointLimits,
     TorqueGate,
     TorqueLimiter,
+    stall_periods,
 )
 from sea_plant.validation import ParameterError, check_vector
 
@@ -121,6 +126,34 @@ def joint_names(n: int) -> list[str]:
     return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
 
 
+def joint_limit_decls() -> list[ParamDecl]:
+    """The joint trip range (:class:`~sea_plant.safety.JointLimits`), narrowed at run time only.
+
+    ``joint_position_min`` / ``joint_position_max`` have the names and defaults of the
+    controller's and the trajectory node's (:func:`~sea_plant.ros_params.joint_range_decls`),
+    so that one file sets the range for all.
+    """
+    trip = (
+        "; a link beyond it by more than joint_position_margin trips the node (brake, ERROR) "
+        "until re-activated; settable at run time within the range set at start"
+    )
+    return [
+        *(
+            d._replace(description=d.description.split("; a reference")[0] + trip, read_only=False)
+            for d in joint_range_decls()
+        ),
+        ParamDecl(
+            "joint_position_margin",
+            DEFAULT_JOINT_POSITION_MARGIN,
+            "how far a link may go beyond joint_position_min/max before the node trips, rad "
+            "(settable at run time within the value set at start)",
+            0.0,
+            None,
+            read_only=False,
+        ),
+    ]
+
+
 def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
     """The parameters of the loop and of the torque path, shared by plant_node and driver_node."""
     return [
@@ -146,7 +179,7 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "stats_output",
             "",
             "realtime: JSON file written at the stop with the loop statistics measured at the "
-            "node (state-to-command latency, missed cycles); empty: none",
+            "node (state-to-command latency, missed cycles, stalls); empty: none",
         ),
         ParamDecl(
             "torque_limit",
@@ -182,6 +215,16 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "motor (default zeros), each within torque_limit",
         ),
         ParamDecl(
+            "allow_multiple_commanders",
+            False,
+            "false: while more than one publisher is matched on torque_command the node "
+            "applies safe_torque, refuses every command and reports ERROR, until one remains; "
+            "true (settable at run time, for a deliberate hand-over between two controllers): "
+            "commands from all are applied, reported as WARN",
+            read_only=False,
+        ),
+        *joint_limit_decls(),
+        ParamDecl(
             "autostart",
             True,
             "true: configure and activate at start; false: wait in the lifecycle state "
@@ -211,8 +254,18 @@ class ActuatorNode(LifecycleNode):
       the last period), ``steps``, ``commands`` (received, rejected and ignored included),
       ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
       ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
-      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only);
-      level WARN while tripped.
+      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only),
+      ``commanders``, ``commander_faults``, ``interlocked``, ``joint_limit_trips``,
+      ``tripped``, ``stalls``; level WARN while the watchdog is tripped, ERROR while several
+      commanders are refused, while tripped by a joint limit, and in the reports at and after
+      a stall of the real-time loop (each change also published at once).
+
+    Interlocks (docs/safety.md): more than one publisher matched on ``torque_command``
+    (unless ``allow_multiple_commanders``): the safe torque, commands refused, until one
+    remains; a link beyond ``joint_position_min/max`` plus ``joint_position_margin``: the
+    brake, commands refused, until the next activation; the real-time loop more than
+    ``command_timeout`` behind its clock: the brake until the next valid command, the missed
+    periods skipped.
 
     The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
     real-time loop are described in the subclasses' docstrings (the parameters too).
@@ -221,6 +274,8 @@ class ActuatorNode(LifecycleNode):
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
         self._configure_error: Exception | None = None
+        #: What the node is, logged by :meth:`_log_start` (set by the subclass).
+        self._summary = node_name
 
     def _declare_actuator(self, n: int, mode: str) -> None:
         """Declare and validate :func:`actuator_decls` for ``n`` joints; build the torque path.
@@ -242,6 +297,23 @@ class ActuatorNode(LifecycleNode):
         limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
         safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
         self._gate = TorqueGate(limiter, CommandWatchdog(settings["command_timeout"], safe))
+        self._gate.commanders = CommanderCheck(settings["allow_multiple_commanders"])
+        on_parameter_change(
+            self,
+            [d for d in actuator_decls(n) if d.name == "allow_multiple_commanders"],
+            self._set_allow_multiple,
+        )
+        #: The trip range set at start, and the one in force (narrowed at run time).
+        self._start_limits = JointLimits(
+            settings["joint_position_min"],
+            settings["joint_position_max"],
+            settings["joint_position_margin"],
+            n,
+        )
+        self._limits = self._start_limits
+        self._limit_trips = 0
+        self.add_on_set_parameters_callback(self._check_limit_change)
+        self.add_post_set_parameters_callback(self._apply_limit_change)
         self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
@@ -259,6 +331,13 @@ class ActuatorNode(LifecycleNode):
         #: at once), and the longest lateness of a tick, s.
         self.late_ticks = 0
         self.lateness_max_s = 0.0
+        #: Realtime: times the loop fell more than command_timeout behind its clock (re-anchored
+        #: with the brake engaged), the periods skipped, the longest such lateness (s), and the
+        #: count at the last diagnostics report.
+        self.stalls = 0
+        self.skipped_steps = 0
+        self.stall_max_s = 0.0
+        self._stalls_reported = 0
         self._wall_s = 0.0  # wall time of the realtime loop, s
         #: Realtime: distribution of the state-to-command latencies, s (see :meth:`_on_command`),
         #: 1 us to 10 s in 1 % bins: bounded memory however long the run.
@@ -278,6 +357,9 @@ class ActuatorNode(LifecycleNode):
 
     def _on_deactivated(self) -> None:
         """After the brake engaged (deactivate, and shutdown from active)."""
+
+    def _brake_device(self) -> None:
+        """The brake engaged while active (a trip): hold the arm where it is."""
 
     def _start_tick(self) -> None:
         """Realtime: publish the state ``t_0`` when the clock starts."""
@@ -359,6 +441,11 @@ class ActuatorNode(LifecycleNode):
         self._cleanup_device()
         self._clock_start = None
 
+    def _log_start(self) -> None:
+        """The node's summary line, once it runs (after the check of its parameters)."""
+        start = "configures and activates itself" if self.autostart else "waits for configure"
+        self.get_logger().info(f"{self._summary}; {start}")
+
     def _autostart(self) -> None:
         """With ``autostart``: configure and activate now (raise what made configure fail)."""
         if not self.autostart:
@@ -405,6 +492,9 @@ class ActuatorNode(LifecycleNode):
             if late > self.dt:
                 self.late_ticks += 1
             self.lateness_max_s = max(self.lateness_max_s, late)
+            skipped = stall_periods(round(late * 1e9), self._dt_ns, self._gate.watchdog.timeout_ns)
+            if skipped:
+                self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
             self._tick()
@@ -412,6 +502,30 @@ class ActuatorNode(LifecycleNode):
         if self.stats_output:
             Path(self.stats_output).write_text(json.dumps(self.loop_statistics()))
         self._linger(executor)
+
+    def _re_anchor(self, skipped: int, late: float) -> None:
+        """The loop fell ``late`` s behind: brake, skip ``skipped`` periods, report at once.
+
+        The clock and the stamps move on by the skipped periods, so the next state is stamped
+        with the present; nothing is integrated or applied over them (the simulated arm held
+        by the brake). The brake releases at the next valid command, as after an activation.
+        """
+        self._clock_start += skipped * self.dt
+        self._stamp0_ns += skipped * self._dt_ns
+        self.stalls += 1
+        self.skipped_steps += skipped
+        self.stall_max_s = max(self.stall_max_s, late)
+        if self._gate.active:
+            self._gate.brake()
+        self._brake_device()
+        self._published_ns = None  # the state before the stall is answered by nobody now
+        self.get_logger().error(
+            f"fell {late * 1e3:.0f} ms behind the clock (longer than command_timeout "
+            f"{self._gate.watchdog.timeout * 1e3:g} ms): brake engaged, {skipped} periods "
+            f"skipped, the next state stamped t = {_seconds(self._now_ns() + self._dt_ns)} s; "
+            "commands are applied again from the next valid one"
+        )
+        self._publish_diagnostics(periodic=False)
 
     def _start_clock(self) -> None:
         """Start the clock ``t_0`` if active and joint_states is matched ``min_subscribers``."""
@@ -428,7 +542,9 @@ class ActuatorNode(LifecycleNode):
     def loop_statistics(self) -> dict[str, float | int]:
         """Realtime loop figures since the configure, measured at the node.
 
-        Keys: ``steps``, ``commands``, ``rejected``, ``missed`` (cycles from the first command
+        Keys: ``steps``, ``commands``, ``rejected``, ``stalls`` (times the loop fell more than
+        ``command_timeout`` behind and was re-anchored), ``skipped_steps``, ``stall_ms_max``,
+        ``missed`` (cycles from the first command
         on whose command came after the next state was due), ``missed_fraction`` (of the steps
         since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
         (state published -> command received, ms, to 0.5 %: :class:`LogHistogram`; NaN without
@@ -442,6 +558,9 @@ class ActuatorNode(LifecycleNode):
             "steps": self.steps,
             "commands": self._gate.commands,
             "rejected": self._gate.rejected,
+            "stalls": self.stalls,
+            "skipped_steps": self.skipped_steps,
+            "stall_ms_max": self.stall_max_s * 1e3,
             "missed": self.missed,
             "missed_fraction": self.missed / cycles if cycles else 0.0,
             "latency_ms_p50": float(p50),
@@ -454,6 +573,87 @@ class ActuatorNode(LifecycleNode):
         }
 
     # -- torque path ----------------------------------------------------------------------------
+    def _set_allow_multiple(self, values: dict[str, object]) -> None:
+        commanders = self._gate.commanders
+        commanders.allow_multiple = bool(values["allow_multiple_commanders"])
+        self.get_logger().info(
+            f"allow_multiple_commanders {str(commanders.allow_multiple).lower()}"
+        )
+        self._publish_diagnostics(periodic=False)
+
+    def _limit_changes(self, parameters: list) -> dict[str, object]:
+        """The validated new values of the joint limit parameters among ``parameters``."""
+        decls = {d.name: d for d in joint_limit_decls()}
+        ours = [p for p in parameters if p.name in decls]
+        return {p.name: validate_value(decls[p.name], p.value) for p in ours}
+
+    def _check_limit_change(self, parameters: list) -> SetParametersResult:
+        try:
+            values = self._limit_changes(parameters)
+            if values:
+                self._start_limits.narrowed(values, self._limits)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_limit_change(self, parameters: list) -> None:
+        values = self._limit_changes(parameters)
+        if values:
+            self._limits = self._start_limits.narrowed(values, self._limits)
+            limits = self._limits
+            self.get_logger().info(
+                f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
+            )
+
+    def _check_joint_limits(self, q: np.ndarray) -> None:
+        """Trip (brake, ERROR) when a link is beyond its trip range while active."""
+        gate = self._gate
+        if not gate.active or gate.trip_reason is not None:
+            return
+        reason = self._limits.error(q)
+        if reason is None:
+            return
+        gate.trip(reason)
+        self._limit_trips += 1
+        self._brake_device()
+        self.get_logger().error(
+            f"joint limit trip at t = {_seconds(self._now_ns())} s: {reason}; brake engaged, "
+            "commands refused until the node is re-activated (deactivate, activate)"
+        )
+        self._publish_diagnostics(periodic=False)
+
+    def _check_commanders(self) -> None:
+        """Count the publishers matched on torque_command; log and report a change at once.
+
+        The count is the DDS reader's own (``rcl_subscription_get_publisher_count``, ~2 us):
+        the writers whose samples can reach this subscription. A writer is matched before any
+        of its samples is delivered, so a second commander's first command already finds the
+        count at two; the graph's ``count_publishers`` would also count endpoints with an
+        incompatible QoS, which cannot command, and is updated later than the match.
+        """
+        commanders = self._gate.commanders
+        commanders.update(self._command_sub.get_publisher_count())
+        events = commanders.pop_events()
+        for old, new in events:
+            if new > 1 and commanders.blocking:
+                self.get_logger().error(
+                    f"{new} publishers on torque_command: applying the safe torque "
+                    f"{self._gate.watchdog.safe(self.n).tolist()} N m and refusing every "
+                    "command until one remains (allow_multiple_commanders false)"
+                )
+            elif new > 1:
+                self.get_logger().warn(
+                    f"{new} publishers on torque_command: applied as they come "
+                    "(allow_multiple_commanders true)"
+                )
+            else:
+                self.get_logger().info(
+                    f"{new} publisher(s) on torque_command (was {old}): commands are applied "
+                    "again from the next valid one"
+                )
+        if events:
+            self._publish_diagnostics(periodic=False)
+
     def _now_ns(self) -> int:
         """Time of the latest state ``t_k``, ns: the watchdog's clock."""
         return self._stamp0_ns + self.steps * self._dt_ns
@@ -464,11 +664,17 @@ class ActuatorNode(LifecycleNode):
             self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
             self._published_ns = None
         gate = self._gate
+        self._check_commanders()
         reason = gate.receive(msg.data, self._now_ns())
         if reason == NOT_ACTIVE:
             self.get_logger().info(
                 f"ignored torque_command: {reason}, the node is {self.lifecycle_state} "
                 f"({gate.ignored} ignored)",
+                throttle_duration_sec=1.0,
+            )
+        elif reason is not None and gate.interlock() is not None:
+            self.get_logger().warn(
+                f"refused torque_command: {reason} ({gate.interlocked} refused)",
                 throttle_duration_sec=1.0,
             )
         elif reason is not None:
@@ -480,6 +686,7 @@ class ActuatorNode(LifecycleNode):
 
     def _applied_torque(self) -> np.ndarray:
         """The torque to apply over the step from ``t_k`` (logs the watchdog's transitions)."""
+        self._check_commanders()
         u = self._gate.torque(self._now_ns())
         for event in self._gate.watchdog.pop_events():
             silence_ms = (event.time_ns - event.last_ns) * 1e-6
@@ -519,8 +726,31 @@ class ActuatorNode(LifecycleNode):
         self._state_pub.publish(msg)
         if self.mode == "realtime":
             self._published_ns = time.perf_counter_ns()
+        self._check_joint_limits(q)
 
-    def _publish_diagnostics(self) -> None:
+    def _diagnostic_problems(self) -> tuple[bytes, list[str]]:
+        """The diagnostics level and what is wrong: ERROR for a fault, WARN for a degradation."""
+        gate = self._gate
+        errors, warnings = [], []
+        if gate.trip_reason is not None:
+            errors.append(f"tripped: {gate.trip_reason}")
+        if self.stalls > self._stalls_reported:
+            errors.append(
+                f"fell behind the clock {self.stalls - self._stalls_reported} time(s) since the "
+                f"last report (longest {self.stall_max_s * 1e3:.0f} ms; brake engaged)"
+            )
+        if gate.commanders.blocking:
+            errors.append(f"{gate.commanders.count} commanders on torque_command: safe torque")
+        elif gate.commanders.several:
+            warnings.append(f"{gate.commanders.count} commanders on torque_command (allowed)")
+        if gate.watchdog.tripped:
+            warnings.append("command watchdog tripped")
+        if errors:
+            return DiagnosticStatus.ERROR, errors + warnings
+        return (DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK), warnings
+
+    def _publish_diagnostics(self, periodic: bool = True) -> None:
+        """Publish the diagnostics; ``periodic`` False: a report at once, on a fault's change."""
         if self._diag_pub is None:  # a timer event queued before the cleanup that destroyed it
             return
         now, steps = time.monotonic(), self.steps
@@ -529,10 +759,11 @@ class ActuatorNode(LifecycleNode):
         rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
         gate = self._gate
         limiter, tripped = gate.limiter, gate.watchdog.tripped
+        level, problems = self._diagnostic_problems()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
+            level=level,
             name=self.get_name(),
-            message=f"{self.mode}, command watchdog tripped" if tripped else self.mode,
+            message=", ".join([self.mode, *problems]),
             values=[
                 KeyValue(key="lifecycle_state", value=self.lifecycle_state),
                 KeyValue(key="rate_hz", value=f"{rate:.1f}"),
@@ -547,8 +778,16 @@ class ActuatorNode(LifecycleNode):
                 KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
                 KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
                 KeyValue(key="dropped", value=str(gate.faults.dropped)),
+                KeyValue(key="commanders", value=str(gate.commanders.count)),
+                KeyValue(key="commander_faults", value=str(gate.commanders.faults)),
+                KeyValue(key="interlocked", value=str(gate.interlocked)),
+                KeyValue(key="joint_limit_trips", value=str(self._limit_trips)),
+                KeyValue(key="tripped", value=str(gate.trip_reason is not None).lower()),
+                KeyValue(key="stalls", value=str(self.stalls)),
             ],
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp_msg(self._now_ns())
         self._diag_pub.publish(msg)
+        if periodic:  # a stall is ERROR in the report made at it and in the next periodic one
+            self._stalls_reported = self.stalls

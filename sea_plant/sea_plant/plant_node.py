@@ -164,7 +164,11 @@ class PlantNode(ActuatorNode):
       (realtime, since the start), ``limited_samples`` (steps the
       limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
       limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
-      dropped by the fault injection); level WARN while tripped.
+      dropped by the fault injection), ``commanders`` (publishers matched on
+      torque_command), ``commander_faults``, ``interlocked`` (commands refused by an
+      interlock), ``joint_limit_trips``, ``tripped``; level WARN while the watchdog is
+      tripped, ERROR while several commanders are refused and while tripped by a joint
+      limit (published at once on each change).
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -194,7 +198,10 @@ class PlantNode(ActuatorNode):
       normally arrives within the period, so it is the one applied, as in lockstep and
       ``sea sim`` (the computing delay, a fraction of a period, is neglected as there); a
       command that arrives after ``t_k`` counts as a missed cycle and the previous one is
-      held one more period. A late tick is caught up at once, so the stamps have no gap.
+      held one more period. A late tick is caught up at once, so the stamps have no gap; a
+      loop more than ``command_timeout`` late (it fell behind: a stopped or starved process)
+      engages the brake and skips the missed periods, so the next stamp is the present
+      (logged, ERROR, ``stalls`` in the statistics; docs/safety.md).
       The plant measures the state-to-command latency: from publishing a state to receiving
       the next command (commands carry no stamp; they are paired by order, the first command
       after a state answering it). The diagnostics report it, and ``stats_output`` names a
@@ -250,6 +257,14 @@ class PlantNode(ActuatorNode):
     safe_torque : float list, N m, default zeros (N)
         Torque per motor while the watchdog is tripped, each in
         ``[-torque_limit, torque_limit]``.
+    joint_position_min, joint_position_max : float list, rad, default [-pi], [pi], settable
+        Joint range (one value for every joint, or one per joint); with
+        ``joint_position_margin`` (rad, default 0.5, settable) the trip range: a link beyond
+        it trips the node (brake, ERROR, commands refused) until re-activated. At run time
+        only within the trip range set at start.
+    allow_multiple_commanders : bool, default false, settable at run time
+        False: while more than one publisher is matched on torque_command, the safe torque
+        and every command refused (ERROR); true: all applied (WARN), for a hand-over.
     autostart : bool, default true
         Configure and activate at start; false: wait in ``unconfigured`` for a manager.
     command_delay : float, s, default 0.0, settable at run time
@@ -288,10 +303,9 @@ class PlantNode(ActuatorNode):
         self._hold_timer = None
         self._held_published: float | None = None  # monotonic time of the last hold publish
         self._first_match: float | None = None  # monotonic time of the first matched subscriber
-        start = "configures and activates itself" if self.autostart else "waits for configure"
-        self.get_logger().info(
+        self._summary = (
             f"{self.mode}, {n} joints, dt = {self.dt:g} s, {sim['substeps']} RK4 substep(s), "
-            f"held at q0 = {self._q0.tolist()} rad until the first command; {start}"
+            f"held at q0 = {self._q0.tolist()} rad until the first command"
         )
 
     # -- lifecycle: the simulated arm ------------------------------------------------------------
@@ -313,8 +327,11 @@ class PlantNode(ActuatorNode):
 
     def _on_deactivated(self) -> None:
         """The brake locks the arm where it is; lockstep: the state keeps being re-sent."""
-        self._x = self.model.at_rest(self._x)
+        self._brake_device()
         self._start_hold()
+
+    def _brake_device(self) -> None:
+        self._x = self.model.at_rest(self._x)
 
     def _start_hold(self) -> None:
         """Lockstep: publish (or re-send) the current state until the next applied command."""
@@ -330,6 +347,7 @@ class PlantNode(ActuatorNode):
     def spin(self, executor: Executor) -> None:
         """Run the node in ``executor`` until stopped, the context shuts down, or ``shutdown``."""
         executor.add_node(self)
+        self._log_start()
         self._autostart()
         if self.mode == "lockstep":
             spin_until_stopped(executor, self.context, lambda: self.finalized)

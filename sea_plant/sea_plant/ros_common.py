@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import signal
+import sys
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -20,11 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from sea_plant.ros_params import check_known_parameters
+from sea_plant.ros_params import EXIT_BAD_PARAMETER, RCLError, check_known_parameters
 from sea_plant.validation import ParameterError
-
-#: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
-EXIT_BAD_PARAMETER = 2
 
 # Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
 _SPIN_TIMEOUT_S = 0.1
@@ -62,7 +60,15 @@ def ros_context(domain_id: int | None) -> Context:
     run``, ``sea replay``, ``sea check-driver``).
     """
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    # No arguments: with None rcl would read this process's command line, and `sea
+    # check-driver -- CMD --ros-args -r __node:=plant_node` renamed the checker's own nodes to
+    # plant_node (their parameter services answered for the driver's).
+    rclpy.init(
+        args=[],
+        context=context,
+        domain_id=domain_id,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
     return context
 
 
@@ -127,7 +133,11 @@ def run_node(
     not declare (:func:`check_known_parameters`). ``make_node`` may also build a composition
     of nodes run by one ``spin``: an object with ``destroy_node()`` and a ``nodes`` list.
     """
-    rclpy.init(args=None if args is None else list(args))
+    try:
+        rclpy.init(args=None if args is None else list(args))
+    except RCLError as exc:  # ROS arguments rcl refuses (strip_ros_args checks them first)
+        print(f"{name}: invalid ROS arguments: {exc}", file=sys.stderr)
+        return EXIT_BAD_PARAMETER
     node = None
     try:
         node = make_node()

@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
+import re
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -25,10 +27,18 @@ from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
 )
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 
 from sea_plant.param_table import ParamDecl, help_text, validate_value
 from sea_plant.validation import ParameterError, UnknownParameterError
+
+#: Exit code of a node started with an invalid parameter or bad ROS arguments (argparse's
+#: code for bad usage).
+EXIT_BAD_PARAMETER = 2
+#: What rcl raises for arguments or a context it cannot make (RCLInvalidROSArgsError and
+#: others derive from it).
+RCLError = rclpy_implementation.RCLError
 
 # IntegerRange needs both ends; this stands for "no upper bound".
 _INT_MAX = 2**63 - 1
@@ -153,20 +163,59 @@ def check_known_parameters(node: Node) -> None:
         )
 
 
+def ros_arguments_error(args: Sequence[str]) -> str | None:
+    """Why rcl cannot take the ROS arguments of ``args`` (e.g. a ``--params-file``), or None.
+
+    A missing parameter file is named as such; anything else rcl refuses (a file that is not
+    YAML, or not a parameter file, a malformed ``-p`` or remap) with rcl's own reason, on one
+    line (without the C source locations rcl appends).
+    """
+    from rclpy.utilities import remove_ros_args
+
+    args = list(args)
+    ros = args[args.index("--ros-args") :] if "--ros-args" in args else []
+    for flag, value in zip(ros, ros[1:], strict=False):
+        if flag == "--params-file" and not Path(value).is_file():
+            return f"--params-file {value}: no such file"
+    try:
+        remove_ros_args(args)
+    except RCLError as exc:
+        reason = re.sub(r",? at /[^,]*:\d+", "", str(exc)).strip()
+        return reason.removeprefix("Failed to parse ROS arguments: ")
+    return None
+
+
+def strip_ros_args(prog: str, args: Sequence[str] | None) -> list[str]:
+    """The command line ``args`` (``sys.argv`` if None) without its ROS arguments.
+
+    ROS arguments that rcl cannot take (:func:`ros_arguments_error`: a missing or unparsable
+    ``--params-file``) stop the program here, before anything starts: one line
+    ``<prog>: invalid ROS arguments: <reason>`` on stderr, exit code
+    :data:`EXIT_BAD_PARAMETER`, never a traceback.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    args = list(sys.argv if args is None else args)
+    reason = ros_arguments_error(args)
+    if reason is not None:
+        print(f"{prog}: invalid ROS arguments: {reason}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_PARAMETER)
+    return remove_ros_args(args)
+
+
 def parse_help(
     prog: str, description: str, decls: Sequence[ParamDecl], args: Sequence[str] | None
 ) -> None:
     """Answer ``--help`` (exit 0) before ROS starts; reject unknown non-ROS arguments (exit 2).
 
     ``args`` is the full command line (program name first), ``sys.argv`` if None; the ROS
-    arguments (``--ros-args ...``) are left to rclpy.
+    arguments (``--ros-args ...``) are left to rclpy, once they are known to parse
+    (:func:`strip_ros_args`: a bad ``--params-file`` exits 2 with one line).
     """
-    from rclpy.utilities import remove_ros_args
-
     parser = argparse.ArgumentParser(
         prog=prog,
         description=description,
         epilog=help_text(decls),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.parse_args(remove_ros_args(list(sys.argv if args is None else args))[1:])
+    parser.parse_args(strip_ros_args(prog, args)[1:])

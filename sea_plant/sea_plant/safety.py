@@ -9,11 +9,16 @@ ROS and costs a few microseconds per sample.
 - :class:`CommandWatchdog`: the plant's fallback to a safe torque when no valid command came
   for ``timeout``, with logged transitions.
 - :class:`TorqueGate`: the whole path of a torque command to the motors (checks, brake,
-  watchdog, limits, lifecycle state), shared by the plant node and the driver skeleton.
+  watchdog, limits, lifecycle state, interlocks), shared by the plant node and the driver
+  skeleton.
+- :class:`CommanderCheck`: more than one commander on ``torque_command`` is a fault.
+- :func:`stall_periods`: how many periods a real-time loop that fell behind skips.
 - :class:`StateWatchdog`: the controller's detection of a silent plant, and its filter of stale
   or out-of-order state stamps.
 - :func:`validate_command`, :func:`validate_state`: why an input array is unusable, or None.
 - :class:`JointRange`: the configured joint position range, and why a reference is outside it.
+- :class:`JointLimits`: the actuator's trip range (the joint range plus a margin), narrowed
+  at run time only.
 
 Times given to the watchdogs are integer nanoseconds (ROS time or a monotonic clock, one clock
 per watchdog); time constants are seconds.
@@ -41,6 +46,12 @@ RECOVERED = "recovered"
 #: zero is for this planar arm a runaway or wrapped angle, not a motion to follow. A real
 #: arm's end stops set it.
 DEFAULT_JOINT_POSITION_LIMIT = math.pi
+#: Default ``joint_position_margin`` of the plant and driver, rad: how far beyond the joint
+#: range (where the controller already refuses references) a link may go before the actuator
+#: trips. Half a radian holds the paper's DSC-BC tracking error (below 1e-4 rad) with room for
+#: any controller that tracks at all, and trips a runaway (8.7 and 31 rad were measured) at
+#: 3.64 rad, within a turn of the zero.
+DEFAULT_JOINT_POSITION_MARGIN = 0.5
 
 
 def array_error(values: Sequence[float] | np.ndarray, size: int, what: str) -> str | None:
@@ -135,6 +146,95 @@ class JointRange:
         """Raise :class:`~sea_plant.validation.ParameterError` naming ``name[i]`` if outside."""
         for i, value in enumerate(np.asarray(q, dtype=float)):
             check_scalar(f"{name}[{i}]", value, self.q_min[i], self.q_max[i])
+
+
+class JointLimits:
+    """The actuator's joint trip: a link beyond ``[q_min_i - margin, q_max_i + margin]`` (rad).
+
+    Parameters
+    ----------
+    q_min, q_max : sequence of float
+        ``joint_position_min`` / ``joint_position_max``, rad, one for every joint or one per
+        joint (checked as :class:`JointRange`).
+    margin : float
+        ``joint_position_margin``, rad, in [0, inf).
+    n : int
+        Number of joints.
+    """
+
+    def __init__(
+        self, q_min: Sequence[float], q_max: Sequence[float], margin: float, n: int
+    ) -> None:
+        self.range = JointRange(q_min, q_max, n)
+        self.margin = check_scalar("joint_position_margin", margin, 0.0, None)
+        self.lower = self.range.q_min - self.margin
+        self.upper = self.range.q_max + self.margin
+        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
+
+    def error(self, q: Sequence[float] | np.ndarray) -> str | None:
+        """Why link angles ``q`` (rad, one per joint) trip the actuator, or None.
+
+        A non-finite angle trips too (it is outside every range). About 2 us for two joints
+        inside (the check of every plant step): Python floats, not numpy, on so few values.
+        """
+        values = q.tolist() if isinstance(q, np.ndarray) else list(q)
+        if all(a <= v <= b for a, v, b in zip(self._lower, values, self._upper, strict=True)):
+            return None
+        q = np.asarray(q, dtype=float)
+        outside = np.flatnonzero(~((q >= self.lower) & (q <= self.upper)))
+        if outside.size == 0:
+            return None
+        return "; ".join(
+            f"joint{i + 1} at {q[i]:.6g} rad, beyond [{self.lower[i]:.6g}, {self.upper[i]:.6g}] "
+            f"(joint_position_min/max {self.range.q_min[i]:g}/{self.range.q_max[i]:g} "
+            f"and joint_position_margin {self.margin:g})"
+            for i in outside
+        )
+
+    def narrowed(
+        self, values: dict[str, object], current: JointLimits | None = None
+    ) -> JointLimits:
+        """``current`` (default: these) with some of the three parameters changed, within these.
+
+        These limits are the ones set at start; at run time the trip range can only be
+        narrowed within them (a test window, a tighter work cell), and widened back to them.
+
+        Parameters
+        ----------
+        values : dict
+            New values by parameter name (``joint_position_min``, ``joint_position_max``,
+            ``joint_position_margin``; the others are kept from ``current``).
+        current : JointLimits, optional
+            The limits in force.
+
+        Raises
+        ------
+        ParameterError
+            A new value is invalid, or the trip range would leave these limits' on some joint
+            (wider needs a restart with the new values).
+        """
+        current = current or self
+        new = JointLimits(
+            values.get("joint_position_min", current.range.q_min.tolist()),
+            values.get("joint_position_max", current.range.q_max.tolist()),
+            values.get("joint_position_margin", current.margin),
+            self.range.q_min.size,
+        )
+        for name, beyond, bounds in (
+            ("joint_position_min", new.lower < self.lower, self.lower),
+            ("joint_position_max", new.upper > self.upper, self.upper),
+        ):
+            if beyond.any():
+                i = int(np.argmax(beyond))
+                shown = name if name in values else "joint_position_margin"
+                raise ParameterError(
+                    shown,
+                    values[shown],
+                    f"at run time a trip range within the one set at start: joint{i + 1} "
+                    f"{'above' if name.endswith('min') else 'below'} {bounds[i]:.6g} rad "
+                    "(limit and margin)",
+                )
+        return new
 
 
 def _per_joint(name: str, values: Sequence[float], n: int) -> np.ndarray:
@@ -340,6 +440,7 @@ class CommandWatchdog:
     ) -> None:
         self._silence = _Silence("command_timeout", timeout)
         self.timeout = self._silence.timeout
+        self.timeout_ns = self._silence.timeout_ns
         self.safe_torque = None if safe_torque is None else check_vector("safe_torque", safe_torque)
 
     @property
@@ -380,17 +481,108 @@ class CommandWatchdog:
         """
         if not self._silence.silent(now_ns):
             return u_latest, False
+        return self.safe(np.size(u_latest)), True
+
+    def safe(self, n: int) -> np.ndarray:
+        """The safe torque for ``n`` motors, N m (a new array; zeros by default)."""
         if self.safe_torque is None:
-            return np.zeros_like(u_latest, dtype=float), True
-        return np.broadcast_to(self.safe_torque, np.shape(u_latest)).copy(), True
+            return np.zeros(n)
+        return np.broadcast_to(self.safe_torque, (n,)).copy()
 
     def pop_events(self) -> list[WatchdogEvent]:
         """The transitions since the previous call, oldest first (each is returned once)."""
         return self._silence.pop_events()
 
 
+def stall_periods(late_ns: int, dt_ns: int, timeout_ns: int) -> int:
+    """Periods a real-time loop skips when it is ``late_ns`` behind a deadline, or 0.
+
+    A loop up to ``timeout_ns`` (the command watchdog's ``command_timeout``) late catches up
+    step by step: its states are late but still usable. Beyond, it fell behind: the states it
+    would catch up with are all older than the watchdogs allow, and on a loaded machine it may
+    never catch up (one such plant stayed 3 s behind and the controller never commanded
+    again). It then skips the whole periods it is late, so that its next deadline is the
+    latest one due, and its stamps jump to the present.
+
+    Parameters
+    ----------
+    late_ns : int
+        Time since the deadline of the next step, ns.
+    dt_ns : int
+        Period, ns, > 0.
+    timeout_ns : int
+        Largest lateness caught up, ns.
+    """
+    if late_ns <= timeout_ns:
+        return 0
+    return late_ns // dt_ns
+
+
 #: Reason :meth:`TorqueGate.receive` gives for a command that came while not active.
 NOT_ACTIVE = "torque is applied only in the active state"
+
+
+class CommanderCheck:
+    """More than one publisher matched on ``torque_command`` is a fault, unless allowed.
+
+    Two commanders (a second controller, a forgotten ``ros2 topic pub``, a replayed bag) make
+    the actuator apply whichever command came last. The node hands over the number of
+    publishers its command subscription has matched (:meth:`update`, at each step and each
+    command); while more than one is matched and ``allow_multiple`` is false, :attr:`blocking`
+    is True and the gate applies the safe torque and refuses every command.
+
+    Parameters
+    ----------
+    allow_multiple : bool
+        ``allow_multiple_commanders``: True lets several commanders through (a deliberate
+        hand-over); they are still counted and reported.
+
+    Attributes
+    ----------
+    count : int
+        Publishers matched at the last :meth:`update` (0 before the first).
+    faults : int
+        Times the count went from at most one to more than one.
+    events : list of tuple(int, int)
+        ``(old count, new count)`` of each change across one commander, for the node to log
+        once (:meth:`pop_events`).
+    """
+
+    def __init__(self, allow_multiple: bool = False) -> None:
+        self.allow_multiple = bool(allow_multiple)
+        self.count = 0
+        self.faults = 0
+        self.events: list[tuple[int, int]] = []
+
+    @property
+    def several(self) -> bool:
+        """Whether more than one commander is matched."""
+        return self.count > 1
+
+    @property
+    def blocking(self) -> bool:
+        """Whether the commands are refused: several commanders and not allowed."""
+        return self.count > 1 and not self.allow_multiple
+
+    def update(self, count: int) -> None:
+        """Take the number of publishers matched now; a change across one is an event."""
+        if (count > 1) != (self.count > 1):
+            self.events.append((self.count, count))
+            if count > 1:
+                self.faults += 1
+        self.count = count
+
+    def reason(self) -> str:
+        """Why commands are refused (meaningful while :attr:`blocking`)."""
+        return (
+            f"{self.count} publishers on torque_command (one commander allowed; "
+            "allow_multiple_commanders false): applying the safe torque until one remains"
+        )
+
+    def pop_events(self) -> list[tuple[int, int]]:
+        """The changes since the previous call, oldest first (each is returned once)."""
+        events, self.events = self.events, []
+        return events
 
 
 class TorqueGate:
@@ -404,6 +596,13 @@ class TorqueGate:
     drops; none by default) before it becomes the latest one. From construction
     and from each :meth:`deactivate` until the first valid command received while active, the
     brake is engaged: no torque (zeros), the arm held.
+
+    Interlocks: while :attr:`commanders` is blocking (several publishers on
+    ``torque_command``) the watchdog's safe torque is applied (through the limits) and every
+    command is refused, until one commander remains. :meth:`trip` (a joint beyond its limits)
+    engages the brake and refuses every command until the next :meth:`activate`;
+    :meth:`brake` (the plant fell behind its clock) engages the brake until the next valid
+    command. Refused commands are counted in ``interlocked``.
 
     Parameters
     ----------
@@ -422,11 +621,15 @@ class TorqueGate:
         Latest valid command, N m (zeros before the first).
     applied : ndarray, shape (n,)
         Torque returned by the last :meth:`torque` call, N m (zeros while braked).
-    commands, rejected, ignored : int
-        Commands received (all of them), rejected as unusable while active, and ignored
-        because the gate was not active.
+    commands, rejected, ignored, interlocked : int
+        Commands received (all of them), rejected as unusable while active, ignored because
+        the gate was not active, and refused by an interlock.
     faults : CommandFaults
         Fault injection on the valid commands (settable; the default injects nothing).
+    commanders : CommanderCheck
+        The check of the number of commanders (settable; default: one allowed).
+    trip_reason : str or None
+        Why the gate tripped (:meth:`trip`), until the next :meth:`activate`.
     """
 
     def __init__(self, limiter: TorqueLimiter, watchdog: CommandWatchdog) -> None:
@@ -440,11 +643,31 @@ class TorqueGate:
         self.commands = 0
         self.rejected = 0
         self.ignored = 0
+        self.interlocked = 0
         self.faults = CommandFaults()
+        self.commanders = CommanderCheck()
+        self.trip_reason: str | None = None
 
     def activate(self) -> None:
-        """Let valid commands through; the brake stays engaged until the first one."""
+        """Let valid commands through (a trip is cleared); the brake holds until the first."""
         self.active = True
+        self.trip_reason = None
+
+    def brake(self) -> None:
+        """Engage the brake at once (zero torque); the next valid command releases it.
+
+        As after an activation: the limiter forgets its previous torque, delayed commands of
+        the fault injection are dropped.
+        """
+        self.braked = True
+        self.applied = np.zeros(self.n)
+        self.limiter.reset(None)
+        self.faults.clear()
+
+    def trip(self, reason: str) -> None:
+        """Engage the brake and refuse every command until the next :meth:`activate`."""
+        self.trip_reason = reason
+        self.brake()
 
     def deactivate(self) -> None:
         """Engage the brake at once: zero torque, commands ignored until :meth:`activate`.
@@ -453,10 +676,7 @@ class TorqueGate:
         after the next activation is magnitude-limited only, as the very first one.
         """
         self.active = False
-        self.braked = True
-        self.applied = np.zeros(self.n)
-        self.limiter.reset(None)
-        self.faults.clear()
+        self.brake()
 
     def receive(self, u: Sequence[float] | np.ndarray, now_ns: int) -> str | None:
         """Take a command received at ``now_ns`` (ns); None if it will be applied, else why not.
@@ -464,15 +684,21 @@ class TorqueGate:
         Returns
         -------
         str or None
-            :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the reason of
-            :func:`validate_command` (counted in ``rejected``; the latest valid command stays)
-            for an unusable one; None for a valid one, which releases the brake when
-            :attr:`faults` hands it out (at once without a fault; later, or never if dropped).
+            :data:`NOT_ACTIVE` (counted in ``ignored``) while not active; the interlock's
+            reason (counted in ``interlocked``) while tripped or with several commanders; the
+            reason of :func:`validate_command` (counted in ``rejected``; the latest valid
+            command stays) for an unusable one; None for a valid one, which releases the brake
+            when :attr:`faults` hands it out (at once without a fault; later, or never if
+            dropped).
         """
         self.commands += 1
         if not self.active:
             self.ignored += 1
             return NOT_ACTIVE
+        interlock = self.interlock()
+        if interlock is not None:
+            self.interlocked += 1
+            return interlock
         reason = validate_command(u, self.n)
         if reason is not None:
             self.rejected += 1
@@ -481,20 +707,34 @@ class TorqueGate:
         self._take_due(now_ns)
         return None
 
+    def interlock(self) -> str | None:
+        """Why commands are refused now (a trip, several commanders), or None."""
+        if self.trip_reason is not None:
+            return f"tripped ({self.trip_reason}); re-activate to clear"
+        if self.commanders.blocking:
+            return self.commanders.reason()
+        return None
+
     def _take_due(self, now_ns: int) -> None:
         """Make the newest command that :attr:`faults` hands out at ``now_ns`` the latest."""
         u = self.faults.take(now_ns)
-        if u is not None:
+        if u is not None and self.interlock() is None:
             self.command = u
             self.braked = False
             self.watchdog.feed(now_ns)
 
     def torque(self, now_ns: int) -> np.ndarray:
-        """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked."""
+        """The torque to apply from step time ``now_ns`` (ns) on, N m: zeros while braked.
+
+        With several commanders (and not allowed) the safe torque, through the limits.
+        """
         if self.active:
             self._take_due(now_ns)
         if not self.braked:
-            u, _ = self.watchdog.command(now_ns, self.command)
+            if self.commanders.blocking:
+                u = self.watchdog.safe(self.n)
+            else:
+                u, _ = self.watchdog.command(now_ns, self.command)
             self.applied = self.limiter.apply(u)
         return self.applied
 
