@@ -34,18 +34,8 @@ NODES = [
     ("sea_controller.controller_node", ["--controller", "adaptive"], "adaptive_dsc_node"),
     ("sea_bringup_scripts.recorder_node", [], "sea_recorder"),
 ]
-#: The controller autostarts in its constructor, before run_node's check, and parses its
-#: command line with rclpy's remove_ros_args: both in controller_node.py (the lead's; see the
-#: report of branch nodesafety). Strict: these turn into failures once it is fixed.
-CONTROLLER_PENDING = pytest.mark.xfail(
-    strict=True,
-    reason="controller_node.py: check_known_parameters before its autostart, strip_ros_args",
-)
 #: Every entry point, for the --params-file tests: the nodes and the composed loop.
-ENTRY_POINTS = [
-    pytest.param(m, a, n, marks=CONTROLLER_PENDING) if "controller" in m else (m, a, n)
-    for m, a, n in [*NODES, ("sea_bringup_scripts.composed", [], "composed_loop")]
-]
+ENTRY_POINTS = [*NODES, ("sea_bringup_scripts.composed", [], "composed_loop")]
 DECLS = {
     "sea_recorder": list(RECORDER_DECLS),
     "plant_node": plant_decls(),
@@ -136,24 +126,7 @@ def test_unparsable_params_file_exits_2_with_one_line_naming_it(
     assert "invalid ROS arguments" in line and str(params) in line
 
 
-#: trajectory_node logs its summary line in its constructor, before run_node's check (one line
-#: too many; trajectory_node.py is the lead's). Strict, as CONTROLLER_PENDING.
-TRAJECTORY_PENDING = pytest.mark.xfail(
-    strict=True, reason="trajectory_node.py: its summary line comes before the check"
-)
-
-
-@pytest.mark.parametrize(
-    ("module", "args", "node"),
-    [
-        pytest.param(*e, marks=CONTROLLER_PENDING)
-        if "controller" in e[0]
-        else pytest.param(*e, marks=TRAJECTORY_PENDING)
-        if "trajectory" in e[0]
-        else e
-        for e in NODES
-    ],
-)
+@pytest.mark.parametrize(("module", "args", "node"), NODES)
 def test_unknown_key_stops_the_node_before_it_starts(node_processes, tmp_path, module, args, node):
     """Exit 2 with the one error line and nothing else: no transition, no file."""
     output = tmp_path / "never.mcap"

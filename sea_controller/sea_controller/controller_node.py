@@ -42,7 +42,6 @@ from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
@@ -95,7 +94,7 @@ from sea_plant.ros_common import (
     run_node,
     spin_until_stopped,
 )
-from sea_plant.ros_params import declare_all
+from sea_plant.ros_params import check_known_parameters, declare_all, strip_ros_args
 from sea_plant.safety import (
     TRIPPED,
     JointRange,
@@ -528,6 +527,8 @@ class ControllerNode(LifecycleNode):
         #: ``autostart`` parameter: configured and activated here, so that the node also
         #: works when composed with others in one executor (``sea_bringup_scripts.composed``).
         self.autostart = bool(values["autostart"])
+        # Before the autostart: a misspelt key stops the node before it does anything.
+        check_known_parameters(self)
         if self.autostart:
             for transition in (self.trigger_configure, self.trigger_activate):
                 if transition() != TransitionCallbackReturn.SUCCESS:
@@ -908,7 +909,7 @@ def parse_args(args: list[str] | None, kind: str | None) -> str:
     )
     if kind is None:
         parser.add_argument("--controller", choices=sorted(NODE_NAMES), default="dsc")
-    options = parser.parse_args(remove_ros_args(list(sys.argv if args is None else args))[1:])
+    options = parser.parse_args(strip_ros_args(parser.prog, args)[1:])
     return kind or options.controller
 
 

@@ -25,7 +25,7 @@ from sea_plant.ros_common import (
     run_node,
     spin_until_stopped,
 )
-from sea_plant.ros_params import declare_all, parse_help
+from sea_plant.ros_params import check_known_parameters, declare_all, parse_help
 from sea_trajectory.schedule import schedule_from_values, trajectory_decls
 from sea_trajectory.window_cdr import WindowEncoder
 
@@ -129,6 +129,7 @@ class TrajectoryNode(Node):
             self._command_sub = self.create_subscription(
                 Float64MultiArray, "torque_command", self._on_first_command, STATE_QOS
             )
+        check_known_parameters(self)  # before the summary: a misspelt key is the only line
         self.get_logger().info(
             f"{values['profile']} from {forward.q0.tolist()} to {forward.qf.tolist()} rad, "
             f"motion {forward.t_start:g} to {forward.t_end:g} s after the origin"
