@@ -449,9 +449,24 @@ def assert_accounted_realtime_bag(bag: Path, record_property) -> BagAnalysis:
     return analysis
 
 
+def assert_ended_cleanly_or_reported_a_stall(code: int, bag: Path, stderr: str) -> None:
+    """Exit 0, or, if the machine stalled the plant past command_timeout, exit 1 saying so.
+
+    A real-time run on a shared machine can be stalled (issue 12: the plant then brakes,
+    skips the periods, and sea run warns and exits 1); the recording is checked either way.
+    """
+    if code == 0:
+        assert "fell behind its clock" not in stderr
+        return
+    stats = json.loads(plan.plant_stats_path(bag).read_text())
+    assert code == 1 and stats["stalls"] > 0, stderr
+    assert "fell behind its clock" in stderr
+    print(f"the plant stalled {stats['stalls']} times (longest {stats['stall_ms_max']:.0f} ms)")
+
+
 def test_realtime_run_records_1khz_and_accounts_for_every_step(tmp_path, record_property):
     run = sea_run(tmp_path, "dsc", "realtime", REALTIME_DURATION_S, paper_config(tmp_path))
-    assert run.returncode == 0, run.output()
+    assert_ended_cleanly_or_reported_a_stall(run.returncode, run.bag, run.stderr)
     analysis = assert_accounted_realtime_bag(run.bag, record_property)
     assert 100.0 < analysis.joint_states_rate < 10_000.0
 
@@ -480,7 +495,7 @@ def test_recorder_stopped_twice_mid_run_records_on_and_accounts_for_every_step(
             time.sleep(0.6)
             os.killpg(int(recorder), signal.SIGCONT)
         code = sea.wait(RUN_TIMEOUT_S)
-    assert code == 0, out.read_text() + err.read_text()
+    assert_ended_cleanly_or_reported_a_stall(code, bag, err.read_text())
     steps = assert_accounted_realtime_bag(bag, record_property).steps
     # Recorded to the end of the run (4 s of plant time), well past the stalls.
     assert steps.step[-1] >= 4000

@@ -320,12 +320,14 @@ def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tup
     """One ``sea run --mode realtime`` of ``duration`` s into ``folder``; its bag and figures.
 
     The figures: the plant's :meth:`~sea_plant.plant_node.PlantNode.loop_statistics` plus
-    ``cpu_cores`` (CPU time of the four node processes over the loop's wall time).
+    ``cpu_cores`` (CPU time of the four node processes over the loop's wall time). A run in
+    which the machine stalled the plant past its ``command_timeout`` (``sea run`` exits 1 and
+    warns, ``stalls`` > 0 in the statistics) is a figure too: the stalls are reported.
 
     Raises
     ------
     RuntimeError
-        The run failed (its exit code and output are in ``folder``).
+        The run failed otherwise (its exit code and output are in ``folder``).
     """
     bag = folder / f"bench_{args.loop_controller}_realtime.mcap"
     parser = argparse.ArgumentParser()
@@ -339,7 +341,8 @@ def realtime_run(args: argparse.Namespace, duration: float, folder: Path) -> tup
     if args.composed:
         argv += ["--composed"]
     code = bringup.main(parser.parse_args(argv))
-    if code != 0:
+    stalled = code == bringup.EXIT_FAILED and bringup.stall_warning(plant_stats_path(bag))
+    if code != 0 and not stalled:
         raise RuntimeError(f"sea run {' '.join(argv)} failed with exit code {code}")
     stats = json.loads(plant_stats_path(bag).read_text())
     stats.update(json.loads(run_stats_path(bag).read_text()))
@@ -382,6 +385,7 @@ def bench_loop(args: argparse.Namespace) -> dict:
         missed=stats["missed"],
         late_ticks=stats["late_ticks"],
         lateness_ms_max=stats["lateness_ms_max"],
+        stalls=stats.get("stalls", 0),
         **tracking,
         rt_priority=args.rt_priority,
         composed=args.composed,
