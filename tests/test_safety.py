@@ -240,6 +240,19 @@ def test_state_watchdog_expires_after_the_timeout_and_recovers() -> None:
         StateWatchdog(0.0)
 
 
+def test_state_watchdog_rejects_future_stamps_and_moves_only_on_commit() -> None:
+    watchdog = StateWatchdog(0.01)
+    hour = 3600 * 1000 * MS
+    assert not watchdog.check(hour, 0) and watchdog.future == 1  # an hour ahead
+    assert watchdog.check(10 * MS, 0)  # exactly the tolerance ahead: accepted
+    assert watchdog.last_stamp_ns is None and watchdog.accepted == 0  # checked, not moved
+    assert watchdog.check(3 * MS, 2 * MS)  # a state that fails validation is never committed
+    assert watchdog.accept(2 * MS, 2 * MS) and watchdog.last_stamp_ns == 2 * MS
+    assert not watchdog.accept(2 * MS, 3 * MS) and watchdog.out_of_order == 1
+    watchdog.reset()  # an activation: the stamp seen before blocks nothing after it
+    assert watchdog.accept(1 * MS, 3 * MS) and watchdog.accepted == 2
+
+
 # --- input checks ----------------------------------------------------------------------------
 
 
