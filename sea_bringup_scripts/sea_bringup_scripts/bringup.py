@@ -166,15 +166,29 @@ def main(args: argparse.Namespace) -> int:
     if failure is not None:
         print(f"sea run: {failure}", file=sys.stderr)
     # After a failure, nodes stopped while starting up end uncleanly: only escalations count.
-    # A managed node shut down through its lifecycle exits 0 before the stop.
+    # A managed node shut down through its lifecycle exits 0 before the stop. One whose
+    # teardown hung past its bound did stop (its work is done, its outputs written): it is
+    # said so, with where its log shows the hang, and does not fail the run.
     unclean = {
         name: ending
         for name, ending in endings.items()
-        if not (ending.clean or (supervisor.ended_by_shutdown(name) and ending.code == 0))
+        if not (
+            ending.clean
+            or ending.hung_in_teardown
+            or (supervisor.ended_by_shutdown(name) and ending.code == 0)
+        )
         and (failure is None or ending.escalated)
     }
     for name, ending in unclean.items():
         print(f"sea run: {name} did not stop cleanly ({ending})", file=sys.stderr)
+    for name, ending in endings.items():
+        if ending.hung_in_teardown:
+            log = supervisor.processes[name].log_path
+            print(
+                f"sea run: warning: {name} stopped, then {ending}; its threads' tracebacks "
+                f"are at the end of {log}",
+                file=sys.stderr,
+            )
     if failure is not None:
         return failure.exit_code
     cores = supervisor.node_cpu_cores

@@ -103,8 +103,19 @@ class Ending:
         """It needed SIGTERM or SIGKILL."""
         return self.signal in (signal.SIGTERM, signal.SIGKILL)
 
+    @property
+    def hung_in_teardown(self) -> bool:
+        """It stopped, then hung in its teardown and ended itself at its exit bound.
+
+        A node's teardown is bounded: past the bound the process ends by SIGALRM, every
+        thread's traceback in its log (:func:`sea_plant.ros_common.bound_exit`).
+        """
+        return self.code == -signal.SIGALRM
+
     def __str__(self) -> str:
-        if self.code < 0:
+        if self.hung_in_teardown:
+            how = "hung in its teardown, ended by its exit bound (SIGALRM)"
+        elif self.code < 0:
             how = f"killed by {signal.Signals(-self.code).name}"
         else:
             how = f"exit code {self.code}"

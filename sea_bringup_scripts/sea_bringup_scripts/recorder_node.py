@@ -46,7 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 from sea_bringup_scripts.bag_writer import ChannelCounts, McapRecordWriter
 from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
 from sea_plant.param_table import ParamDecl
-from sea_plant.ros_common import make_executor, reliable_qos
+from sea_plant.ros_common import bound_exit, make_executor, release_ros, reliable_qos
 from sea_plant.ros_params import check_known_parameters, declare_all, parse_help
 from sea_plant.validation import ParameterError
 
@@ -334,6 +334,7 @@ def main(args: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
     node = None
+    error = None
     try:
         node = RecorderNode()
         executor = make_executor()
@@ -349,9 +350,12 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
+            error = node.error
+            bound_exit()  # once the file is complete: the teardown cannot cut it short
             node.destroy_node()
-        rclpy.try_shutdown()
-    return 0 if node.error is None else 1
+        node = executor = None  # the last references: release_ros frees them
+        release_ros()
+    return 0 if error is None else 1
 
 
 if __name__ == "__main__":

@@ -4,10 +4,13 @@ Stamps are integer nanoseconds (:func:`period_ns`, :func:`stamp_msg`, :func:`sta
 that ``t0 + k dt`` is exact. Every topic is RELIABLE and VOLATILE (:func:`reliable_qos`,
 :data:`LOOP_PUBLISHER_QOS`). A node's ``main`` is :func:`run_node`: init, build, spin until
 SIGINT/SIGTERM (:func:`spin_until_stopped`, :class:`StopRequest`), shut down, exit code.
+Its teardown is bounded (:func:`bound_exit`) and frees the node's DDS participant itself
+(:func:`release_ros`), not the process exit.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import signal
 import sys
@@ -26,6 +29,13 @@ from sea_plant.validation import ParameterError
 
 # Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
 _SPIN_TIMEOUT_S = 0.1
+
+#: Bound on a node process's teardown (destroy the node, shut rclpy down, Python's
+#: finalisation), wall s: a process still there this long after its teardown began ends
+#: itself by SIGALRM (:func:`bound_exit`). Measured: 3-60 ms of teardown on an idle
+#: machine, up to about 1 s on a loaded one (docs/safety.md); ``sea run`` gives a shut-down
+#: node 5 s to exit by itself.
+EXIT_BOUND_S = 3.0
 
 
 def period_ns(name: str, seconds: float) -> int:
@@ -119,6 +129,44 @@ def spin_until_stopped(
         executor.spin_once(timeout_sec=_SPIN_TIMEOUT_S)
 
 
+def bound_exit(seconds: float = EXIT_BOUND_S) -> None:
+    """End the process by SIGALRM ``seconds`` from now, every thread's traceback in its log.
+
+    Armed when a node's teardown begins. A teardown that hangs (a DDS entity's destruction,
+    a thread that does not end, Python's finalisation) then ends the process anyway, killed
+    by SIGALRM, an ending of its own that says: stopped, then hung in the teardown (``sea
+    run`` reports it as that). The kernel's timer and faulthandler's signal handler need
+    neither the GIL nor a running interpreter: they act during Python's finalisation too,
+    and the traceback (written to stderr, the node's log) shows where it hung.
+    """
+    faulthandler.register(signal.SIGALRM, file=sys.stderr, all_threads=True, chain=True)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+
+
+def release_ros() -> None:
+    """Free what is left of the process's destroyed nodes now, then shut rclpy down.
+
+    Call with every reference to the nodes dropped. ``destroy_node`` leaves objects that
+    hold the rcl node (rclpy's LifecycleNode keeps its state machine), and a node's reference
+    cycles, frozen by ``gc.freeze``, are never collected: the last node then outlived Python's
+    finalisation, and with it the context's DDS participant (rmw_fastrtps deletes it with the
+    last node), which Fast DDS's static destructors deleted in ``exit()``: its threads
+    (``dds.ev``, ``dds.udp``, ``dds.shm``, ``dds.asyn``) joined and its shared-memory ports
+    removed after faulthandler and Python's signal handling had ended, where nothing bounds
+    or shows a hang. Collected here, the participant goes in
+    this call.
+    """
+    gc.unfreeze()
+    gc.collect()
+    rclpy.try_shutdown()
+    # rclpy's shutdown put Python's SIGINT handler back, so a SIGINT from here on (a stop
+    # sent while a node exits after its lifecycle shutdown) raised KeyboardInterrupt in the
+    # teardown and killed the process (exit -2; 31 of 36 tries 0.2-0.3 s after the
+    # shutdown). Ignored, it ends nothing it was not ending anyway (SIG_IGN lasts through
+    # Python's finalisation); SIGTERM and the exit bound still end a hang.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_node(
     name: str,
     make_node: Callable[[], Node],
@@ -132,6 +180,10 @@ def run_node(
     <range>)``) is logged as one error line, or when the node was given a parameter it does
     not declare (:func:`check_known_parameters`). ``make_node`` may also build a composition
     of nodes run by one ``spin``: an object with ``destroy_node()`` and a ``nodes`` list.
+
+    The teardown that follows the spin is bounded by :data:`EXIT_BOUND_S` (:func:`bound_exit`:
+    past it the process ends by SIGALRM) and deletes the DDS participant before Python's
+    finalisation (:func:`release_ros`).
     """
     try:
         rclpy.init(args=None if args is None else list(args))
@@ -154,15 +206,11 @@ def run_node(
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
     finally:
+        bound_exit()
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
-        # The process exits now. rclpy's shutdown put Python's SIGINT handler back, so a
-        # SIGINT from here on (a stop sent while a node exits after its lifecycle shutdown)
-        # raised KeyboardInterrupt in the teardown and killed the process (exit -2; 31 of 36
-        # tries 0.2-0.3 s after the shutdown). Ignored, it ends nothing it was not ending
-        # anyway (SIG_IGN lasts through Python's finalisation); SIGTERM still ends a hang.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        node = each = None  # the last references: release_ros frees the nodes
+        release_ros()
 
 
 def lifecycle_state(node: Node) -> str:
