@@ -183,7 +183,9 @@ def run_node(
 
     The teardown that follows the spin is bounded by :data:`EXIT_BOUND_S` (:func:`bound_exit`:
     past it the process ends by SIGALRM) and deletes the DDS participant before Python's
-    finalisation (:func:`release_ros`).
+    finalisation (:func:`release_ros`). It is a process's ``main``: the process is to exit
+    with its return value (a process still there the bound after the teardown began is
+    ended).
     """
     try:
         rclpy.init(args=None if args is None else list(args))
