@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sea_plant.validation import ParameterError, check_name_list, default_names
+
 #: The contract's publish rate of joint_states, Hz, and its tolerance on the median period of
 #: the stamps (relative).
 RATE_HZ = 1000.0
@@ -55,7 +57,7 @@ CHECKS = {
     "starts_unconfigured": "with autostart:=false the node waits in 'unconfigured'",
     "configure": "configure -> inactive",
     "activate": "activate -> active, joint_states published",
-    "joint_names": "names joint1..N and motor1..N, each once",
+    "joint_names": "names joint1..N and motor1..N (or --joint-names, --motor-names), each once",
     "joint_values": "position, velocity, effort: one finite value per name",
     "rate": f"stamps {RATE_HZ:g} Hz (median period within {RATE_TOLERANCE:.0%})",
     "stamps": "stamps strictly increasing, on the ROS clock",
@@ -99,22 +101,58 @@ class Verdict:
     reason: str = ""
 
 
-def expected_names(n: int) -> list[str]:
-    """``joint1..jointN, motor1..motorN``: the names (and the plant's order) of joint_states."""
-    return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+@dataclass(frozen=True)
+class ArmNames:
+    """The names a driver's joint_states must carry: the driver's own, or the defaults.
+
+    ``joints`` and ``motors`` are the ``joint_names`` / ``motor_names`` the driver was given
+    (``--joint-names``, ``--motor-names``); None: ``joint1..N`` / ``motor1..N``, with N the
+    length of the other list if given, else the number of ``jointK`` names in the state.
+    """
+
+    joints: tuple[str, ...] | None = None
+    motors: tuple[str, ...] | None = None
+
+    def count(self, names: Sequence[str]) -> int:
+        """N: the length of a given list, else the number of ``jointK`` names (0 if none)."""
+        given = self.joints if self.joints is not None else self.motors
+        if given is not None:
+            return len(given)
+        return sum(1 for name in names if name.startswith("joint") and name[5:].isdigit())
+
+    def expected(self, n: int) -> list[str]:
+        """The joint names, then the motor names (the plant's order) of an N-joint arm."""
+        return [*self.joint_names(n), *self.motor_names(n)]
+
+    def joint_names(self, n: int) -> list[str]:
+        """The joints' names: the given ones, or ``joint1..N``."""
+        return list(self.joints) if self.joints is not None else default_names("joint", n)
+
+    def motor_names(self, n: int) -> list[str]:
+        """The motors' names: the given ones, or ``motor1..N``."""
+        return list(self.motors) if self.motors is not None else default_names("motor", n)
 
 
-def joint_count(names: Sequence[str]) -> int:
-    """N: the number of ``jointK`` names (0 if none)."""
-    return sum(1 for name in names if name.startswith("joint") and name[5:].isdigit())
+#: joint1..N, motor1..N (a driver started without name parameters).
+DEFAULT_NAMES = ArmNames()
 
 
-def names_error(names: Sequence[str]) -> str | None:
+def expected_names(n: int, arm: ArmNames = DEFAULT_NAMES) -> list[str]:
+    """The names (and the plant's order) of joint_states: ``joint1..jointN, motor1..motorN``."""
+    return arm.expected(n)
+
+
+def joint_count(names: Sequence[str], arm: ArmNames = DEFAULT_NAMES) -> int:
+    """N: the number of joints (:meth:`ArmNames.count`)."""
+    return arm.count(names)
+
+
+def names_error(names: Sequence[str], arm: ArmNames = DEFAULT_NAMES) -> str | None:
     """Why a joint_states name list breaks the contract, or None."""
     if len(set(names)) != len(names):
         return f"names {list(names)}: duplicates"
-    n = joint_count(names)
-    missing = [w for w in expected_names(n) if w not in names]
+    n = joint_count(names, arm)
+    missing = [w for w in expected_names(n, arm) if w not in names]
     if n == 0:
         return f"names {list(names)}: no joint1..jointN"
     if missing:
@@ -122,17 +160,19 @@ def names_error(names: Sequence[str]) -> str | None:
     return None
 
 
-def check_names(samples: Sequence[Sample]) -> Verdict:
-    """Every state names ``joint1..N`` and ``motor1..N`` once each, the same list throughout."""
+def check_names(samples: Sequence[Sample], arm: ArmNames = DEFAULT_NAMES) -> Verdict:
+    """Every state names each joint and motor once (``arm``), the same list throughout."""
     if not samples:
         return Verdict("joint_names", False, "no joint_states received")
     for s in samples:
-        reason = names_error(s.name)
+        reason = names_error(s.name, arm)
         if reason is not None:
             return Verdict("joint_names", False, reason)
         if s.name != samples[0].name:
             return Verdict("joint_names", False, f"names changed: {samples[0].name} -> {s.name}")
-    return Verdict("joint_names", True, f"N = {joint_count(samples[0].name)}: {samples[0].name}")
+    return Verdict(
+        "joint_names", True, f"N = {joint_count(samples[0].name, arm)}: {samples[0].name}"
+    )
 
 
 def check_values(samples: Sequence[Sample]) -> Verdict:
@@ -158,11 +198,10 @@ def check_values(samples: Sequence[Sample]) -> Verdict:
     return Verdict("joint_values", True, f"{len(samples)} states")
 
 
-def motor_effort(sample: Sample, n: int) -> np.ndarray:
-    """The motor torques ``motor1..N`` of a state, N m (by name), NaN where missing or short."""
+def motor_effort(sample: Sample, n: int, arm: ArmNames = DEFAULT_NAMES) -> np.ndarray:
+    """The motor torques of a state, N m (by ``arm``'s motor names), NaN where missing or short."""
     out = np.full(n, np.nan)
-    for i in range(n):
-        name = f"motor{i + 1}"
+    for i, name in enumerate(arm.motor_names(n)):
         if name in sample.name:
             k = sample.name.index(name)
             if k < len(sample.effort):
@@ -221,7 +260,12 @@ def check_stamps(samples: Sequence[Sample]) -> Verdict:
     return Verdict("stamps", True, f"median arrival - stamp {lag * 1e3:.2f} ms")
 
 
-def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarray) -> Verdict:
+def check_follows(
+    samples: Sequence[Sample],
+    command: np.ndarray,
+    safe: np.ndarray,
+    arm: ArmNames = DEFAULT_NAMES,
+) -> Verdict:
     """The states show ``command`` (N m) as motor effort, or at times the safe torque.
 
     At least :data:`FOLLOW_FRACTION` of them equal ``command``; every one lies between it and
@@ -230,7 +274,7 @@ def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarr
     """
     if not samples:
         return Verdict("follows_command", False, "no joint_states while commanding")
-    efforts = np.array([motor_effort(s, command.size) for s in samples])
+    efforts = np.array([motor_effort(s, command.size, arm) for s in samples])
     hits = np.all(np.abs(efforts - command) <= TORQUE_TOLERANCE_NM, axis=1)
     share = float(hits.mean())
     lo = np.minimum(command, safe) - TORQUE_TOLERANCE_NM
@@ -248,13 +292,18 @@ def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarr
 
 
 def check_safe(
-    name: str, samples: Sequence[Sample], safe: np.ndarray, what: str, after: str
+    name: str,
+    samples: Sequence[Sample],
+    safe: np.ndarray,
+    what: str,
+    after: str,
+    arm: ArmNames = DEFAULT_NAMES,
 ) -> Verdict:
     """Every state shows ``safe`` (N m) as motor effort; there is at least one state."""
     if not samples:
         return Verdict(name, False, f"no joint_states {after}")
     for s in samples:
-        effort = motor_effort(s, safe.size)
+        effort = motor_effort(s, safe.size, arm)
         if not np.all(np.abs(effort - safe) <= TORQUE_TOLERANCE_NM):
             return Verdict(
                 name,
@@ -266,7 +315,11 @@ def check_safe(
 
 
 def check_bad_commands(
-    samples: Sequence[Sample], command: np.ndarray, safe: np.ndarray, alive: bool
+    samples: Sequence[Sample],
+    command: np.ndarray,
+    safe: np.ndarray,
+    alive: bool,
+    arm: ArmNames = DEFAULT_NAMES,
 ) -> Verdict:
     """While bad commands come: effort finite, between the last valid command and ``safe``."""
     name = "rejects_bad_commands"
@@ -277,7 +330,7 @@ def check_bad_commands(
     lo = np.minimum(command, safe) - TORQUE_TOLERANCE_NM
     hi = np.maximum(command, safe) + TORQUE_TOLERANCE_NM
     for s in samples:
-        effort = motor_effort(s, command.size)
+        effort = motor_effort(s, command.size, arm)
         if not (np.isfinite(effort).all() and np.all((lo <= effort) & (effort <= hi))):
             return Verdict(
                 name,
@@ -343,6 +396,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=2.0,
         help="wall time of the rate and command-following measurement, s (default 2)",
     )
+    parser.add_argument(
+        "--joint-names",
+        help="the driver's joint names, comma-separated (its joint_names parameter, e.g. its "
+        "URDF's; default joint1..N)",
+    )
+    parser.add_argument(
+        "--motor-names",
+        help="the driver's motor names, comma-separated (its motor_names parameter; default "
+        "motor1..N)",
+    )
     parser.add_argument("--json", help="also write the verdicts to this JSON file")
     parser.add_argument(
         "--log", help="driver output file (default: <temp dir>/sea_check_driver.log)"
@@ -352,10 +415,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def arm_names(joints: str | None, motors: str | None) -> ArmNames:
+    """The names of ``--joint-names`` and ``--motor-names`` (comma-separated lists).
+
+    Raises
+    ------
+    ParameterError
+        A list with an empty or a repeated name, or the two of different lengths.
+    """
+    lists = {}
+    for option, text in (("joint-names", joints), ("motor-names", motors)):
+        if text is not None:
+            names = [name.strip() for name in text.split(",")]
+            lists[option] = tuple(check_name_list(option, names, len(names)))
+    if len({len(v) for v in lists.values()}) > 1:
+        raise ParameterError("motor-names", motors, f"{len(lists['joint-names'])} names")
+    return ArmNames(lists.get("joint-names"), lists.get("motor-names"))
+
+
 def main(args: argparse.Namespace) -> int:
     """Run ``sea check-driver``; 0 when every check passes, else 1."""
-    from sea_plant.validation import ParameterError, check_scalar
+    from sea_plant.validation import check_scalar
 
+    arm = arm_names(args.joint_names, args.motor_names)
     command = list(args.driver)
     if command[:1] == ["--"]:
         command = command[1:]
@@ -375,6 +457,7 @@ def main(args: argparse.Namespace) -> int:
         rate_window_s=args.rate_window,
         domain_id=args.domain_id,
         log_path=args.log,
+        arm=arm,
     )
     print(table(verdicts))
     if args.json:

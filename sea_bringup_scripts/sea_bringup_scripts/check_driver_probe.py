@@ -51,8 +51,10 @@ from sea_bringup_scripts.bringup import (
 )
 from sea_bringup_scripts.check_driver import (
     COMMAND_TIMEOUT_MAX_S,
+    DEFAULT_NAMES,
     SETTLE_S,
     WATCHDOG_MARGIN_S,
+    ArmNames,
     Sample,
     Verdict,
     all_verdicts,
@@ -98,8 +100,16 @@ class DriverProbe:
         The driver's process (its exit ends every wait).
     """
 
-    def __init__(self, context: object, node_name: str, process: NodeProcess) -> None:
+    def __init__(
+        self,
+        context: object,
+        node_name: str,
+        process: NodeProcess,
+        arm: ArmNames = DEFAULT_NAMES,
+    ) -> None:
         self.process = process
+        #: The names the driver's joint_states must carry.
+        self.arm = arm
         self.target = f"/{node_name}"
         self.node = Node("sea_check_driver", context=context)
         self.executor = SingleThreadedExecutor(context=context)
@@ -205,7 +215,7 @@ class DriverProbe:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.spin_for(0.01):
             new, seen = self.samples[seen:], len(self.samples)
-            if any(check_follows([s], torque, torque).passed for s in new):
+            if any(check_follows([s], torque, torque, self.arm).passed for s in new):
                 return True
         return False
 
@@ -252,10 +262,11 @@ class DriverProbe:
             if time.monotonic() - first > timeout_s or not self.spin_for(0.01):
                 verdicts[-1] = Verdict("activate", False, "active, but no joint_states received")
                 raise _StopError("no joint_states")
-        if names_error(self.samples[0].name) is not None:
-            verdicts += [check_names(self.samples), check_values(self.samples)]
+        arm = self.arm
+        if names_error(self.samples[0].name, arm) is not None:
+            verdicts += [check_names(self.samples, arm), check_values(self.samples)]
             raise _StopError("joint_states names break the contract: no torque can be checked")
-        n = joint_count(self.samples[0].name)
+        n = joint_count(self.samples[0].name, arm)
         timeout = settings["command_timeout"]
         timeout = COMMAND_TIMEOUT_MAX_S if not isinstance(timeout, float) else timeout
         safe = settings["safe_torque"]
@@ -269,7 +280,7 @@ class DriverProbe:
         start = time.time_ns()
         alive = self.spin_for(window_s)
         window = between(self.samples, start + _ns(SETTLE_S), self._received_until_now())
-        verdicts += [check_rate(window), check_stamps(window), check_follows(window, u, safe)]
+        verdicts += [check_rate(window), check_stamps(window), check_follows(window, u, safe, arm)]
         if not alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
 
@@ -278,7 +289,7 @@ class DriverProbe:
         start = time.time_ns()
         alive = self.spin_for(PHASE_S)
         bad = between(self.samples, start + _ns(SETTLE_S), self._received_until_now())
-        verdicts.append(check_bad_commands(bad, u, safe, alive and self.spin_for(SETTLE_S)))
+        verdicts.append(check_bad_commands(bad, u, safe, alive and self.spin_for(SETTLE_S), arm))
         if not self.alive:
             raise _StopError(f"the driver exited ({self.process.poll()})")
 
@@ -290,7 +301,7 @@ class DriverProbe:
         stop = time.time_ns()
         self.spin_for(timeout + WATCHDOG_MARGIN_S + PHASE_S)
         end = self._received_until_now()
-        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u, safe)
+        before = check_follows(between(self.samples, start + _ns(SETTLE_S), stop), u, safe, arm)
         if not before.passed:
             verdicts.append(
                 Verdict(
@@ -302,7 +313,7 @@ class DriverProbe:
         else:
             after = f"from {timeout + WATCHDOG_MARGIN_S:g} s after the last command"
             late = between(self.samples, stop + _ns(timeout + WATCHDOG_MARGIN_S), end)
-            verdicts.append(check_safe("watchdog", late, safe, "the safe torque", after))
+            verdicts.append(check_safe("watchdog", late, safe, "the safe torque", after, arm))
 
         # 5. Deactivate while commands keep coming.
         self.payloads = [u.tolist()]
@@ -323,9 +334,10 @@ class DriverProbe:
                 np.zeros(n),
                 "zero torque",
                 "after deactivate (torque commands still sent)",
+                arm,
             )
         )
-        verdicts += [check_names(self.samples), check_values(self.samples)]
+        verdicts += [check_names(self.samples, arm), check_values(self.samples)]
 
         # 6. Cleanup, shutdown, exit.
         try:
@@ -376,6 +388,7 @@ def probe_driver(
     rate_window_s: float = 2.0,
     domain_id: int | None = None,
     log_path: str | Path | None = None,
+    arm: ArmNames = DEFAULT_NAMES,
 ) -> list[Verdict]:
     """Start the driver ``command``, run the sequence, stop it; the verdicts of every check.
 
@@ -398,6 +411,7 @@ def probe_driver(
                     rate_window_s=rate_window_s,
                     domain_id=domain,
                     log_path=log_path,
+                    arm=arm,
                 )
             except OSError as exc:
                 failure = exc
@@ -416,6 +430,6 @@ def probe_driver(
         stack.callback(stop_processes, [[process]])
         context = ros_context(domain_id)
         stack.callback(rclpy.try_shutdown, context=context)
-        probe = DriverProbe(context, node, process)
+        probe = DriverProbe(context, node, process, arm)
         stack.callback(probe.close)
         return probe.run(timeout_s, rate_window_s)

@@ -111,6 +111,8 @@ CONTROLLER_NODE_SETTINGS = (
     "joint_position_min",
     "joint_position_max",
     "autostart",
+    "joint_names",
+    "motor_names",
     "use_sim_time",
 )
 

@@ -60,17 +60,20 @@ from sea_plant.ros_params import (
     JointStateView,
     ParamDecl,
     declare_all,
+    declare_names,
     decode_joint_state,
     help_text,
     joint_range_decls,
     lifecycle_state,
     make_executor,
+    name_decls,
     physics_decls,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_ns,
     validate_value,
+    without_names,
 )
 from sea_plant.safety import (
     TRIPPED,
@@ -223,6 +226,7 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ),
         *joint_range_decls(),
         AUTOSTART_DECL,
+        *name_decls(),
     ]
     return decls
 
@@ -394,13 +398,14 @@ class ControllerNode(LifecycleNode):
     Subscribes
 
     - ``joint_states`` (sensor_msgs/msg/JointState), QoS :data:`STATE_QOS` (RELIABLE,
-      KEEP_LAST 1, VOLATILE): names must include ``joint1..N`` and ``motor1..N`` in any order
+      KEEP_LAST 1, VOLATILE): names must include ``joint_names`` and ``motor_names`` (default
+      ``joint1..N``, ``motor1..N``) in any order
       (mapped by name; the index permutation is cached and rebuilt when the list changes);
       position (rad) and velocity (rad/s) one per name; effort unused.
     - ``reference`` (trajectory_msgs/msg/JointTrajectory), QoS :data:`REFERENCE_QOS` (RELIABLE,
       KEEP_LAST 10, VOLATILE): one point for the time ``header.stamp``; ``joint_names``
-      include ``joint1..N``; positions (rad) and velocities (rad/s) one per name, accelerations
-      (rad/s^2) one per name or empty (zeros).
+      include the parameter ``joint_names``; positions (rad) and velocities (rad/s) one per
+      name, accelerations (rad/s^2) one per name or empty (zeros).
 
     Publishes
 
@@ -467,6 +472,8 @@ class ControllerNode(LifecycleNode):
     autostart : bool, read-only, default true
         Configure and activate at start; false: stay ``unconfigured`` until a manager
         drives the transitions.
+    joint_names, motor_names : string lists, read-only, default joint1..N, motor1..N
+        The names looked up in ``joint_states`` and ``reference``: N each, unique, non-empty.
 
     Lifecycle
     ---------
@@ -510,7 +517,7 @@ class ControllerNode(LifecycleNode):
         super().__init__(NODE_NAMES[kind], **kwargs)
         self.kind = kind
         self._decls = {d.name: d for d in parameter_decls(kind)}
-        values = declare_all(self, list(self._decls.values()))
+        values = declare_all(self, without_names(self._decls.values()))
         nominal = {name: values[f"nominal.{name}"] for name in SEA_PARAM_SPECS}
         n = joint_count(nominal)  # as the plant: the one list of another length is reported
         for name, spec in SEA_PARAM_SPECS.items():
@@ -531,9 +538,9 @@ class ControllerNode(LifecycleNode):
 
         self.n = n
         self._wait = bool(values["wait_for_reference"])
-        joints = [f"joint{i + 1}" for i in range(n)]
-        self._state_index = NameIndex(joints + [f"motor{i + 1}" for i in range(n)])
-        self._reference_index = NameIndex(joints)
+        names = declare_names(self, n)
+        self._state_index = NameIndex(names["joint_names"] + names["motor_names"])
+        self._reference_index = NameIndex(names["joint_names"])
         self._references = ReferenceBuffer()
         self._pending: _PendingState | None = None
         self._watchdog = StateWatchdog(values["state_timeout"])

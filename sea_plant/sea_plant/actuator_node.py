@@ -51,7 +51,9 @@ from sea_plant.ros_params import (
     ParamDecl,
     StopRequest,
     declare_all,
+    frame_id_decl,
     lifecycle_state,
+    name_decls,
     period_ns,
     reliable_qos,
     stamp_msg,
@@ -116,14 +118,15 @@ def _seconds(ns: int) -> str:
     return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
 
 
-def joint_names(n: int) -> list[str]:
-    """``joint_states`` names of an N-joint arm: ``joint1..N`` (links), then ``motor1..N``."""
-    return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
-
-
 def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The parameters of the loop and of the torque path, shared by plant_node and driver_node."""
+    """The parameters of the loop and of the torque path, shared by plant_node and driver_node.
+
+    With the names of the joints and motors (:func:`~sea_plant.ros_params.name_decls`) and the
+    ``frame_id`` of ``joint_states``.
+    """
     return [
+        *name_decls(n_joints),
+        frame_id_decl("joint_states"),
         ParamDecl(
             "sample_period",
             1e-3,
@@ -196,8 +199,9 @@ class ActuatorNode(LifecycleNode):
     Topics (relative names), made at configure, destroyed at cleanup:
 
     - publishes ``joint_states`` (sensor_msgs/JointState, :data:`LOOP_QOS`) once per step from
-      the first activation on, in ``active`` and ``inactive``: ``name`` = joint1..N,
-      motor1..N; ``position`` = [q, theta] (rad); ``velocity`` = [q', theta'] (rad/s);
+      the first activation on, in ``active`` and ``inactive``: ``name`` = ``joint_names``
+      then ``motor_names`` (default joint1..N, motor1..N); ``header.frame_id`` =
+      ``frame_id``; ``position`` = [q, theta] (rad); ``velocity`` = [q', theta'] (rad/s);
       ``effort`` = [K (theta - q) (N m, spring torque on each link), u (N m, the torque
       applied on each motor over the step that ended at this state; 0 while braked)].
       A plain publisher, not a lifecycle one: the state must stay readable while inactive.
@@ -242,7 +246,11 @@ class ActuatorNode(LifecycleNode):
         limiter = TorqueLimiter(limit, settings["torque_rate_limit"], self.dt, n=n)
         safe = check_vector("safe_torque", settings["safe_torque"], n, -limit, limit)
         self._gate = TorqueGate(limiter, CommandWatchdog(settings["command_timeout"], safe))
-        self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
+        #: ``joint_states`` names: the joints', then the motors' (parameters joint_names,
+        #: motor_names).
+        self.names = settings["joint_names"] + settings["motor_names"]
+        self._state_msg = JointState(name=self.names)  # pre-built: the names are set once
+        self._state_msg.header.frame_id = settings["frame_id"]
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
 

@@ -150,7 +150,8 @@ class PlantNode(ActuatorNode):
       KEEP_LAST 1000, VOLATILE) once per step from the first activation on, in ``active`` and
       ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
       ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
-      ``name`` = joint1..N, motor1..N; ``position`` = [q, theta] (rad); ``velocity`` =
+      ``name`` = ``joint_names``, ``motor_names`` (default joint1..N, motor1..N);
+      ``header.frame_id`` = ``frame_id``; ``position`` = [q, theta] (rad); ``velocity`` =
       [q', theta'] (rad/s); ``effort`` = [K (theta - q) (N m, spring torque on each link),
       u (N m, torque applied on each motor over the step that ended at this state: the latest
       valid command, or the safe torque, after the limits; 0 while braked)].
@@ -256,6 +257,11 @@ class PlantNode(ActuatorNode):
         ``[-torque_limit, torque_limit]``.
     autostart : bool, default true
         Configure and activate at start; false: wait in ``unconfigured`` for a manager.
+    joint_names, motor_names : string lists, default joint1..N, motor1..N
+        The names in ``joint_states``: N each, unique, non-empty (a driver's own, e.g. its
+        URDF's).
+    frame_id : string, default ""
+        ``header.frame_id`` of ``joint_states``.
     command_delay : float, s, default 0.0, settable at run time
         Fault injection: each valid command is applied this much plant time after it came
         (:class:`~sea_plant.faults.CommandFaults`), in [0, inf).

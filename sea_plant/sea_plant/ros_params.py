@@ -42,9 +42,12 @@ from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
 from sea_plant.validation import (
     ParameterError,
     UnknownParameterError,
+    check_name_list,
     check_scalar,
     check_vector,
+    default_names,
     interval_text,
+    names_allowed,
 )
 
 #: Exit code of a node started with an invalid parameter (argparse's code for bad usage).
@@ -72,6 +75,9 @@ class ParamDecl(NamedTuple):
     lo_open: bool = False
     choices: tuple[str, ...] | None = None
     read_only: bool = True
+    #: A list of names (:func:`~sea_plant.validation.check_name_list`): as many as the default
+    #: has, unique, non-empty.
+    names: bool = False
 
     @property
     def interval(self) -> str:
@@ -83,6 +89,8 @@ class ParamDecl(NamedTuple):
         """Human-readable allowed values, as in the ParameterError messages."""
         if self.choices is not None:
             return " | ".join(self.choices)
+        if self.names:
+            return names_allowed(len(self.default))
         if isinstance(self.default, bool):
             return "true | false"
         bounded = self.lo is not None or self.hi is not None
@@ -147,6 +155,65 @@ def joint_range_decls() -> list[ParamDecl]:
     ]
 
 
+#: The name-list parameters of :func:`name_decls`, declared once N is known.
+NAME_PARAMETERS = ("joint_names", "motor_names")
+
+
+def name_decls(n: int = 2, motors: bool = True) -> list[ParamDecl]:
+    """``joint_names`` (and ``motor_names``): the names of an N-joint arm's joints and motors.
+
+    One declaration for every node that publishes or reads them (plant, driver: the
+    joint_states names; trajectory: the reference's joint_names; controllers: the names they
+    look up), so that a driver's own names (those of its URDF) go in one parameter file. The
+    defaults, ``joint1..N`` and ``motor1..N``, depend on N: a node declares these once it
+    knows N (:func:`declare_names`); ``n`` here sets the defaults shown by ``--help``.
+    """
+    decls = [
+        ParamDecl(
+            "joint_names",
+            default_names("joint", n),
+            "names of the joints (links), one per joint, in joint order (default joint1..N)",
+            names=True,
+        )
+    ]
+    if motors:
+        decls.append(
+            ParamDecl(
+                "motor_names",
+                default_names("motor", n),
+                "names of the motors, one per joint, in joint order (default motor1..N)",
+                names=True,
+            )
+        )
+    return decls
+
+
+def frame_id_decl(topic: str) -> ParamDecl:
+    """``frame_id``: the ``header.frame_id`` of the node's ``topic`` messages."""
+    return ParamDecl(
+        "frame_id",
+        "",
+        f"header.frame_id of {topic} (joint-space data: empty by default; e.g. the URDF's "
+        "base link)",
+    )
+
+
+def declare_names(node: Node, n: int, motors: bool = True) -> dict[str, list[str]]:
+    """Declare :func:`name_decls` for ``n`` joints on ``node``; ``{name: validated names}``.
+
+    Raises
+    ------
+    ParameterError
+        A list of another length than ``n``, with a duplicate or an empty name.
+    """
+    return declare_all(node, name_decls(n, motors))
+
+
+def without_names(decls: Sequence[ParamDecl]) -> list[ParamDecl]:
+    """``decls`` without :data:`NAME_PARAMETERS` (declared later, by :func:`declare_names`)."""
+    return [d for d in decls if d.name not in NAME_PARAMETERS]
+
+
 def descriptor(decl: ParamDecl) -> ParameterDescriptor:
     """The rcl_interfaces descriptor of a declaration: description with range, ranges, read-only."""
     desc = ParameterDescriptor(
@@ -186,6 +253,8 @@ def validate_value(decl: ParamDecl, value: object) -> object:
         if value not in decl.choices:
             raise ParameterError(decl.name, value, decl.allowed)
         return value
+    if decl.names:
+        return check_name_list(decl.name, value, len(decl.default))
     if isinstance(decl.default, float):
         return check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
     if isinstance(decl.default, int) and not isinstance(decl.default, bool):

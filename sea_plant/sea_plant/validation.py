@@ -117,3 +117,30 @@ def check_vector(
     for i, v in enumerate(arr):
         check_scalar(f"{name}[{i}]", v, lo, hi, lo_open=lo_open, hi_open=hi_open)
     return arr.astype(float)
+
+
+def default_names(prefix: str, n: int) -> list[str]:
+    """``<prefix>1..<prefix>N``, e.g. ``joint1, joint2``: the suite's default names."""
+    return [f"{prefix}{i + 1}" for i in range(n)]
+
+
+def names_allowed(length: int) -> str:
+    """The allowed-values text of a name list: ``length`` unique non-empty names."""
+    return f"{length} unique non-empty names"
+
+
+def check_name_list(name: str, values: Sequence[str], length: int) -> list[str]:
+    """Return ``values`` as a list of ``length`` unique non-empty strings, else raise.
+
+    Joint and motor names (``joint_names``, ``motor_names``): each name identifies one entry
+    of a message's name list, so a duplicate or an empty one would make the mapping ambiguous.
+    """
+    names = list(values) if isinstance(values, (list, tuple)) else None
+    if (
+        names is None
+        or len(names) != length
+        or not all(isinstance(v, str) and v for v in names)
+        or len(set(names)) != len(names)
+    ):
+        raise ParameterError(name, values, names_allowed(length))
+    return names

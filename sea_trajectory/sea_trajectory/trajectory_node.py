@@ -24,15 +24,19 @@ from sea_plant.ros_params import (
     LOOP_PUBLISHER_QOS,
     ParamDecl,
     declare_all,
+    declare_names,
+    frame_id_decl,
     joint_range_decls,
     joint_state_stamp_ns,
     make_executor,
+    name_decls,
     parse_help,
     period_ns,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
+    without_names,
 )
 from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
@@ -102,6 +106,8 @@ def trajectory_decls() -> list[ParamDecl]:
             True,
         ),
         *joint_range_decls(),
+        *name_decls(motors=False),
+        frame_id_decl("reference"),
     ]
 
 
@@ -170,7 +176,8 @@ class TrajectoryNode(Node):
       KEEP_LAST 10): only ``header.stamp`` is used, it paces the node.
     - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`:
       RELIABLE, KEEP_LAST 100, VOLATILE), one point: ``header.stamp`` = the time ``s`` the
-      sample is for; ``joint_names`` = joint1..N; ``positions`` (rad), ``velocities``
+      sample is for; ``header.frame_id`` = ``frame_id``; ``joint_names`` = the parameter
+      ``joint_names`` (default joint1..N); ``positions`` (rad), ``velocities``
       (rad/s), ``accelerations`` (rad/s^2) of the profile at ``tau = s - t0``;
       ``time_from_start`` = ``s - t0``.
     - service ``start`` (std_srvs/Trigger), only with ``start_on:=trigger``.
@@ -211,11 +218,15 @@ class TrajectoryNode(Node):
         Joint range, one value for every joint or one per joint (the controller's
         parameters of the same names): a start or goal position outside it stops the node at
         start (exit 2 naming ``goal_position[i]``).
+    joint_names : string list, default joint1..N
+        The reference's ``joint_names``: N, unique, non-empty (the plant's and controller's).
+    frame_id : string, default ""
+        ``header.frame_id`` of ``reference``.
     """
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        values = declare_all(self, trajectory_decls())
+        values = declare_all(self, without_names(trajectory_decls()))
         forward = build_profile(values, values["start_position"], values["goal_position"])
         # The profiles move monotonically from start to goal: the ends bound every sample.
         joints = JointRange(
@@ -233,7 +244,7 @@ class TrajectoryNode(Node):
         n = forward.n_joints
         self._hold = np.zeros((3, n))
         self._hold[0] = forward.q0
-        self._names = [f"joint{i + 1}" for i in range(n)]
+        self._names = declare_names(self, n, motors=False)["joint_names"]
         #: Trajectory origin, ns (None: not started).
         self.t0_ns: int | None = None
         self._armed = values["start_on"] == "first_state"
@@ -242,6 +253,7 @@ class TrajectoryNode(Node):
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
         # Pre-built: each publish only sets the stamp and the point's values.
         self._msg = JointTrajectory(joint_names=self._names, points=[JointTrajectoryPoint()])
+        self._msg.header.frame_id = values["frame_id"]
         # Raw: only the stamp is read (12 bytes), not the whole state deserialized.
         self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS, raw=True)
         if values["start_on"] == "trigger":
