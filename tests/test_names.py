@@ -121,9 +121,7 @@ def test_a_lockstep_run_with_the_drivers_names_is_the_offline_run(tmp_path):
         joint_names=list(JOINTS), motor_names=list(MOTORS), frame_id=frame
     )
     config["trajectory_node"]["ros__parameters"].update(joint_names=list(JOINTS), frame_id=frame)
-    config["dsc_node"]["ros__parameters"].update(
-        joint_names=list(JOINTS), motor_names=list(MOTORS)
-    )
+    config["dsc_node"]["ros__parameters"].update(joint_names=list(JOINTS), motor_names=list(MOTORS))
     path = tmp_path / "named.yaml"
     path.write_text(yaml.safe_dump(config))
     bag = tmp_path / "named.mcap"
