@@ -80,6 +80,7 @@ setup(
             sorted(str(p) for p in Path("config").glob("*") if p.suffix in {".yaml", ".xml"}),
         ),
         (f"share/{PACKAGE}/launch", sorted(str(p) for p in Path("launch").glob("*.launch.py"))),
+        (f"share/{PACKAGE}/urdf", sorted(str(p) for p in Path("urdf").glob("*.urdf"))),
     ],
     zip_safe=False,
     extras_require={"test": ["pytest"]},

@@ -116,10 +116,12 @@ class LoopDriver:
         self.get_client = self.node.create_client(GetParameters, f"/{name}/get_parameters")
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        (status,) = msg.status
-        assert status.name == NODE_NAMES[self.kind]
-        self.levels.append(status.level)
-        self.diagnostics.append({kv.key: kv.value for kv in status.values})
+        # The controller's statuses (loop, inputs) as one: their keys differ; the worst level.
+        name = NODE_NAMES[self.kind]
+        assert [s.name for s in msg.status] == [f"{name}: loop", f"{name}: inputs"]
+        assert all(s.hardware_id == "sea_arm" for s in msg.status)
+        self.levels.append(max(msg.status, key=lambda s: s.level[0]).level)
+        self.diagnostics.append({kv.key: kv.value for s in msg.status for kv in s.values})
 
     def wait(self, predicate, timeout: float = STEP_TIMEOUT_S) -> None:
         """Spin until ``predicate()``; fail at once if the controller process exits."""

@@ -22,13 +22,24 @@ from sea_bringup_scripts.bringup import CONTROLLER_SPECS, run_nodes
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "sea_bringup_scripts" / "launch" / "sim.launch.py"
-ARGUMENTS = {"controller", "config", "mode"}
+ARGUMENTS = {"controller", "config", "mode", "robot_state_publisher"}
 # A bound on a hang, not a timing threshold.
 LAUNCH_TIMEOUT_S = 120.0
 
 
 def launch_tree() -> ast.Module:
     return ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
+
+
+#: The function of the optional robot_state_publisher (robot_state_publisher:=true).
+RSP_FUNCTION = "robot_state_publisher_nodes"
+
+
+def loop_tree() -> ast.Module:
+    """The launch file without the optional robot_state_publisher piece: the loop of sea run."""
+    tree = launch_tree()
+    tree.body = [n for n in tree.body if getattr(n, "name", None) != RSP_FUNCTION]
+    return tree
 
 
 def calls_to(tree: ast.AST, name: str) -> list[ast.Call]:
@@ -58,7 +69,7 @@ def launched_executables() -> set[tuple[str, str]]:
     controller's, chosen by the ``controller`` argument) stands for each controller node.
     """
     out = set()
-    for call in calls_to(launch_tree(), "Node"):
+    for call in calls_to(loop_tree(), "Node"):
         package = literal_or_none(keyword(call, "package"))
         executable = literal_or_none(keyword(call, "executable"))
         assert isinstance(package, str), ast.unparse(call)
@@ -185,7 +196,7 @@ def test_launched_lifecycle_nodes_activate_themselves() -> None:
         assert params["autostart"] is False  # what sea run, the lifecycle manager, passes
         assert namespace["self_managed"](params) == {**params, "autostart": True}
     # Every node with parameters of node_parameters gets them through self_managed.
-    for call in calls_to(tree, "Node"):
+    for call in calls_to(loop_tree(), "Node"):
         name = ast.unparse(keyword(call, "name"))
         if name != "RECORDER.name":
             assert "self_managed(node_parameters(" in ast.unparse(keyword(call, "parameters"))
@@ -198,3 +209,58 @@ def test_launched_nodes_get_the_suite_dds_profile() -> None:
     assert "env = dds_environment(os.environ)" in ast.unparse(tree)
     for call in calls_to(tree, "Node"):
         assert ast.unparse(keyword(call, "additional_env")) == "env", ast.unparse(call)
+
+
+class _Stub:
+    """Stands for a launch class: keeps its arguments (launch is not installed here)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+def robot_state_publisher_nodes(arguments: dict[str, str]) -> list[_Stub]:
+    """The launch file's robot_state_publisher_nodes, run on launch-argument values."""
+    (definition,) = [
+        n for n in launch_tree().body if isinstance(n, ast.FunctionDef) and n.name == RSP_FUNCTION
+    ]
+
+    class Configuration:
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def perform(self, _context: object) -> str:
+            return arguments[self.name]
+
+    from sea_bringup_scripts.config import dds_environment, load_config
+    from sea_bringup_scripts.describe import description_from_config
+
+    namespace: dict[str, object] = {
+        "Node": _Stub,
+        "LaunchConfiguration": Configuration,
+        "os": os,
+        "dds_environment": dds_environment,
+        "load_config": load_config,
+        "description_from_config": description_from_config,
+    }
+    exec(compile(ast.Module([definition], []), str(LAUNCH_FILE), "exec"), namespace)  # noqa: S102
+    return namespace[RSP_FUNCTION](None)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_robot_state_publisher_option_starts_it_with_the_arms_urdf(mode: str) -> None:
+    paper = str(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    shipped = (REPO / "sea_bringup_scripts" / "urdf" / "paper.urdf").read_text()
+    arguments = {"config": paper, "mode": mode, "robot_state_publisher": "false"}
+    assert robot_state_publisher_nodes(arguments) == []
+    (node,) = robot_state_publisher_nodes({**arguments, "robot_state_publisher": "true"})
+    assert node.kwargs["package"] == node.kwargs["executable"] == "robot_state_publisher"
+    # The plant's description (sea urdf of the config), on the loop's clock.
+    assert node.kwargs["parameters"] == [
+        {"robot_description": shipped, "use_sim_time": mode == "lockstep"}
+    ]
+    declared = {
+        literal_or_none(call.args[0]): call
+        for call in calls_to(launch_tree(), "DeclareLaunchArgument")
+    }
+    option = declared["robot_state_publisher"]
+    assert literal_or_none(keyword(option, "default_value")) == "false"

@@ -113,7 +113,7 @@ def test_loop_across_hosts_with_packet_loss_never_exceeds_the_limits(
             plant_host.drop_udp(loss_percent)
             controller_host.drop_udp(loss_percent)
         sleep_while_running(run, RUN_S)
-    plant = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"]
+    plant = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node: inputs"]
     commands = int(plant[-1].values["commands"])
     # The loop ran across the link: the plant's commands came from the other namespace.
     assert commands > 0, run.output()
@@ -171,6 +171,6 @@ def test_cut_link_trips_the_plant_watchdog(hosts, ros_domain, tmp_path):
     after = stamps >= trip + ramp_ns + DT_NS
     assert np.count_nonzero(after) > CUT_WAIT_S * 100
     np.testing.assert_array_equal(torques[after], 0.0)
-    diagnostics = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node"]
+    diagnostics = [r for r in load_run(run.bag).diagnostics if r.name == "plant_node: inputs"]
     assert diagnostics[-1].values["watchdog_tripped"] == "true"
     assert diagnostics[-1].level == 1  # WARN

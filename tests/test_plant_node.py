@@ -97,8 +97,9 @@ class PlantClient:
         self.clock.append(stamp_ns(msg.clock))
 
     def _diag(self, msg: DiagnosticArray) -> None:
-        self.diagnostics.append({kv.key: kv.value for kv in msg.status[0].values})
-        self.levels.append(int.from_bytes(msg.status[0].level, "little"))
+        # The plant's statuses (loop, inputs) as one: their keys differ; the worst level.
+        self.diagnostics.append({kv.key: kv.value for s in msg.status for kv in s.values})
+        self.levels.append(max(int.from_bytes(s.level, "little") for s in msg.status))
 
     def send(self, u: np.ndarray) -> None:
         self.pub.publish(command(u))

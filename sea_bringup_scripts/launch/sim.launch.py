@@ -1,14 +1,17 @@
 """The SEA closed loop on a full ROS 2 install: plant, trajectory, controller and recorder.
 
 ``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc] [config:=FILE]
-[mode:=lockstep|realtime] [bag:=FILE]`` starts the same four nodes with the same parameters as
-``sea run`` (which needs no launch and also stops the run and prints its metrics): each node
-reads ``config`` (default: the installed ``paper.yaml``), then the mode's parameters of
-:func:`sea_bringup_scripts.bringup.node_parameters` on top, with ``autostart`` true (the
-plant and the controller bring themselves to ``active``; ``ros2 lifecycle set`` still drives
-them afterwards), and with the suite's Fast DDS profile (``config/fastdds.xml``) unless
-``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on until Ctrl-C;
-``sea analyze BAG`` then computes its metrics.
+[mode:=lockstep|realtime] [bag:=FILE] [robot_state_publisher:=true]`` starts the same four
+nodes with the same parameters as ``sea run`` (which needs no launch and also stops the run
+and prints its metrics): each node reads ``config`` (default: the installed ``paper.yaml``),
+then the mode's parameters of :func:`sea_bringup_scripts.bringup.node_parameters` on top,
+with ``autostart`` true (the plant and the controller bring themselves to ``active``;
+``ros2 lifecycle set`` still drives them afterwards), and with the suite's Fast DDS profile
+(``config/fastdds.xml``) unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes
+on until Ctrl-C; ``sea analyze BAG`` then computes its metrics. With
+``robot_state_publisher:=true`` it also starts robot_state_publisher (a full ROS 2 install
+has it) with the arm's URDF, so that ``/tf`` follows ``joint_states`` (RViz: RobotModel on
+``robot_description``, TF).
 """
 
 import os
@@ -29,7 +32,8 @@ from sea_bringup_scripts.bringup import (
     default_bag_path,
     node_parameters,
 )
-from sea_bringup_scripts.config import dds_environment
+from sea_bringup_scripts.config import dds_environment, load_config
+from sea_bringup_scripts.describe import description_from_config
 
 
 def self_managed(params: dict[str, object]) -> dict[str, object]:
@@ -86,8 +90,35 @@ def launch_nodes(context: object) -> list[Node]:
     ]
 
 
+# -- robot_state_publisher:=true --------------------------------------------------------------
+def robot_state_publisher_nodes(context: object) -> list[Node]:
+    """robot_state_publisher with the arm's URDF when ``robot_state_publisher:=true``, else none.
+
+    Its ``robot_description`` parameter is ``sea urdf`` of ``config``, the text the plant
+    publishes on the topic ``robot_description`` (robot_state_publisher publishes the same
+    there); it reads ``joint_states`` (every joint and motor name is a joint of the URDF) and
+    publishes ``/tf``, on sim time in lockstep like the other nodes.
+    """
+    if LaunchConfiguration("robot_state_publisher").perform(context) != "true":
+        return []
+    config = LaunchConfiguration("config").perform(context)
+    lockstep = LaunchConfiguration("mode").perform(context) == "lockstep"
+    description = description_from_config(load_config(config))
+    env = dds_environment(os.environ)
+    return [
+        Node(
+            package="robot_state_publisher",
+            executable="robot_state_publisher",
+            name="robot_state_publisher",
+            parameters=[{"robot_description": description, "use_sim_time": lockstep}],
+            additional_env=env,
+            output="screen",
+        )
+    ]
+
+
 def generate_launch_description() -> LaunchDescription:
-    """Launch arguments ``controller``, ``config``, ``mode`` and ``bag``, and the four nodes."""
+    """Launch arguments (``robot_state_publisher`` too), the four nodes, the optional one."""
     share = Path(get_package_share_directory("sea_bringup_scripts"))
     return LaunchDescription(
         [
@@ -117,5 +148,13 @@ def generate_launch_description() -> LaunchDescription:
                 "out/run_<controller>_<mode>_<time>.mcap)",
             ),
             OpaqueFunction(function=launch_nodes),
+            DeclareLaunchArgument(
+                "robot_state_publisher",
+                default_value="false",
+                choices=["true", "false"],
+                description="true: also start robot_state_publisher with the arm's URDF "
+                "(sea urdf of config), /tf from joint_states",
+            ),
+            OpaqueFunction(function=robot_state_publisher_nodes),
         ]
     )

@@ -273,13 +273,14 @@ class BagAnalysis:
 def controller_of(run: RunData) -> str | None:
     """The controller kind of the one controller node that published diagnostics, else None.
 
-    A controller node names its diagnostic status after itself (:data:`config.CONTROLLER_NODES`).
+    A controller node names its diagnostic statuses after itself (:data:`config.CONTROLLER_NODES`):
+    ``<node>: loop``, ``<node>: inputs`` (older bags: ``<node>``).
     """
     found = {
         kind
         for record in run.diagnostics
         for kind, node in CONTROLLER_NODES.items()
-        if record.name == node
+        if record.name.split(": ")[0] == node
     }
     return found.pop() if len(found) == 1 else None
 

@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from sea_bringup_scripts import analyze, bench, bringup, check_driver, sim, study
+from sea_bringup_scripts import analyze, bench, bringup, check_driver, describe, sim, study
 from sea_plant.validation import ParameterError
 
 
@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
             usage="sea check-driver [options] -- COMMAND [ARGS...]",
         )
     )
+    describe.add_arguments(
+        sub.add_parser("urdf", help="write the robot description (URDF) of the configured arm")
+    )
     return parser
 
 
@@ -57,6 +60,7 @@ COMMANDS = {
     "study": study.main,
     "bench": bench.main,
     "check-driver": check_driver.main,
+    "urdf": describe.main,
 }
 
 

@@ -910,11 +910,17 @@ def _find_topic(
 ) -> str | None:
     """Name of the topic ``<namespace>/<base>`` of the type, or the only ``.../<base>``."""
     if namespace is not None:
-        name = namespace.rstrip("/") + "/" + base
+        # /clock is global; so is /diagnostics (older bags: <namespace>/diagnostics).
+        names = [namespace.rstrip("/") + "/" + base]
         if base == "clock":
-            name = "/clock"
-        info = topics.get(name)
-        return name if info is not None and info.type_name == type_name else None
+            names = ["/clock"]
+        elif base == "diagnostics":
+            names.append("/diagnostics")
+        for name in names:
+            info = topics.get(name)
+            if info is not None and info.type_name == type_name:
+                return name
+        return None
     found = [
         n for n, i in topics.items() if n.rsplit("/", 1)[-1] == base and i.type_name == type_name
     ]

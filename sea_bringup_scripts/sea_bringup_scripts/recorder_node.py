@@ -62,7 +62,7 @@ DEFAULT_TOPICS = [
     "reference",
     "torque_command",
     "estimates",
-    "diagnostics",
+    "/diagnostics",
     "/clock",
 ]
 
@@ -127,14 +127,15 @@ RECORDER_DECLS = (
 class RecorderNode(Node):
     """Records the closed-loop topics into an MCAP file readable by rosbag2, rosbags, Foxglove.
 
-    Subscribed topics (names relative to the node's namespace, remappable; QoS
+    Subscribed topics (names relative to the node's namespace but ``/diagnostics`` and
+    ``/clock``, remappable; QoS
     :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 10000, VOLATILE; raw CDR, no deserialization):
 
     - ``joint_states`` (sensor_msgs/msg/JointState, 1 kHz)
     - ``reference`` (trajectory_msgs/msg/JointTrajectory, 1 kHz)
     - ``torque_command`` (std_msgs/msg/Float64MultiArray, 1 kHz)
     - ``estimates`` (std_msgs/msg/Float64MultiArray, 1 kHz, ``adaptive_dsc_node`` only)
-    - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz)
+    - ``/diagnostics`` (diagnostic_msgs/msg/DiagnosticArray, ~1 Hz, every node's reports)
     - ``/clock`` (rosgraph_msgs/msg/Clock, lockstep mode only)
 
     and any other topic of ``topics`` whose name ends in one of :data:`TOPIC_TYPES`, e.g. the

@@ -35,7 +35,7 @@ from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -56,12 +56,15 @@ from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
 from sea_plant.params import joint_count
 from sea_plant.ros_params import (
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     JointStateView,
     ParamDecl,
     declare_all,
     declare_names,
     decode_joint_state,
+    diagnostic_status,
     help_text,
     joint_range_decls,
     lifecycle_state,
@@ -100,8 +103,6 @@ REFERENCE_QOS = reliable_qos(10)
 COMMAND_QOS = LOOP_PUBLISHER_QOS
 #: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
 ESTIMATES_QOS = COMMAND_QOS
-#: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: A reference sample matches a state when their stamps differ by at most this (ns): exact for
 #: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.
@@ -111,25 +112,26 @@ REFERENCE_CAPACITY = 64
 #: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
 STATS_CAPACITY = 8192
 
-# Keys of the values of the DiagnosticStatus (windows: since the previous report; counts:
-# since the start). The stamp -> publish latency is reported only on the ROS (wall) clock.
-KEY_RATE = "loop rate (Hz)"
-KEY_STATES = "states received"
-KEY_REFERENCES = "references received"
-KEY_COMMANDS = "commands published"
-KEY_MISSED = "missed cycles"
-KEY_UNANSWERED = "states without command"
-KEY_GAPS = "states missing from stamp gaps"
-KEY_REJECTED = "rejected inputs"
-KEY_REPEATED = "states not newer than the previous (ignored)"
-KEY_STALE = "states older than state_timeout on arrival (ignored)"
-KEY_STATE_TIMEOUTS = "state timeouts"
-KEY_CLIPPED_MAGNITUDE = "torques clipped to torque_limit (per motor)"
-KEY_CLIPPED_RATE = "torques clipped to torque_rate_limit (per motor)"
-KEY_ARRIVAL = "latency arrival to publish {} (ms)"
-KEY_STAMP = "latency stamp to publish {} (ms)"
-KEY_COMPUTE = "compute time {} (us)"
+# Keys of the values of the statuses ``<node>: loop`` and ``<node>: inputs`` (windows: since
+# the previous report; counts: since the start), the suite's one style: snake_case, the unit
+# last. The stamp -> publish latency is reported only on the ROS (wall) clock.
 KEY_LIFECYCLE = "lifecycle_state"
+KEY_RATE = "rate_hz"  # of the state stamps
+KEY_STATES = "states"  # received
+KEY_COMMANDS = "commands"  # published
+KEY_MISSED = "missed"  # cycles: states without command plus states missing from stamp gaps
+KEY_UNANSWERED = "unanswered"  # states without command
+KEY_GAPS = "gaps"  # states missing from stamp gaps
+KEY_STATE_TIMEOUTS = "state_timeouts"
+KEY_ARRIVAL = "latency_arrival_to_publish_{}_ms"
+KEY_STAMP = "latency_stamp_to_publish_{}_ms"
+KEY_COMPUTE = "compute_{}_us"
+KEY_REFERENCES = "references"  # received (valid)
+KEY_REJECTED = "rejected"  # states and references
+KEY_REPEATED = "not_newer"  # states not newer than the previous (ignored)
+KEY_STALE = "stale"  # states older than state_timeout on arrival (ignored)
+KEY_CLIPPED_MAGNITUDE = "clipped_magnitude"  # torques clipped to torque_limit, per motor
+KEY_CLIPPED_RATE = "clipped_rate"  # torques clipped to torque_rate_limit, per motor
 
 
 #: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
@@ -418,15 +420,16 @@ class ControllerNode(LifecycleNode):
       :attr:`~sea_controller.adaptive.AdaptiveDscController.estimates`, layout dim
       ``parameters``; their names (and units) are in the node's startup log line and the
       README.
-    - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray), QoS :data:`DIAGNOSTICS_QOS`,
-      every ``diagnostics_period`` s of wall time while configured, and at each
-      deactivation: one status named after the node, OK, WARN (active: something rejected
-      or missed in the window, or no state yet) or ERROR (active: the state watchdog
-      tripped, no state for ``state_timeout``), with the values keyed by the ``KEY_*``
-      constants: ``lifecycle_state`` (``inactive`` or ``active``), loop rate from the state
-      stamps, counts (clipped torques per motor included), latency percentiles (state
-      arrival -> publish; state stamp -> publish on the
-      ROS clock only), compute time per step.
+    - ``/diagnostics`` (absolute; diagnostic_msgs/msg/DiagnosticArray), QoS
+      :data:`DIAGNOSTICS_QOS`, every ``diagnostics_period`` s of wall time while configured,
+      and at each deactivation: two statuses, hardware_id ``sea_arm``, values keyed by the
+      ``KEY_*`` constants (:meth:`diagnostic_statuses`). ``<node>: loop``: OK, WARN (active:
+      missed cycles in the window, or no state) or ERROR (active: the state watchdog
+      tripped, no state for ``state_timeout``); ``lifecycle_state`` (``inactive`` or
+      ``active``), the rate of the state stamps, counts, latency percentiles (state arrival
+      -> publish; state stamp -> publish on the ROS clock only), compute time per step.
+      ``<node>: inputs``: WARN for rejected inputs in the window; references, rejected,
+      ignored states, clipped torques per motor.
     - ``~/transition_event`` (lifecycle_msgs/msg/TransitionEvent) and the lifecycle services
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
       ``~/get_available_transitions`` (lifecycle_msgs/srv/*), from rclpy's LifecycleNode.
@@ -587,7 +590,9 @@ class ControllerNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Make the topics and the diagnostics timer (the parameters were validated at start)."""
         self._publisher = self.create_publisher(Float64MultiArray, "torque_command", COMMAND_QOS)
-        self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
         self._entities = [self._publisher, self._diagnostics]
         self._estimates_publisher = None
         if isinstance(self.controller, AdaptiveDscController):
@@ -823,33 +828,40 @@ class ControllerNode(LifecycleNode):
         """States answered by no command, plus states missing from gaps in the stamps."""
         return self.unanswered + self._stamps.missing
 
-    def diagnostic_status(self) -> DiagnosticStatus:
-        """The status of the window since the previous call (which it closes)."""
-        values: dict[str, object] = {
+    def diagnostic_statuses(self) -> list[DiagnosticStatus]:
+        """``<node>: loop`` and ``<node>: inputs`` of the window since the previous call.
+
+        The call closes the window. ``loop``: ERROR while active with the state watchdog
+        tripped, WARN (active) for no state or missed cycles in the window. ``inputs``: WARN for
+        rejected states or references in the window.
+        """
+        loop: dict[str, object] = {
             KEY_LIFECYCLE: self.lifecycle_state,
             KEY_RATE: self._stamps.pop_rate(),
             KEY_STATES: self.states,
-            KEY_REFERENCES: self.references,
             KEY_COMMANDS: self.commands,
             KEY_MISSED: self.missed,
             KEY_UNANSWERED: self.unanswered,
             KEY_GAPS: self._stamps.missing,
-            KEY_REJECTED: self.rejected,
-            KEY_REPEATED: self._watchdog.out_of_order,
-            KEY_STALE: self._watchdog.stale,
             KEY_STATE_TIMEOUTS: self._watchdog.trips,
-            KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
-            KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
         }
         arrival = summarize(self._arrival_latency.values(), 1e-6)
         compute = summarize(self._compute.values(), 1e-3)
-        values.update({KEY_ARRIVAL.format(k): getattr(arrival, k) for k in ("p50", "p99", "max")})
+        loop.update({KEY_ARRIVAL.format(k): getattr(arrival, k) for k in ("p50", "p99", "max")})
         if not self.get_parameter("use_sim_time").value:  # stamps are ROS (wall) time
             stamp = summarize(self._stamp_latency.values(), 1e-6)
-            values.update({KEY_STAMP.format(k): getattr(stamp, k) for k in ("p50", "p99", "max")})
-        values.update({KEY_COMPUTE.format(k): getattr(compute, k) for k in ("p50", "p99")})
+            loop.update({KEY_STAMP.format(k): getattr(stamp, k) for k in ("p50", "p99", "max")})
+        loop.update({KEY_COMPUTE.format(k): getattr(compute, k) for k in ("p50", "p99")})
         for buffer in (self._arrival_latency, self._stamp_latency, self._compute):
             buffer.clear()
+        inputs: dict[str, object] = {
+            KEY_REFERENCES: self.references,
+            KEY_REJECTED: self.rejected,
+            KEY_REPEATED: self._watchdog.out_of_order,
+            KEY_STALE: self._watchdog.stale,
+            KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
+            KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
+        }
 
         self._check_states()
         states, missed, rejected = self._reported
@@ -862,20 +874,23 @@ class ControllerNode(LifecycleNode):
             problems.append("no joint_states")
         if self.missed > missed:
             problems.append(f"{self.missed - missed} missed cycles")
-        if self.rejected > rejected:
-            problems.append(f"{self.rejected - rejected} rejected inputs")
+        rejected_now = self.rejected - rejected
         self._reported = (self.states, self.missed, self.rejected)
         if self.active and self._watchdog.tripped:
             level = DiagnosticStatus.ERROR
         else:
             level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        return DiagnosticStatus(
-            level=level,
-            name=self.get_name(),
-            message=", ".join(problems) if problems else ("ok" if self.active else "inactive"),
-            hardware_id="",
-            values=[KeyValue(key=k, value=_format(v)) for k, v in values.items()],
-        )
+        idle = "ok" if self.active else "inactive"
+        return [
+            diagnostic_status(self, "loop", level, ", ".join(problems) or idle, loop),
+            diagnostic_status(
+                self,
+                "inputs",
+                DiagnosticStatus.WARN if rejected_now else DiagnosticStatus.OK,
+                f"{rejected_now} rejected inputs" if rejected_now else "ok",
+                inputs,
+            ),
+        ]
 
     def _check_states(self) -> None:
         """Run the state watchdog on the node clock and log each transition once."""
@@ -895,13 +910,9 @@ class ControllerNode(LifecycleNode):
         """Publish the diagnostics of the window since the previous report."""
         if not self._entities:  # a timer event queued before the cleanup that destroyed them
             return
-        msg = DiagnosticArray(status=[self.diagnostic_status()])
+        msg = DiagnosticArray(status=self.diagnostic_statuses())
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)
-
-
-def _format(value: object) -> str:
-    return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
 def parse_args(args: list[str] | None, kind: str | None) -> str:

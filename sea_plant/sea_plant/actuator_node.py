@@ -39,7 +39,7 @@ from array import array
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
@@ -47,10 +47,14 @@ from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
 from sea_plant.ros_params import (
+    DIAGNOSTICS_PERIOD_S,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     ParamDecl,
     StopRequest,
     declare_all,
+    diagnostic_status,
     frame_id_decl,
     lifecycle_state,
     name_decls,
@@ -76,8 +80,6 @@ LOOP_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
 #: the newest command matters in real time (lockstep has one command in flight at a time).
 COMMAND_QOS = reliable_qos(10)
-#: diagnostics at ~1 Hz: RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
@@ -87,8 +89,6 @@ SPIN_MARGIN_S = 100e-6
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
 HOLD_POLL_PERIOD_S = 0.01
-#: Period of the diagnostics message, wall s.
-DIAGNOSTICS_PERIOD_S = 1.0
 #: After ``shutdown`` the executor is still serviced this long (wall s) before the process
 #: exits, so that the response to the shutdown request reaches the manager that sent it.
 FINALIZED_LINGER_S = 0.2
@@ -209,14 +209,15 @@ class ActuatorNode(LifecycleNode):
       torques, N m, through :class:`~sea_plant.safety.TorqueGate`; one of another length or
       with a non-finite value is rejected (logged at most once per second, counted), one that
       comes while not active is ignored (logged at most once per second, counted).
-    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`, a
-      plain publisher: it reports the inactive state too) every second: one status named
-      after the node with keys ``lifecycle_state``, ``rate_hz`` (steps per wall second over
-      the last period), ``steps``, ``commands`` (received, rejected and ignored included),
-      ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
-      ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
-      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only);
-      level WARN while tripped.
+    - publishes ``/diagnostics`` (absolute; diagnostic_msgs/DiagnosticArray,
+      :data:`DIAGNOSTICS_QOS`, a plain publisher: it reports the inactive state too) every
+      second, two statuses (:func:`~sea_plant.ros_params.diagnostic_status`, hardware_id
+      ``sea_arm``): ``<node>: loop`` (message: the mode) with ``lifecycle_state``, ``rate_hz``
+      (steps per wall second over the last period), ``steps``, ``missed`` (realtime, since the
+      start); ``<node>: inputs`` with ``commands`` (received, rejected and ignored included),
+      ``rejected``, ``ignored``, ``dropped`` (by the gate's fault injection, plant_node only),
+      ``watchdog_trips`` and ``watchdog_tripped``, ``limited_samples``, ``clipped_magnitude``
+      and ``clipped_rate`` (per motor), level WARN while the watchdog is tripped.
 
     The torque path at each step, ``limiter.apply(watchdog.command(t_k, u_latest))``, and the
     real-time loop are described in the subclasses' docstrings (the parameters too).
@@ -314,7 +315,7 @@ class ActuatorNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._reset_run()
         self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._command_sub = self.create_subscription(
             Float64MultiArray, "torque_command", self._on_command, COMMAND_QOS
         )
@@ -537,26 +538,35 @@ class ActuatorNode(LifecycleNode):
         rate = (steps - last_steps) / (now - last_time) if now > last_time else 0.0
         gate = self._gate
         limiter, tripped = gate.limiter, gate.watchdog.tripped
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
-            name=self.get_name(),
-            message=f"{self.mode}, command watchdog tripped" if tripped else self.mode,
-            values=[
-                KeyValue(key="lifecycle_state", value=self.lifecycle_state),
-                KeyValue(key="rate_hz", value=f"{rate:.1f}"),
-                KeyValue(key="steps", value=str(steps)),
-                KeyValue(key="commands", value=str(gate.commands)),
-                KeyValue(key="rejected", value=str(gate.rejected)),
-                KeyValue(key="ignored", value=str(gate.ignored)),
-                KeyValue(key="missed", value=str(self.missed)),
-                KeyValue(key="limited_samples", value=str(limiter.samples)),
-                KeyValue(key="clipped_magnitude", value=str(limiter.clipped_magnitude.tolist())),
-                KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
-                KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
-                KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
-                KeyValue(key="dropped", value=str(gate.faults.dropped)),
-            ],
+        loop = diagnostic_status(
+            self,
+            "loop",
+            DiagnosticStatus.OK,
+            self.mode,
+            {
+                "lifecycle_state": self.lifecycle_state,
+                "rate_hz": round(rate, 1),
+                "steps": steps,
+                "missed": self.missed,
+            },
         )
-        msg = DiagnosticArray(status=[status])
+        inputs = diagnostic_status(
+            self,
+            "inputs",
+            DiagnosticStatus.WARN if tripped else DiagnosticStatus.OK,
+            "command watchdog tripped" if tripped else "ok",
+            {
+                "commands": gate.commands,
+                "rejected": gate.rejected,
+                "ignored": gate.ignored,
+                "dropped": gate.faults.dropped,
+                "watchdog_trips": gate.watchdog.trips,
+                "watchdog_tripped": tripped,
+                "limited_samples": limiter.samples,
+                "clipped_magnitude": limiter.clipped_magnitude.tolist(),
+                "clipped_rate": limiter.clipped_rate.tolist(),
+            },
+        )
+        msg = DiagnosticArray(status=[loop, inputs])
         msg.header.stamp = stamp_msg(self._now_ns())
         self._diag_pub.publish(msg)

@@ -28,6 +28,7 @@ this very model) and arrays with leading batch dimensions.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,6 +38,21 @@ from sea_plant.params import SeaParams, as_arrays
 def _arr(v):
     """Leave arrays and array-like objects with numpy dispatch (Taylor series) as they are."""
     return v if hasattr(v, "__array_function__") else np.asarray(v, dtype=float)
+
+
+class Kinematics(NamedTuple):
+    """Positions in the plane of the arm (m), x along ``q = 0``, y up (gravity along -y).
+
+    Attributes
+    ----------
+    joints : ndarray, shape (..., N + 1, 2)
+        The axes of joints 1..N (joint 1 at the origin), then the tip of link N.
+    coms : ndarray, shape (..., N, 2)
+        The centres of mass of links 1..N.
+    """
+
+    joints: np.ndarray
+    coms: np.ndarray
 
 
 class SeaModel:
@@ -70,6 +86,9 @@ class SeaModel:
         # r[..., k, a]: lever arm of the centre of mass of link k along the direction of link a.
         lengths = a["link_length"][..., None, :] * np.tril(np.ones((n, n)), -1)
         r = lengths + a["link_com"][..., None, :] * np.eye(n)
+        self._r = r
+        # Lever arms of joints 1..N and of the tip: l_a for every link a before the point.
+        self._joint_arms = a["link_length"][..., None, :] * np.tril(np.ones((n + 1, n)), -1)
         self._W = np.einsum("...k,...ka,...kb->...ab", a["link_mass"], r, r)
         g = np.array([p.gravity for p in plist]) if batch else plist[0].gravity
         self._gw = np.asarray(g)[..., None] * np.einsum("...k,...ka->...a", a["link_mass"], r)
@@ -158,6 +177,17 @@ class SeaModel:
             self.K * (th - q) ** 2, axis=-1
         )
         return kinetic + potential
+
+    def forward_kinematics(self, q) -> Kinematics:
+        """Joint, tip and centre-of-mass positions (m) at link angles ``q`` (rad), (…, N).
+
+        With ``phi = L q`` the absolute link angles and ``e_a = [cos phi_a, sin phi_a]``, the
+        centre of mass of link k is at ``sum_a r_ka e_a`` (the lever arms of the energy, so
+        that ``p(q) = g sum_k m_k y_k``) and joint k at ``sum_{a < k} l_a e_a``.
+        """
+        phi = np.asarray(q, dtype=float) @ self._Lt
+        e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        return Kinematics(self._joint_arms @ e, self._r @ e)
 
     def spring_torque(self, x) -> np.ndarray:
         """Torque the springs transmit to the links, ``K (theta - q)`` (N m)."""

@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 from rclpy.executors import Executor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from sea_plant.actuator_node import (
     COMMAND_QOS,
-    DIAGNOSTICS_QOS,
     HOLD_POLL_PERIOD_S,
     LOOP_QOS,
     ActuatorNode,
@@ -38,6 +38,7 @@ from sea_plant.faults import (
 from sea_plant.model import SeaModel
 from sea_plant.params import params_from_values
 from sea_plant.ros_params import (
+    DIAGNOSTICS_QOS,
     ParamDecl,
     declare_all,
     make_executor,
@@ -49,16 +50,33 @@ from sea_plant.ros_params import (
     spin_until_stopped,
     stamp_msg,
 )
+from sea_plant.urdf import robot_description
 from sea_plant.validation import check_vector
 
 # The QoS of the node's topics, importable from here as before the shared base existed.
-__all__ = ["CLOCK_QOS", "COMMAND_QOS", "DIAGNOSTICS_QOS", "LOOP_QOS", "PlantNode", "main"]
+__all__ = [
+    "CLOCK_QOS",
+    "COMMAND_QOS",
+    "DESCRIPTION_QOS",
+    "DIAGNOSTICS_QOS",
+    "LOOP_QOS",
+    "PlantNode",
+    "main",
+]
 
 NODE_NAME = "plant_node"
 MODES = ("realtime", "lockstep")
 
 #: /clock (lockstep only): every tick must reach the sim-time nodes, hence RELIABLE, depth 100.
 CLOCK_QOS = reliable_qos(100)
+#: robot_description: published once, kept for late joiners (TRANSIENT_LOCAL, RELIABLE,
+#: KEEP_LAST 1), the QoS robot_state_publisher gives the topic on Jazzy.
+DESCRIPTION_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 #: Lockstep: period (wall s) at which the held state is published again until the next
 #: command arrives, so that nodes started after the plant still get a first state.
@@ -160,16 +178,16 @@ class PlantNode(ActuatorNode):
       non-finite value is rejected (:func:`~sea_plant.safety.validate_command`; logged at most
       once per second, counted); the last valid command stays applied. A command received
       while not active is ignored (counted as ``ignored``; lockstep: no step).
+    - publishes ``robot_description`` (std_msgs/String, :data:`DESCRIPTION_QOS`: TRANSIENT_LOCAL,
+      RELIABLE, depth 1) once, at construction, kept in every lifecycle state: the URDF of the
+      arm (:func:`~sea_plant.urdf.robot_description`: its physics, ``joint_names``,
+      ``motor_names``, ``torque_limit``), what robot_state_publisher reads.
     - publishes ``/clock`` (rosgraph_msgs/Clock, :data:`CLOCK_QOS`) in lockstep, just before
       each joint_states, with the same time.
-    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
-      every second: one status named after the node with keys ``lifecycle_state``,
-      ``rate_hz`` (steps per wall second over the last period), ``steps``, ``commands``
-      (received, rejected and ignored included), ``rejected``, ``ignored``, ``missed``
-      (realtime, since the start), ``limited_samples`` (steps the
-      limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
-      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
-      dropped by the fault injection); level WARN while tripped.
+    - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
+      every second: the statuses ``plant_node: loop`` and ``plant_node: inputs`` of
+      :class:`~sea_plant.actuator_node.ActuatorNode` (``dropped``: commands dropped by the
+      fault injection); ``inputs`` WARN while the watchdog is tripped.
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -282,6 +300,14 @@ class PlantNode(ActuatorNode):
         sim = declare_all(self, [*sim_decls(n), MODE_DECL])
         self._q0 = check_vector("initial_position", sim["initial_position"], n)
         self._declare_actuator(n, sim["mode"])
+        #: The URDF of the simulated arm (sea_plant.urdf), as ``sea urdf`` writes it.
+        self.robot_description = robot_description(
+            self.model.params, self._gate.limiter.limit, self.names[:n], self.names[n:]
+        )
+        # Made at construction and kept in every lifecycle state: the arm's description does
+        # not change with it, and robot_state_publisher may start at any time.
+        self._description_pub = self.create_publisher(String, "robot_description", DESCRIPTION_QOS)
+        self._description_pub.publish(String(data=self.robot_description))
         faults = declare_all(self, fault_decls())
         self._gate.faults = CommandFaults(
             faults["command_delay"], faults["command_drop_probability"], faults["fault_seed"]

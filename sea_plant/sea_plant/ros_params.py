@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import rclpy
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -39,6 +40,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
 from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
+from sea_plant.urdf import ROBOT_NAME
 from sea_plant.validation import (
     ParameterError,
     UnknownParameterError,
@@ -600,6 +602,45 @@ def reliable_qos(depth: int) -> QoSProfile:
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+#: Topic of every node's diagnostics: absolute, as diagnostic_aggregator and
+#: rqt_robot_monitor read it (a namespaced loop still reports there).
+DIAGNOSTICS_TOPIC = "/diagnostics"
+#: QoS of the diagnostics (~1 Hz): RELIABLE, KEEP_LAST 10.
+DIAGNOSTICS_QOS = reliable_qos(10)
+#: Period of the diagnostics of the plant, the driver and the trajectory node, wall s.
+DIAGNOSTICS_PERIOD_S = 1.0
+#: ``hardware_id`` of every status: the arm the nodes serve (the URDF's robot name).
+HARDWARE_ID = ROBOT_NAME
+
+
+def format_value(value: object) -> str:
+    """A diagnostics value as text: floats to 6 significant digits, bools ``true``/``false``."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def diagnostic_status(
+    node: Node, part: str, level: bytes, message: str, values: dict[str, object]
+) -> DiagnosticStatus:
+    """One status of ``node`` in the ecosystem's form: named ``<node>: <part>``, with hardware_id.
+
+    ``part`` is ``loop`` (timing, counts of the node's own work) or ``inputs`` (what it
+    received and rejected, limited or timed out on); ``values`` are keyed in the suite's one
+    style, snake_case with the unit last (``rate_hz``, ``latency_arrival_to_publish_p50_ms``;
+    counts without one).
+    """
+    return DiagnosticStatus(
+        level=level,
+        name=f"{node.get_name()}: {part}",
+        message=message,
+        hardware_id=HARDWARE_ID,
+        values=[KeyValue(key=k, value=format_value(v)) for k, v in values.items()],
     )
 
 

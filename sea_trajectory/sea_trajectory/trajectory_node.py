@@ -10,10 +10,13 @@ from __future__ import annotations
 import inspect
 import math
 import sys
+import time
 from array import array
 
 import numpy as np
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -21,10 +24,14 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sea_plant.ros_params import (
+    DIAGNOSTICS_PERIOD_S,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     ParamDecl,
     declare_all,
     declare_names,
+    diagnostic_status,
     frame_id_decl,
     joint_range_decls,
     joint_state_stamp_ns,
@@ -183,6 +190,13 @@ class TrajectoryNode(Node):
     - service ``start`` (std_srvs/Trigger), only with ``start_on:=trigger``.
     - subscribes ``torque_command`` (std_msgs/Float64MultiArray), only with
       ``start_on:=first_command``: the first message starts the trajectory.
+    - publishes ``/diagnostics`` (absolute; diagnostic_msgs/DiagnosticArray,
+      ``DIAGNOSTICS_QOS``) every second of wall time, hardware_id ``sea_arm``:
+      ``trajectory_node: loop`` (message: waiting for joint_states, waiting for the start, or
+      running) with ``states`` (received), ``references`` (published), ``rate_hz`` (states
+      per wall second over the last period), ``started``, ``t0_s`` (the origin, s; nan
+      before it); ``trajectory_node: inputs`` with ``older`` (states older than the previous,
+      ignored) and ``undecodable``, WARN when either grew in the period.
 
     Timing: on a state stamped ``t`` the node publishes the sample for ``t + sample_period``;
     on the very first state also the one for ``t`` (before it); a state with the stamp of the
@@ -249,6 +263,9 @@ class TrajectoryNode(Node):
         self.t0_ns: int | None = None
         self._armed = values["start_on"] == "first_state"
         self._last_state_ns: int | None = None
+        #: Counts since the start: states received, references published, states ignored.
+        self.states = self.published = self.older = self.undecodable = 0
+        self._reported = (time.monotonic(), 0, 0)  # (wall s, states, ignored) at the report
 
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
         # Pre-built: each publish only sets the stamp and the point's values.
@@ -263,6 +280,15 @@ class TrajectoryNode(Node):
             self._command_sub = self.create_subscription(
                 Float64MultiArray, "torque_command", self._on_first_command, STATE_QOS
             )
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
+        # Wall-clock timer: the reports go on in lockstep even while sim time stands still.
+        self.create_timer(
+            DIAGNOSTICS_PERIOD_S,
+            self.publish_diagnostics,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
         self.get_logger().info(
             f"{values['profile']} from {forward.q0.tolist()} to {forward.qf.tolist()} rad, "
             f"motion {forward.t_start:g} to {forward.t_end:g} s after the origin"
@@ -274,10 +300,13 @@ class TrajectoryNode(Node):
         try:
             t = joint_state_stamp_ns(data)
         except ValueError as exc:
+            self.undecodable += 1
             self.get_logger().warn(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
             return
         last = self._last_state_ns
+        self.states += 1
         if last is not None and t < last:
+            self.older += 1
             self.get_logger().warn(
                 f"joint_states stamp {t} ns older than the previous {last} ns: ignored",
                 throttle_duration_sec=1.0,
@@ -329,6 +358,46 @@ class TrajectoryNode(Node):
         point.time_from_start = Duration(sec=sec, nanosec=nanosec)
         msg.header.stamp = stamp_msg(stamp)
         self._publisher.publish(msg)
+        self.published += 1
+
+    def diagnostic_statuses(self) -> list[DiagnosticStatus]:
+        """``<node>: loop`` and ``<node>: inputs`` since the previous call (which it closes)."""
+        now = time.monotonic()
+        last_time, last_states, last_ignored = self._reported
+        ignored = self.older + self.undecodable
+        self._reported = (now, self.states, ignored)
+        rate = (self.states - last_states) / (now - last_time) if now > last_time else 0.0
+        if self._last_state_ns is None:
+            doing = "waiting for joint_states"
+        elif self.t0_ns is None:
+            doing = "waiting for the start"
+        else:
+            doing = "running"
+        loop = {
+            "states": self.states,
+            "references": self.published,
+            "rate_hz": round(rate, 1),
+            "started": self.t0_ns is not None,
+            "t0_s": math.nan if self.t0_ns is None else self.t0_ns * 1e-9,
+        }
+        fresh = ignored - last_ignored
+        inputs = {"older": self.older, "undecodable": self.undecodable}
+        return [
+            diagnostic_status(self, "loop", DiagnosticStatus.OK, doing, loop),
+            diagnostic_status(
+                self,
+                "inputs",
+                DiagnosticStatus.WARN if fresh else DiagnosticStatus.OK,
+                f"{fresh} joint_states ignored" if fresh else "ok",
+                inputs,
+            ),
+        ]
+
+    def publish_diagnostics(self) -> None:
+        """Publish the diagnostics of the period since the previous report."""
+        msg = DiagnosticArray(status=self.diagnostic_statuses())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
 
 
 def _spin(node: Node) -> None:
