@@ -10,6 +10,7 @@ the installed copy is what is imported).
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
@@ -100,11 +101,12 @@ def bringup_share_sources() -> dict[str, list[str]]:
             path.name for path in (source / "config").iterdir() if path.suffix in {".yaml", ".xml"}
         ),
         "launch": sorted(path.name for path in (source / "launch").glob("*.launch.py")),
+        "urdf": sorted(path.name for path in (source / "urdf").glob("*.urdf")),
     }
 
 
 def assert_bringup_share(share: Path) -> None:
-    """Assert that ``share`` holds exactly the config and launch files of the sources."""
+    """Assert that ``share`` holds exactly the config, launch and URDF files of the sources."""
     for folder, names in bringup_share_sources().items():
         assert names, f"sea_bringup_scripts/{folder} has no files to install"
         # Python leaves bytecode caches beside a launch file it has run: not installed files.
@@ -220,3 +222,71 @@ def test_colcon_executable_is_in_ros2_run_folder(
 
 def test_colcon_bringup_share_files(colcon_install: Path) -> None:
     assert_bringup_share(colcon_install / "sea_bringup_scripts" / "share" / "sea_bringup_scripts")
+
+
+# -- the README's colcon workspace: ~/ws/src, colcon build --symlink-install, setup.bash ---------
+
+
+@pytest.fixture(scope="module")
+def user_workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A workspace as the README's ROS 2 section makes it: the sources in ``ws/src``, then
+    ``colcon build --symlink-install`` in ``ws`` with the venv's colcon; yields ``ws``."""
+    ws = tmp_path_factory.mktemp("ws")
+    src = ws / "src" / "sea"
+    for package in PACKAGES:  # the checkout's packages, as a clone has them (no build output)
+        shutil.copytree(
+            REPO / package,
+            src / package,
+            ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"),
+        )
+    result = run(
+        [str(PREFIX / "bin" / "colcon"), "build", "--symlink-install"],
+        cwd=ws,
+        env=suite_env({"COLCON_HOME": str(ws / "colcon_home")}),
+        timeout_s=COLCON_TIMEOUT_S,
+    )
+    assert result.returncode == 0, f"colcon build failed:\n{result.stdout}\n{result.stderr}"
+    return ws
+
+
+def sourced(ws: Path) -> tuple[str, ...]:
+    """The command prefix of a user's shell: bash, ``source install/setup.bash``, the command."""
+    return ("bash", "-c", 'source "$0/install/setup.bash" && exec "$@"', str(ws))
+
+
+def user_env() -> dict[str, str]:
+    """The suite's environment without AMENT_PREFIX_PATH: setup.bash sets it."""
+    return {k: v for k, v in suite_env().items() if k != "AMENT_PREFIX_PATH"}
+
+
+def test_workspace_has_setup_bash_and_runs_dsc_node(user_workspace: Path, tmp_path: Path) -> None:
+    install = user_workspace / "install"
+    assert (install / "setup.bash").is_file()  # colcon-bash; colcon-core alone writes setup.sh
+    assert_runs_help(
+        install / "sea_controller" / "lib" / "sea_controller" / "dsc_node",
+        cwd=tmp_path,
+        env=user_env(),
+        via=sourced(user_workspace),
+    )
+    assert_bringup_share(install / "sea_bringup_scripts" / "share" / "sea_bringup_scripts")
+
+
+def test_workspace_runs_its_own_sources_linked(user_workspace: Path, tmp_path: Path) -> None:
+    """After sourcing, the packages (and the ament index) are the workspace's, its sources
+    linked (--symlink-install: an edit in src needs no rebuild), not the venv's copies."""
+    code = (
+        "import json, os, sea_controller\n"
+        "from ament_index_python.packages import get_package_prefix\n"
+        "print(json.dumps([os.path.realpath(sea_controller.__file__),\n"
+        "                  get_package_prefix('sea_controller')]))\n"
+    )
+    result = run(
+        [*sourced(user_workspace), sys.executable, "-c", code], cwd=tmp_path, env=user_env()
+    )
+    assert result.returncode == 0, result.stderr
+    module, prefix = json.loads(result.stdout)
+    assert (
+        Path(module)
+        == user_workspace / "src" / "sea" / "sea_controller" / "sea_controller" / "__init__.py"
+    )
+    assert Path(prefix) == user_workspace / "install" / "sea_controller"
