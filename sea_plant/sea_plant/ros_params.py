@@ -18,7 +18,7 @@ import math
 import signal
 import struct
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import NamedTuple
 
 import rclpy
@@ -211,7 +211,7 @@ def declare_names(node: Node, n: int, motors: bool = True) -> dict[str, list[str
     return declare_all(node, name_decls(n, motors))
 
 
-def without_names(decls: Sequence[ParamDecl]) -> list[ParamDecl]:
+def without_names(decls: Iterable[ParamDecl]) -> list[ParamDecl]:
     """``decls`` without :data:`NAME_PARAMETERS` (declared later, by :func:`declare_names`)."""
     return [d for d in decls if d.name not in NAME_PARAMETERS]
 
