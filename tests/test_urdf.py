@@ -200,3 +200,28 @@ def test_plant_publishes_its_description_to_late_joiners(ros_env, node_processes
         assert spin_until(executor, lambda: bool(received), WAIT_S), plant.output()
         node.destroy_node()
     assert received == [SHIPPED.read_text()]
+
+
+@pytest.mark.parametrize(
+    "section,reason",
+    [
+        ("trajectory_node:\n  ros__parameters:\n    t_start: 0.0\n", "plant_node section"),
+        (
+            "plant_node:\n  ros__parameters:\n    joint_names: [a, a]\n",
+            "'joint_names'",
+        ),
+    ],
+)
+def test_sea_urdf_bad_config_is_one_line_and_exit_2(tmp_path, section, reason):
+    path = tmp_path / "bad.yaml"
+    path.write_text(section)
+    result = subprocess.run(
+        [sys.executable, "-m", "sea_bringup_scripts.cli", "urdf", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and reason in result.stderr, result.stderr
+    assert result.stdout == ""

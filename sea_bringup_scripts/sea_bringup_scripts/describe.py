@@ -16,16 +16,25 @@ from pathlib import Path
 from sea_bringup_scripts.config import load_config, physics_params
 from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT, JointRange
 from sea_plant.urdf import robot_description
+from sea_plant.validation import ParameterError
 
 #: The section the arm is read from.
 PLANT = "plant_node"
 
 
 def description_from_config(config: dict[str, dict]) -> str:
-    """The URDF of the ``plant_node`` section of a loaded configuration (:func:`load_config`)."""
+    """The URDF of the ``plant_node`` section of a loaded configuration (:func:`load_config`).
+
+    Raises
+    ------
+    ParameterError
+        No ``plant_node`` section, or a value of it out of range (names, physics, limits).
+    """
     # The plant's torque_limit default; imported here: actuator_node needs rclpy.
     from sea_plant.actuator_node import DEFAULT_TORQUE_LIMIT
 
+    if PLANT not in config:
+        raise ParameterError(PLANT, None, f"a {PLANT} section in the parameter file")
     plant = config[PLANT]
     params = physics_params(plant)
     limit = DEFAULT_JOINT_POSITION_LIMIT
