@@ -18,8 +18,8 @@ from ros_helpers import rclpy_context, spin_until
 
 from sea_bringup_scripts.analyze import controller_of
 from sea_bringup_scripts.config import config_dir
-from sea_bringup_scripts.mcap_io import load_run
-from sea_plant.ros_params import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC
+from sea_bringup_scripts.run_data import load_run
+from sea_plant.ros_common import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC
 
 pytest_plugins = ["ros_helpers"]
 

@@ -13,10 +13,9 @@ from ros_helpers import ros_environment
 from rosbags.highlevel import AnyReader
 
 from sea_bringup_scripts.analyze import analyze_bag
-from sea_bringup_scripts.check_driver import (
-    ArmNames,
+from sea_bringup_scripts.arm_names import ArmNames, arm_names
+from sea_bringup_scripts.check_driver_rules import (
     Sample,
-    arm_names,
     check_follows,
     check_names,
     motor_effort,
@@ -26,10 +25,10 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
 from sea_controller.controller_node import parameter_decls
 from sea_plant.driver import LoopbackTransport, driver_decls
+from sea_plant.param_table import NAME_PARAMETERS, name_decls, validate_value
 from sea_plant.plant_node import plant_decls
-from sea_plant.ros_params import NAME_PARAMETERS, name_decls, validate_value
 from sea_plant.validation import ParameterError, check_name_list
-from sea_trajectory.trajectory_node import trajectory_decls
+from sea_trajectory.schedule import trajectory_decls
 
 JOINTS = ["shoulder_joint", "elbow_joint"]
 MOTORS = ["shoulder_motor", "elbow_motor"]
@@ -66,7 +65,7 @@ def test_name_lists_of_another_length_with_duplicates_or_empty_names_are_refused
 
 
 def test_every_node_declares_the_same_name_parameters():
-    """One declaration (ros_params.name_decls) in the plant, driver, trajectory, controllers."""
+    """One declaration (param_table.name_decls) in the plant, driver, trajectory, controllers."""
     joint_decl, motor_decl = name_decls()
     for decls in (
         plant_decls(),
@@ -141,7 +140,8 @@ def test_a_lockstep_run_with_the_drivers_names_is_the_offline_run(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     exp = build_experiment(load_config(path), "dsc", None, duration)
     sim = simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
-    analysis = analyze_bag(bag, duration)
+    # The bag carries the driver's names: analysed by them (sea run passes the config's).
+    analysis = analyze_bag(bag, duration, names=ArmNames(tuple(JOINTS), tuple(MOTORS)))
     np.testing.assert_allclose(
         analysis.metrics["max_abs_error"],
         run_metrics(sim.error, sim.u)["max_abs_error"],

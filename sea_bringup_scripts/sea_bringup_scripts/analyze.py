@@ -19,11 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_bringup_scripts.config import CONTROLLER_NODES
-from sea_bringup_scripts.mcap_io import BagReader, RunData, load_run
+from sea_bringup_scripts.arm_names import DEFAULT_NAMES, ArmNames, arm_names
+from sea_bringup_scripts.bag_reader import BagReader
+from sea_bringup_scripts.bag_repair import REPAIR_METADATA_NAME
+from sea_bringup_scripts.bag_writer import LIBRARY
+from sea_bringup_scripts.errors import InputError
 from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.recorder_node import METADATA_NAME
+from sea_bringup_scripts.recording import METADATA_NAME
+from sea_bringup_scripts.run_data import RunData, load_run
 from sea_bringup_scripts.sim import CONTROLLER_LABELS, format_table
+from sea_controller import NODE_NAMES
+from sea_controller.loop_stats import KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE
 from sea_plant.validation import ParameterError, check_scalar
 
 #: A stamp further than this fraction of a period from the plant's grid is reported off-grid.
@@ -170,7 +176,7 @@ def trace_from_run(run: RunData, steps: PlantSteps, duration: float | None = Non
     Parameters
     ----------
     run : RunData
-        Arrays of the bag (:func:`mcap_io.load_run`).
+        Arrays of the bag (:func:`run_data.load_run`).
     steps : PlantSteps
         Step index of each state of ``run`` (:func:`plant_steps`).
     duration : float, optional
@@ -231,6 +237,15 @@ class BagAnalysis:
         Messages per topic in the bag.
     recorder_counts : dict of str to dict
         The recorder's ``{"received": n, "written": m}`` per topic (empty if not recorded).
+    clipped_commands : int or None
+        Commands the controller clipped to its ``torque_limit`` or ``torque_rate_limit``
+        (every motor, the counts of its last diagnostics); None if the bag has none.
+    truncation : str
+        The reader's line on a file cut off before its end ("" for a complete bag).
+    library : str
+        The writer of the bag (:attr:`bag_reader.BagReader.library`).
+    repaired_from : str
+        The truncated file ``sea bag repair`` made the bag from ("" if it did not).
     """
 
     path: Path
@@ -242,6 +257,10 @@ class BagAnalysis:
     joint_states_rate: float
     message_counts: dict[str, int]
     recorder_counts: dict[str, dict[str, int]]
+    clipped_commands: int | None = None
+    truncation: str = ""
+    library: str = ""
+    repaired_from: str = ""
 
     @property
     def lost(self) -> dict[str, int]:
@@ -267,39 +286,139 @@ class BagAnalysis:
             "joint_states_rate_hz": self.joint_states_rate,
             "message_counts": self.message_counts,
             "recorder_counts": self.recorder_counts,
+            "clipped_commands": self.clipped_commands,
         }
+
+
+def status_node(name: str) -> str:
+    """The node of a diagnostic status named ``<node>: <part>`` (older bags: ``<node>``)."""
+    return name.split(": ")[0]
 
 
 def controller_of(run: RunData) -> str | None:
     """The controller kind of the one controller node that published diagnostics, else None.
 
-    A controller node names its diagnostic statuses after itself (:data:`config.CONTROLLER_NODES`):
-    ``<node>: loop``, ``<node>: inputs`` (older bags: ``<node>``).
+    A controller node names its diagnostic statuses after itself
+    (:data:`sea_controller.NODE_NAMES`): ``<node>: loop``, ``<node>: inputs`` (older bags:
+    ``<node>``).
     """
     found = {
         kind
         for record in run.diagnostics
-        for kind, node in CONTROLLER_NODES.items()
-        if record.name.split(": ")[0] == node
+        for kind, node in NODE_NAMES.items()
+        if status_node(record.name) == node
     }
     return found.pop() if len(found) == 1 else None
 
 
+def clipped_commands(run: RunData, controller: str) -> int | None:
+    """Commands the controller clipped (magnitude and rate, every motor) by its last report."""
+    reports = [r for r in run.diagnostics if status_node(r.name) == NODE_NAMES[controller]]
+    for record in reversed(reports):
+        counts = [record.values.get(k) for k in (KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE)]
+        if None not in counts:
+            return int(sum(sum(json.loads(c)) for c in counts))
+    return None
+
+
+#: ``sea run`` warns when a real-time run's max tracking error exceeds the lockstep (offline)
+#: run's by more than this factor (issue 10: a real-time run should track as lockstep does).
+ERROR_WARNING_FACTOR = 3.0
+
+
+def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> list[str]:
+    """What a real-time run did that its lockstep twin would not: clipped torque, more error.
+
+    ``lockstep_max_error`` is the per-joint max error of ``sea sim`` on the same experiment
+    (rad): lockstep runs equal it.
+    """
+    warnings = []
+    if analysis.clipped_commands:
+        warnings.append(
+            f"{analysis.clipped_commands} torque commands were clipped to the controller's "
+            "torque_limit or torque_rate_limit"
+        )
+    error = np.asarray(analysis.metrics["max_abs_error"], dtype=float)
+    bound = ERROR_WARNING_FACTOR * np.asarray(lockstep_max_error, dtype=float)
+    if not np.all(error <= bound):  # a NaN error warns too
+        warnings.append(
+            f"max tracking error {np.array2string(error, precision=3)} rad exceeds "
+            f"{ERROR_WARNING_FACTOR:g} x the lockstep run's "
+            f"{np.array2string(np.asarray(lockstep_max_error), precision=3)} rad"
+        )
+    return warnings
+
+
+def expected_names(run: RunData, arm: ArmNames = DEFAULT_NAMES) -> tuple[list[str], list[str]]:
+    """The link and motor names a run of this arm carries: the given ones, or the defaults.
+
+    Parameters
+    ----------
+    run : RunData
+        The recorded arrays; N is the length of a list of ``arm`` if given, else the number
+        of the reference's joints, else half the joint_states names.
+    arm : ArmNames
+        The arm's link joint names (its ``joint_names``) and motor names (``motor_names``);
+        ``joint1..N`` and ``motor1..N`` for a list not given.
+
+    Returns
+    -------
+    tuple of list of str
+        The N link names (joint_states' first N and the reference's) and the N motor names
+        (joint_states' last N).
+    """
+    n = arm.given_count
+    if n is None:
+        n = len(run.reference_joint_names) or len(run.joint_names) // 2
+    return arm.joint_names(n), arm.motor_names(n)
+
+
+def check_names(run: RunData, arm: ArmNames = DEFAULT_NAMES) -> None:
+    """Refuse a run whose joint_states or reference names are not this arm's.
+
+    The analysis reads the arrays by position (links first, then motors, as the plant
+    publishes them): a bag of another arm or driver, or of this one in another order, would
+    be analysed as the wrong joints.
+
+    Raises
+    ------
+    InputError
+        Naming the names found and the ones expected (see :func:`expected_names`).
+    """
+    links, motor_names = expected_names(run, arm)
+    hint = "give the arm's names with --joint-names/--motor-names"
+    if run.joint_names != links + motor_names:
+        raise InputError(
+            f"joint_states names {run.joint_names}, expected {links + motor_names} ({hint})"
+        )
+    if run.reference_joint_names != links:
+        raise InputError(
+            f"reference joint names {run.reference_joint_names}, expected {links} ({hint})"
+        )
+
+
 def analyze_bag(
-    path: str | Path, duration: float | None = None, controller: str | None = None
+    path: str | Path,
+    duration: float | None = None,
+    controller: str | None = None,
+    names: ArmNames = DEFAULT_NAMES,
 ) -> BagAnalysis:
     """Metrics of a recorded closed-loop run, computed as ``sea sim`` computes them.
 
     Parameters
     ----------
     path : str or Path
-        The ``.mcap`` file of a run (``sea run``, or the recorder node).
+        The bag of a run (``sea run``, the recorder node, ``ros2 bag record``): an ``.mcap``
+        file or a rosbag2 folder.
     duration : float, optional
         Analyse the first ``duration`` seconds after step 0 (the trajectory's start), s, as
         ``sea sim --duration`` does; the whole recording by default.
     controller : str, optional
-        The run's controller (a key of :data:`config.CONTROLLER_NODES`); by default the one
+        The run's controller (a key of :data:`sea_controller.NODE_NAMES`); by default the one
         the bag's diagnostics name.
+    names : ArmNames
+        The arm's names, which the bag's joint_states and reference must carry (see
+        :func:`check_names`); ``joint1..N``, ``motor1..N`` by default.
 
     Returns
     -------
@@ -307,28 +426,41 @@ def analyze_bag(
 
     Raises
     ------
-    ValueError
-        If the bag holds no closed-loop samples (joint_states with matching references).
+    InputError
+        If the path is not a bag, the bag holds no closed-loop samples (joint_states with
+        matching references), or its names are not the arm's.
     ParameterError
         If ``controller`` is not given and the diagnostics name none (or both).
     """
     if duration is not None:
         duration = check_scalar("duration", duration, 0.0, None)
-    if controller is not None and controller not in CONTROLLER_NODES:
-        raise ParameterError("controller", controller, " | ".join(CONTROLLER_NODES))
+    if controller is not None and controller not in NODE_NAMES:
+        raise ParameterError("controller", controller, " | ".join(NODE_NAMES))
     path = Path(path)
     with BagReader(path) as bag:
         message_counts = {name: info.message_count for name, info in bag.topics.items()}
         recorded = bag.metadata.get(METADATA_NAME, {})
+        truncation, library = bag.truncation_note(), bag.library
+        repaired_from = bag.metadata.get(REPAIR_METADATA_NAME, {}).get("source", "")
     run = load_run(path)
     if run.joint_states_stamp.size < 2 or run.reference_stamp.size == 0:
-        raise ValueError(f"{path}: no closed loop recorded (joint_states and reference needed)")
-    steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
-    trace = trace_from_run(run, steps, duration)
+        raise InputError(
+            f"{path}: no closed loop recorded (joint_states and reference needed; "
+            f"{_counts_text(message_counts)})"
+        )
+    try:
+        check_names(run, names)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    try:
+        steps = plant_steps(run.joint_states_stamp, float(run.reference_stamp.min()))
+        trace = trace_from_run(run, steps, duration)
+    except ValueError as exc:  # their documented "no loop in these arrays"
+        raise InputError(f"{path}: {exc}") from None
     controller = controller or controller_of(run)
     if controller is None:
         raise ParameterError(
-            "controller", None, f"{' | '.join(CONTROLLER_NODES)}: {path} names none, give it"
+            "controller", None, f"{' | '.join(NODE_NAMES)}: {path} names none, give it"
         )
     log_span = run.joint_states_time[-1] - run.joint_states_time[0]
     return BagAnalysis(
@@ -341,7 +473,18 @@ def analyze_bag(
         joint_states_rate=(run.joint_states_time.size - 1) / log_span if log_span > 0 else 0.0,
         message_counts=message_counts,
         recorder_counts={t: json.loads(c) for t, c in recorded.items()},
+        clipped_commands=clipped_commands(run, controller),
+        truncation=truncation,
+        library=library,
+        repaired_from=repaired_from,
     )
+
+
+def _counts_text(message_counts: dict[str, int]) -> str:
+    """``topic count, ...`` of a bag, or ``no messages``."""
+    if not message_counts:
+        return "no messages"
+    return ", ".join(f"{t} {c}" for t, c in sorted(message_counts.items()))
 
 
 def format_report(analysis: BagAnalysis, label: str = "") -> str:
@@ -351,7 +494,7 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
     lines = [
         f"bag{' ' + label if label else ''}: {analysis.path} "
         f"({CONTROLLER_LABELS[analysis.controller]}, {analysis.mode})",
-        "  messages: " + ", ".join(f"{t} {c}" for t, c in sorted(analysis.message_counts.items())),
+        "  messages: " + _counts_text(analysis.message_counts),
         f"  joint_states: {steps.step.size} states, period {steps.period * 1e3:.6f} ms, "
         f"received at {analysis.joint_states_rate:.1f} per s of {clock} time",
     ]
@@ -369,6 +512,8 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
         )
     if steps.repeated or steps.off_grid:
         lines.append(f"  plant steps: {steps.repeated} repeated, {steps.off_grid} off the grid")
+    if analysis.truncation:
+        lines.append(f"  TRUNCATED: {analysis.truncation}")
     if analysis.recorder_counts:
         received = sum(c["received"] for c in analysis.recorder_counts.values())
         written = sum(c["written"] for c in analysis.recorder_counts.values())
@@ -377,8 +522,16 @@ def format_report(analysis: BagAnalysis, label: str = "") -> str:
             f"  recorder: received {received}, written {written}"
             + (f", NOT WRITTEN: {lost}" if lost else "")
         )
-    else:
-        lines.append("  recorder: no counts in the bag (recorder killed?)")
+    elif analysis.repaired_from:
+        lines.append(
+            f"  recorder: no counts in the bag (repaired from {analysis.repaired_from}, "
+            "a truncated file: its recorder was killed?)"
+        )
+    elif analysis.library == LIBRARY and not analysis.truncation:
+        lines.append("  recorder: no counts in the bag (written offline, not by the recorder)")
+    elif analysis.library != LIBRARY:
+        writer = analysis.library or "an unnamed writer"
+        lines.append(f"  recorder: none of this suite's counts (written by {writer})")
     return "\n".join(lines)
 
 
@@ -401,15 +554,24 @@ def print_analysis(analyses: list[BagAnalysis]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``sea analyze``."""
-    parser.add_argument("bag", help="recorded run (.mcap)")
+    parser.add_argument("bag", help="recorded run: an .mcap file or a rosbag2 folder")
     parser.add_argument("bag2", nargs="?", help="a second run, compared side by side")
     parser.add_argument(
         "--duration", type=float, help="analyse the first S seconds of each run (default: all)"
     )
     parser.add_argument(
         "--controller",
-        choices=sorted(CONTROLLER_NODES),
+        choices=sorted(NODE_NAMES),
         help="the runs' controller, if the bags' diagnostics do not name it",
+    )
+    parser.add_argument(
+        "--joint-names",
+        help="the arm's link joint names, comma-separated, as its joint_states and reference "
+        "carry them (default joint1..N)",
+    )
+    parser.add_argument(
+        "--motor-names",
+        help="the arm's motor names, comma-separated (default motor1..N)",
     )
     parser.add_argument("--json", help="write settings and metrics to this JSON file")
     parser.add_argument("--plot", help="write the figures to PNG files named after this path")
@@ -418,7 +580,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run ``sea analyze``; returns the exit code."""
     paths = [p for p in (args.bag, args.bag2) if p is not None]
-    analyses = [analyze_bag(p, args.duration, args.controller) for p in paths]
+    names = arm_names(args.joint_names, args.motor_names)
+    analyses = [analyze_bag(p, args.duration, args.controller, names) for p in paths]
     print_analysis(analyses)
     rows = table_rows(analyses)
     if args.json:

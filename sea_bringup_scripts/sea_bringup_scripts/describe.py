@@ -28,12 +28,15 @@ def description_from_config(config: dict[str, dict]) -> str:
     Raises
     ------
     ParameterError
-        No ``plant_node`` section, or a value of it out of range (names, physics, limits).
+        No ``plant_node`` section (no parameter for the plant), or a value of it out of
+        range (names, physics, limits).
     """
     # The plant's torque_limit default; imported here: actuator_node needs rclpy.
     from sea_plant.actuator_node import DEFAULT_TORQUE_LIMIT
 
-    if PLANT not in config:
+    # load_config lists the suite's nodes whatever the file: one without a section that
+    # applies to the plant sets none of its parameters.
+    if not config.get(PLANT):
         raise ParameterError(PLANT, None, f"a {PLANT} section in the parameter file")
     plant = config[PLANT]
     params = physics_params(plant)

@@ -17,8 +17,8 @@ configures and activates itself; with ``-p autostart:=false`` it waits in ``unco
 a manager (``sea run``) to call ``<node>/change_state``. Torque commands are published only
 while ``active``; each activation restarts the control law from the next state (bumpless).
 
-Executor: rclpy's EventsExecutor (:func:`sea_plant.ros_params.make_executor`), serviced by
-bounded ``spin_once`` calls (:func:`sea_plant.ros_params.spin_until_stopped`). Measured in
+Executor: rclpy's EventsExecutor (:func:`sea_plant.ros_common.make_executor`), serviced by
+bounded ``spin_once`` calls (:func:`sea_plant.ros_common.spin_until_stopped`). Measured in
 lockstep against a test plant (3000 steps, 2 joints): about half the node CPU per step of the
 SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (p50 0.9 vs
 1.4 ms). Its ``spin()`` is not usable: it ignores SIGINT/SIGTERM and burns CPU when idle.
@@ -27,7 +27,6 @@ SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 import time
 from array import array
@@ -48,36 +47,60 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_controller import CONTROLLERS, make_controller
+from sea_controller import CONTROLLERS, NODE_NAMES, make_controller
 from sea_controller.adaptive import AdaptiveDscController
-from sea_controller.backstepping import CHOICE_GAINS, DscController
-from sea_controller.loop_stats import RingBuffer, StampMonitor, summarize
+from sea_controller.backstepping import CHOICE_GAINS
+from sea_controller.loop_stats import (
+    KEY_ARRIVAL,
+    KEY_CLIPPED_MAGNITUDE,
+    KEY_CLIPPED_RATE,
+    KEY_COMMANDS,
+    KEY_COMPUTE,
+    KEY_EXTRAPOLATED,
+    KEY_FUTURE,
+    KEY_GAPS,
+    KEY_INTERPOLATED,
+    KEY_LIFECYCLE,
+    KEY_MISSED,
+    KEY_NO_REFERENCE,
+    KEY_RATE,
+    KEY_REFERENCES,
+    KEY_REJECTED,
+    KEY_REPEATED,
+    KEY_STALE,
+    KEY_STAMP,
+    KEY_STATE_TIMEOUTS,
+    KEY_STATES,
+    KEY_UNANSWERED,
+    RingBuffer,
+    StampMonitor,
+    summarize,
+)
 from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
 from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
-from sea_plant.params import joint_count
-from sea_plant.ros_params import (
-    DIAGNOSTICS_QOS,
-    DIAGNOSTICS_TOPIC,
-    LOOP_PUBLISHER_QOS,
-    JointStateView,
+from sea_plant.cdr import JointStateView, decode_joint_state
+from sea_plant.param_table import (
     ParamDecl,
-    declare_all,
-    declare_names,
-    decode_joint_state,
-    diagnostic_status,
     help_text,
     joint_range_decls,
-    lifecycle_state,
-    make_executor,
     name_decls,
     physics_decls,
-    reliable_qos,
-    run_node,
-    spin_until_stopped,
-    stamp_ns,
     validate_value,
     without_names,
 )
+from sea_plant.params import joint_count
+from sea_plant.ros_common import (
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
+    LOOP_PUBLISHER_QOS,
+    diagnostic_status,
+    lifecycle_state,
+    make_executor,
+    reliable_qos,
+    run_node,
+    spin_until_stopped,
+)
+from sea_plant.ros_params import declare_all, declare_names
 from sea_plant.safety import (
     TRIPPED,
     JointRange,
@@ -87,51 +110,34 @@ from sea_plant.safety import (
     validate_state,
 )
 from sea_plant.validation import ParameterError, check_vector
-
-#: Default node name of each controller kind (``ros2 run sea_controller <name>``).
-NODE_NAMES = {"dsc": "dsc_node", "bc": "bc_node", "adaptive": "adaptive_dsc_node"}
+from sea_trajectory.window import (
+    DEFAULT_MAX_EXTRAPOLATION_S,
+    EXTRAPOLATED,
+    INTERPOLATED,
+    STAMP_TOLERANCE_NS,
+    ReferenceTrack,
+    Sample,
+)
+from sea_trajectory.window_cdr import WindowDecoder
 
 #: QoS of ``joint_states``: RELIABLE like the plant's publisher (a BEST_EFFORT reader would match
 #: it too, but lockstep must not lose a state); depth 1 so that a controller that fell behind
 #: computes on the newest state, not on a backlog (a state arriving before the previous one was
 #: taken replaces it); lost states show as stamp gaps.
 STATE_QOS = reliable_qos(1)
-#: QoS of ``reference``: RELIABLE; depth 10 because the trajectory node publishes two samples
-#: back to back on the first state (for t and t + period) and both are needed.
+#: QoS of ``reference``: RELIABLE; depth 10: each message is a window of the samples ahead
+#: (:mod:`sea_trajectory.window`), so the newest alone would do, but a short burst is taken
+#: whole: each message is validated and counted (a rejected one is in the diagnostics).
 REFERENCE_QOS = reliable_qos(10)
-#: QoS of ``torque_command``, the suite's loop QoS: RELIABLE, KEEP_LAST 1000, VOLATILE.
+#: QoS of ``torque_command``: the suite's loop QoS.
 COMMAND_QOS = LOOP_PUBLISHER_QOS
 #: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
 ESTIMATES_QOS = COMMAND_QOS
 
-#: A reference sample matches a state when their stamps differ by at most this (ns): exact for
-#: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.
-STAMP_TOLERANCE_NS = 1_000
-#: Reference samples held at most (the newest are kept); a few suffice with one of lookahead.
-REFERENCE_CAPACITY = 64
+#: Reference samples held at most (the newest are kept): a few windows.
+REFERENCE_CAPACITY = 256
 #: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
 STATS_CAPACITY = 8192
-
-# Keys of the values of the statuses ``<node>: loop`` and ``<node>: inputs`` (windows: since
-# the previous report; counts: since the start), the suite's one style: snake_case, the unit
-# last. The stamp -> publish latency is reported only on the ROS (wall) clock.
-KEY_LIFECYCLE = "lifecycle_state"
-KEY_RATE = "rate_hz"  # of the state stamps
-KEY_STATES = "states"  # received
-KEY_COMMANDS = "commands"  # published
-KEY_MISSED = "missed"  # cycles: states without command plus states missing from stamp gaps
-KEY_UNANSWERED = "unanswered"  # states without command
-KEY_GAPS = "gaps"  # states missing from stamp gaps
-KEY_STATE_TIMEOUTS = "state_timeouts"
-KEY_ARRIVAL = "latency_arrival_to_publish_{}_ms"
-KEY_STAMP = "latency_stamp_to_publish_{}_ms"
-KEY_COMPUTE = "compute_{}_us"
-KEY_REFERENCES = "references"  # received (valid)
-KEY_REJECTED = "rejected"  # states and references
-KEY_REPEATED = "not_newer"  # states not newer than the previous (ignored)
-KEY_STALE = "stale"  # states older than state_timeout on arrival (ignored)
-KEY_CLIPPED_MAGNITUDE = "clipped_magnitude"  # torques clipped to torque_limit, per motor
-KEY_CLIPPED_RATE = "clipped_rate"  # torques clipped to torque_rate_limit, per motor
 
 
 #: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
@@ -189,8 +195,20 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ParamDecl(
             "wait_for_reference",
             False,
-            "true (lockstep): a state waits for the reference sample with its stamp; false "
-            "(realtime): a state without one uses the newest older sample",
+            "true (lockstep): a state waits for the reference sample with its stamp (the run "
+            "equals sea sim); false (realtime): a state is answered from the held samples at "
+            "its stamp, interpolated between them, or past the last one extrapolated up to "
+            "max_extrapolation",
+        ),
+        ParamDecl(
+            "max_extrapolation",
+            DEFAULT_MAX_EXTRAPOLATION_S,
+            "realtime: how far past the last held reference sample a state may be answered "
+            "from the constant-acceleration continuation of that sample (the last resort "
+            "when the trajectory node is more than a window late; beyond it, no command), s",
+            0.0,
+            None,
+            True,
         ),
         ParamDecl(
             "diagnostics_period",
@@ -241,46 +259,16 @@ def gain_names(kind: str) -> list[str]:
 def carry_over_state(old: object, new: object) -> None:
     """Let ``new`` continue the state of ``old`` (a gain change keeps filters and estimates).
 
-    Copies the DSC filter outputs ``F1..F3``, their held inputs and the time of the last step,
-    so that the next step advances the filters from where ``old`` left them. Between two
-    adaptive controllers it also copies the adaptation state: the estimates (clipped to the
-    projection box of ``new``, whose ``adapt_bound`` may differ), the identification filters,
-    the pending update direction and the least-squares gains, unless the new gains change
-    their initial value (``adapt_gain``, ``adapt_gain_motor`` or ``adapt_bound``), which
-    restarts them there. Nothing to carry for BC, which is stateless.
+    ``new.state = new.continue_from(old.state)``: the DSC filter outputs, their held inputs and
+    the time of the last step, so that the next step advances the filters from where ``old``
+    left them; between two adaptive controllers also the adaptation state (estimates clipped
+    to the projection box of ``new``, least-squares gains restarted if ``new`` starts them
+    elsewhere, see :meth:`~sea_controller.adaptive.AdaptiveDscController.continue_from`).
+    BC is stateless; between DSC-BC and adaptive DSC-BC the filters carry over (either way),
+    between unrelated kinds nothing.
     """
-    if isinstance(old, DscController) and isinstance(new, DscController):
-        # DscController has no public setter for its filter states; these three attributes are
-        # its whole state (see DscController.step).
-        new._F = None if old._F is None else old._F.copy()
-        new._Fb = None if old._Fb is None else old._Fb.copy()
-        new._t = old._t
-    if isinstance(old, AdaptiveDscController) and isinstance(new, AdaptiveDscController):
-        _carry_over_adaptation(old, new)
-
-
-def _carry_over_adaptation(old: AdaptiveDscController, new: AdaptiveDscController) -> None:
-    """The adaptation state of ``old`` into ``new`` (see :func:`carry_over_state`)."""
-    # These attributes are the whole adaptation state (see AdaptiveDscController.step); None
-    # (before the first step) makes new start its estimates at the nominal model.
-    if old._theta is None:
-        new._theta = new._motor = new._P = None
-        new._direction = new._excitation = new._filters = new._inputs = None
-        return
-    new._theta = np.clip(old._theta, *new._theta_box)
-    new._motor = np.clip(old._motor, *new._motor_box)
-    same_prior = np.array_equal(old._P0, new._P0) and np.array_equal(old._P0_motor, new._P0_motor)
-    if same_prior:
-        new._P = copy.deepcopy(old._P)
-    else:
-        batch = old._theta.shape[:-2]
-        new._P = tuple(
-            np.broadcast_to(P0, batch + P0.shape[-3:]).copy() for P0 in (new._P0, new._P0_motor)
-        )
-    new._direction = copy.deepcopy(old._direction)
-    new._excitation = copy.deepcopy(old._excitation)
-    new._filters = copy.deepcopy(old._filters)
-    new._inputs = copy.deepcopy(old._inputs)
+    if isinstance(new, type(old)) or isinstance(old, type(new)):
+        new.state = new.continue_from(old.state)
 
 
 class NameIndex:
@@ -319,15 +307,14 @@ class NameIndex:
 
 
 def warmed_up(controller: object, x: np.ndarray, reference: np.ndarray) -> object:
-    """``controller`` after two steps on ``(x, reference)``, its state then set back as it was.
+    """``controller`` after two steps on ``(x, reference)`` from a fresh start, state untouched.
 
     The compiled paths of a controller are built on their first use (1-10 ms each, the first
-    two steps); in the 1 kHz loop that made the first commands late by several periods.
+    two steps); in the 1 kHz loop that made the first commands late by several periods. The
+    steps run on a state of their own (``start``, ``advance``), so ``controller.state`` stays.
     """
-    before = copy.copy(controller)  # the filter states before (None for a fresh DSC)
-    controller.step(0.0, x, reference)
-    controller.step(1e-3, x, reference)
-    carry_over_state(before, controller)
+    _, state = controller.advance(controller.start(x, reference), 0.0, x, reference)
+    controller.advance(state, 1e-3, x, reference)
     return controller
 
 
@@ -336,54 +323,6 @@ def _floats(values, size: int, what: str) -> np.ndarray:
     if arr.shape != (size,):
         raise InputError(f"{what} has {arr.size} values for {size} names")
     return arr
-
-
-class ReferenceBuffer:
-    """Reference samples by stamp, matched to states as the suite's timing protocol says.
-
-    Parameters
-    ----------
-    capacity : int
-        Samples held at most; the oldest is dropped first.
-    """
-
-    def __init__(self, capacity: int = REFERENCE_CAPACITY) -> None:
-        self.capacity = capacity
-        self._samples: dict[int, np.ndarray] = {}
-
-    def __len__(self) -> int:
-        """Number of samples held."""
-        return len(self._samples)
-
-    def add(self, stamp: int, reference: np.ndarray) -> None:
-        """Hold ``reference`` (shape (5, N)) for the time ``stamp`` (ns); a repeat replaces it."""
-        self._samples[stamp] = reference
-        if len(self._samples) > self.capacity:
-            del self._samples[min(self._samples)]
-
-    def find(self, stamp: int, exact: bool) -> np.ndarray | None:
-        """The sample for ``stamp`` (ns), else (unless ``exact``) the newest older one, or None.
-
-        Stamps within :data:`STAMP_TOLERANCE_NS` match.
-        """
-        best = None
-        for s in self._samples:
-            if abs(s - stamp) <= STAMP_TOLERANCE_NS:
-                return self._samples[s]
-            if not exact and s < stamp and (best is None or s > best):
-                best = s
-        return None if best is None else self._samples[best]
-
-    def drop_before(self, stamp: int) -> None:
-        """Forget the samples no state after ``stamp`` (ns) can use (states only move forward).
-
-        Those older than the newest sample at or before ``stamp``, which stays: it is the one
-        a later state without its own sample uses (realtime).
-        """
-        older = [s for s in self._samples if s <= stamp + STAMP_TOLERANCE_NS]
-        for s in older:
-            if s < max(older):
-                del self._samples[s]
 
 
 class _PendingState(NamedTuple):
@@ -405,15 +344,17 @@ class ControllerNode(LifecycleNode):
       (mapped by name; the index permutation is cached and rebuilt when the list changes);
       position (rad) and velocity (rad/s) one per name; effort unused.
     - ``reference`` (trajectory_msgs/msg/JointTrajectory), QoS :data:`REFERENCE_QOS` (RELIABLE,
-      KEEP_LAST 10, VOLATILE): one point for the time ``header.stamp``; ``joint_names``
-      include the parameter ``joint_names``; positions (rad) and velocities (rad/s) one per
-      name, accelerations (rad/s^2) one per name or empty (zeros).
+      KEEP_LAST 10, VOLATILE): a window of points, point ``k`` for the time ``header.stamp +
+      points[k].time_from_start`` (increasing); ``joint_names`` include the parameter
+      ``joint_names``; positions (rad) and velocities (rad/s) one per name, accelerations
+      (rad/s^2) one per name or empty (zeros). Held in a
+      :class:`~sea_trajectory.window.ReferenceTrack`.
 
     Publishes
 
-    - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (RELIABLE,
-      KEEP_LAST 100, VOLATILE): N motor torques (N m) in motor order, layout dim ``motors``,
-      within ``torque_limit`` and ``torque_rate_limit``.
+    - ``torque_command`` (std_msgs/msg/Float64MultiArray), QoS :data:`COMMAND_QOS` (the loop
+      QoS, :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`): N motor torques (N m) in
+      motor order, layout dim ``motors``, within ``torque_limit`` and ``torque_rate_limit``.
     - ``estimates`` (std_msgs/msg/Float64MultiArray), ``adaptive_dsc_node`` only, QoS
       :data:`ESTIMATES_QOS` (that of ``torque_command``), one after each command: the
       controller's parameter estimates after that step,
@@ -429,7 +370,8 @@ class ControllerNode(LifecycleNode):
       ``active``), the rate of the state stamps, counts, latency percentiles (state arrival
       -> publish; state stamp -> publish on the ROS clock only), compute time per step.
       ``<node>: inputs``: WARN for rejected inputs in the window; references, rejected,
-      ignored states, clipped torques per motor.
+      states without a reference sample and those answered from an interpolated or an
+      extrapolated one, ignored states (not newer, stale, future), clipped torques per motor.
     - ``~/transition_event`` (lifecycle_msgs/msg/TransitionEvent) and the lifecycle services
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
       ``~/get_available_transitions`` (lifecycle_msgs/srv/*), from rclpy's LifecycleNode.
@@ -456,6 +398,8 @@ class ControllerNode(LifecycleNode):
         of more than 1.5 periods counts as missed states. (The DSC filters advance over the
         time between the stamps themselves.)
     wait_for_reference : bool, read-only, default false (true in lockstep)
+        See the notes.
+    max_extrapolation : float, s, read-only, default 0.01
         See the notes.
     diagnostics_period : float, s of wall time, read-only, default 1.0
     torque_limit : float, N m, read-only, default 20.0; torque_rate_limit : float, N m/s,
@@ -500,12 +444,21 @@ class ControllerNode(LifecycleNode):
     Notes
     -----
     On a new state with stamp t the controller calls ``step(t, x, reference)`` with the
-    reference sample stamped t (normally already held: the trajectory node publishes one period
-    ahead); without one it waits for it (``wait_for_reference``, lockstep) or takes the newest
-    older sample (realtime). Each stamp is answered at most once: a state not newer than the
-    previous one is ignored (and counted), as is one older than ``state_timeout`` on arrival.
-    The reference rows are position, velocity, acceleration, jerk = 0, snap = 0: BC then assumes
-    zero jerk and snap, which is exact for the 2-1-2 (LSPB) profile, piecewise quadratic.
+    reference sampled at t from the windows it holds
+    (:meth:`~sea_trajectory.window.ReferenceTrack.sample`): the sample for t (normally
+    held: each window reaches ``window_samples`` periods ahead of its state), else the
+    quintic interpolation between the held samples around t (realtime). Never a sample for
+    another instant: a reference one period stale on the cruise would reach the torque as
+    about ``(J/K) c1 c2 c3 c4 e``, some 100 N m with the paper's gains. Without the sample for
+    t a state waits for it (``wait_for_reference``, lockstep: the run equals ``sea sim``);
+    in realtime, past the last held sample, it is answered from the constant-acceleration
+    continuation of that sample for at most ``max_extrapolation`` s (counted), else it gets
+    no command. Each stamp is answered at most
+    once: a state not newer than the previous one is ignored (and counted), as is one older
+    than ``state_timeout`` on arrival or stamped more than ``state_timeout`` ahead; only a
+    valid state moves the watchdog, and each activation forgets the last stamp. The reference
+    rows are position, velocity, acceleration, jerk = 0, snap = 0: BC then assumes zero jerk
+    and snap, which is exact for the 2-1-2 (LSPB) profile, piecewise quadratic.
 
     A state or reference that is malformed (names, sizes, non-finite values) is rejected: logged
     (throttled to once a second per topic), counted, and no command is published for that
@@ -544,7 +497,8 @@ class ControllerNode(LifecycleNode):
         names = declare_names(self, n)
         self._state_index = NameIndex(names["joint_names"] + names["motor_names"])
         self._reference_index = NameIndex(names["joint_names"])
-        self._references = ReferenceBuffer()
+        self._references = ReferenceTrack(n, REFERENCE_CAPACITY, values["max_extrapolation"])
+        self._decode_window = WindowDecoder()
         self._pending: _PendingState | None = None
         self._watchdog = StateWatchdog(values["state_timeout"])
         self._range = JointRange(values["joint_position_min"], values["joint_position_max"], n)
@@ -557,7 +511,7 @@ class ControllerNode(LifecycleNode):
         self._diagnostics_period = values["diagnostics_period"]
         self._summary = (
             f"{kind} controller for {n} joints, period {self._period:g} s, "
-            f"{'waiting for' if self._wait else 'newest older'} reference, "
+            f"{'waiting for' if self._wait else 'extrapolating'} reference, "
             f"torque limits {values['torque_limit']:g} N m, {values['torque_rate_limit']:g} N m/s, "
             f"state timeout {values['state_timeout']:g} s"
         )
@@ -577,6 +531,9 @@ class ControllerNode(LifecycleNode):
         self.commands = 0
         self.unanswered = 0
         self.rejected = 0
+        self.no_reference = 0
+        self.interpolated = 0
+        self.extrapolated = 0
         self._reported = (0, 0, 0)  # (states, missed, rejected) at the last report
         #: ``autostart`` parameter: configured and activated here, so that the node also
         #: works when composed with others in one executor (``sea_bringup_scripts.composed``).
@@ -611,8 +568,10 @@ class ControllerNode(LifecycleNode):
             self.create_subscription(
                 JointState, "joint_states", self._on_state, STATE_QOS, raw=True
             ),
+            # Raw: a window is decoded by a WindowDecoder, a tenth of rclpy's deserialization
+            # (and array conversion) at 21 points.
             self.create_subscription(
-                JointTrajectory, "reference", self._on_reference, REFERENCE_QOS
+                JointTrajectory, "reference", self._on_reference, REFERENCE_QOS, raw=True
             ),
             # Wall-clock timer: diagnostics keep coming in lockstep even if sim time stalls.
             self.create_timer(
@@ -630,6 +589,7 @@ class ControllerNode(LifecycleNode):
         self._limiter.reset(None)
         self._limited_stamp = None
         self._pending = None
+        self._watchdog.reset()  # a stamp seen before the pause blocks nothing after it
         self._stamps = StampMonitor(self._period)  # the pause is no gap of missed states
         self.active = True
         self.get_logger().info("activated: commanding from the next state")
@@ -722,24 +682,43 @@ class ControllerNode(LifecycleNode):
         n = self.n
         return np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
 
-    def reference_from_msg(self, msg: JointTrajectory) -> np.ndarray:
-        """Reference rows (pos, vel, acc, jerk = 0, snap = 0), shape (5, N), or InputError."""
-        index = self._reference_index(msg.joint_names)
-        if len(msg.points) != 1:
-            raise InputError(f"{len(msg.points)} points instead of 1")
-        point = msg.points[0]
-        size = len(msg.joint_names)
-        reference = np.zeros((5, self.n))
-        reference[0] = _floats(point.positions, size, "positions")[index]
-        reference[1] = _floats(point.velocities, size, "velocities")[index]
-        if len(point.accelerations):
-            reference[2] = _floats(point.accelerations, size, "accelerations")[index]
-        if not np.all(np.isfinite(reference)):
-            raise InputError(f"non-finite reference {reference[:3].tolist()}")
-        reason = self._range.error(reference[0], "reference position")
-        if reason is not None:
-            raise InputError(reason)
-        return reference
+    def reference_from_msg(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """Times (ns, shape (W,)) and rows pos, vel, acc (W, 3, N) of the window's new points.
+
+        ``data`` is the serialized JointTrajectory (a raw subscription). Only the points after
+        the newest sample held are new (a sample, once held, is not revised: the trajectory
+        node never revises one); they are checked, and any fault rejects the message
+        (InputError).
+        """
+        held = self._references.last_time_ns
+        try:
+            header = self._decode_window(data, 0)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        index = self._reference_index(list(header.joint_names))
+        times = header.times_ns
+        if times.size == 0:
+            raise InputError("no points")
+        if np.any(np.diff(times) <= 0):
+            raise InputError(f"point times not increasing: {(times - header.stamp_ns).tolist()} ns")
+        first = (
+            0 if held is None else int(np.searchsorted(times, held + STAMP_TOLERANCE_NS, "right"))
+        )
+        sizes = header.sizes[first:]
+        size = len(header.joint_names)
+        for row, what in enumerate(("positions", "velocities", "accelerations")):
+            wrong = (sizes[:, row] != size) & ((sizes[:, row] != 0) | (row < 2))
+            if np.any(wrong):
+                count = int(sizes[np.argmax(wrong), row])
+                raise InputError(f"{what} has {count} values for {size} names")
+        samples = header.samples[first:][:, :, index]
+        if not np.all(np.isfinite(samples)):
+            raise InputError("non-finite reference values")
+        for position in samples[:, 0]:
+            reason = self._range.error(position, "reference position")
+            if reason is not None:
+                raise InputError(reason)
+        return times[first:], samples
 
     def _on_state(self, data: bytes) -> None:
         if not self.active:  # torque commands only while active
@@ -755,10 +734,10 @@ class ControllerNode(LifecycleNode):
         # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
         # re-sends t_0 until the first command, and a second command would advance it a step
         # too far. The age is on the node clock, the stamps' clock (sim time in lockstep).
-        if not self._watchdog.accept(stamp, self.get_clock().now().nanoseconds):
+        now = self.get_clock().now().nanoseconds
+        if not self._watchdog.check(stamp, now):
             return
         self.states += 1
-        self._stamps.add(stamp)
         if self._pending is not None:  # superseded before its reference came
             self.unanswered += 1
             self._pending = None
@@ -770,37 +749,48 @@ class ControllerNode(LifecycleNode):
             self.get_logger().warning(f"rejected joint_states: {exc}", throttle_duration_sec=1.0)
             self.unanswered += 1
             return
-        reference = self._references.find(stamp, exact=self._wait)
-        if reference is not None:
-            self._step(stamp, x, reference, arrival)
+        # Only a valid state moves the watchdog and the stamp statistics.
+        self._watchdog.commit(stamp, now)
+        self._stamps.add(stamp)
+        sample = self._references.sample(stamp, exact=self._wait)
+        if sample is not None:
+            self._step(stamp, x, sample, arrival)
         elif self._wait:
             self._pending = _PendingState(stamp, x, arrival)
         else:
             self.unanswered += 1
+            self.no_reference += 1
             self.get_logger().warning(
-                "no reference sample at or before the state: no command", throttle_duration_sec=1.0
+                "no reference sample for the state's stamp (none held, or past the last held "
+                "by more than max_extrapolation): no command",
+                throttle_duration_sec=1.0,
             )
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
+    def _on_reference(self, data: bytes) -> None:
         try:
-            reference = self.reference_from_msg(msg)
+            times, samples = self.reference_from_msg(data)
         except InputError as exc:
             self.rejected += 1
             self.get_logger().warning(f"rejected reference: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = stamp_ns(msg.header.stamp)
         self.references += 1
-        self._references.add(stamp, reference)
+        self._references.add(times, samples)
         pending = self._pending
-        if pending is not None and abs(pending.stamp - stamp) <= STAMP_TOLERANCE_NS:
-            self._pending = None
-            self._step(pending.stamp, pending.x, reference, pending.arrival)
+        if pending is not None:
+            sample = self._references.sample(pending.stamp, exact=True)
+            if sample is not None:
+                self._pending = None
+                self._step(pending.stamp, pending.x, sample, pending.arrival)
 
-    def _step(self, stamp: int, x: np.ndarray, reference: np.ndarray, arrival: int) -> None:
+    def _step(self, stamp: int, x: np.ndarray, sample: Sample, arrival: int) -> None:
         start = time.perf_counter_ns()
-        u = self.controller.step(stamp * 1e-9, x, reference)
+        u = self.controller.step(stamp * 1e-9, x, sample.rows)
         end = time.perf_counter_ns()
         self._references.drop_before(stamp)
+        if sample.how == INTERPOLATED:
+            self.interpolated += 1
+        elif sample.how == EXTRAPOLATED:
+            self.extrapolated += 1
         reason = validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
@@ -857,8 +847,12 @@ class ControllerNode(LifecycleNode):
         inputs: dict[str, object] = {
             KEY_REFERENCES: self.references,
             KEY_REJECTED: self.rejected,
+            KEY_NO_REFERENCE: self.no_reference,
+            KEY_INTERPOLATED: self.interpolated,
+            KEY_EXTRAPOLATED: self.extrapolated,
             KEY_REPEATED: self._watchdog.out_of_order,
             KEY_STALE: self._watchdog.stale,
+            KEY_FUTURE: self._watchdog.future,
             KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
             KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
         }

@@ -46,22 +46,20 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.ros_params import (
+from sea_plant.param_table import ParamDecl, frame_id_decl, name_decls
+from sea_plant.ros_common import (
     DIAGNOSTICS_PERIOD_S,
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
-    ParamDecl,
     StopRequest,
-    declare_all,
     diagnostic_status,
-    frame_id_decl,
     lifecycle_state,
-    name_decls,
     period_ns,
     reliable_qos,
     stamp_msg,
 )
+from sea_plant.ros_params import declare_all
 from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
     NOT_ACTIVE,
@@ -75,7 +73,7 @@ from sea_plant.validation import ParameterError, check_vector
 #: Range of the state-to-command latency histogram, s (beyond: clamped into the end bins).
 LATENCY_RANGE_S = (1e-6, 10.0)
 
-#: QoS of joint_states: the suite's loop publisher QoS (RELIABLE, KEEP_LAST 1000, VOLATILE).
+#: QoS of joint_states: the suite's loop publisher QoS.
 LOOP_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
 #: the newest command matters in real time (lockstep has one command in flight at a time).
@@ -121,7 +119,7 @@ def _seconds(ns: int) -> str:
 def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
     """The parameters of the loop and of the torque path, shared by plant_node and driver_node.
 
-    With the names of the joints and motors (:func:`~sea_plant.ros_params.name_decls`) and the
+    With the names of the joints and motors (:func:`~sea_plant.param_table.name_decls`) and the
     ``frame_id`` of ``joint_states``.
     """
     return [
@@ -211,7 +209,7 @@ class ActuatorNode(LifecycleNode):
       comes while not active is ignored (logged at most once per second, counted).
     - publishes ``/diagnostics`` (absolute; diagnostic_msgs/DiagnosticArray,
       :data:`DIAGNOSTICS_QOS`, a plain publisher: it reports the inactive state too) every
-      second, two statuses (:func:`~sea_plant.ros_params.diagnostic_status`, hardware_id
+      second, two statuses (:func:`~sea_plant.ros_common.diagnostic_status`, hardware_id
       ``sea_arm``): ``<node>: loop`` (message: the mode) with ``lifecycle_state``, ``rate_hz``
       (steps per wall second over the last period), ``steps``, ``missed`` (realtime, since the
       start); ``<node>: inputs`` with ``commands`` (received, rejected and ignored included),

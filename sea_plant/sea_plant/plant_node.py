@@ -28,7 +28,6 @@ from sea_plant.actuator_node import (
     ActuatorNode,
     actuator_decls,
 )
-from sea_plant.fast_model import FastSeaModel
 from sea_plant.faults import (
     DEFAULT_COMMAND_DELAY_S,
     DEFAULT_DROP_PROBABILITY,
@@ -36,20 +35,17 @@ from sea_plant.faults import (
     CommandFaults,
 )
 from sea_plant.model import SeaModel
+from sea_plant.param_table import ParamDecl, physics_decls
 from sea_plant.params import params_from_values
-from sea_plant.ros_params import (
+from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
-    ParamDecl,
-    declare_all,
     make_executor,
-    on_parameter_change,
-    parse_help,
-    physics_decls,
     reliable_qos,
     run_node,
     spin_until_stopped,
     stamp_msg,
 )
+from sea_plant.ros_params import declare_all, on_parameter_change, parse_help
 from sea_plant.urdf import robot_description
 from sea_plant.validation import check_vector
 
@@ -164,9 +160,9 @@ class PlantNode(ActuatorNode):
     Topics (relative names; made at configure, destroyed at cleanup, all plain publishers: the
     state and the reports stay readable while inactive):
 
-    - publishes ``joint_states`` (sensor_msgs/JointState, QoS :data:`LOOP_QOS`: RELIABLE,
-      KEEP_LAST 1000, VOLATILE) once per step from the first activation on, in ``active`` and
-      ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
+    - publishes ``joint_states`` (sensor_msgs/JointState, QoS :data:`LOOP_QOS`, the loop QoS
+      :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`) once per step from the first
+      activation on, in ``active`` and ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
       ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
       ``name`` = ``joint_names``, ``motor_names`` (default joint1..N, motor1..N);
       ``header.frame_id`` = ``frame_id``; ``position`` = [q, theta] (rad); ``velocity`` =
@@ -315,7 +311,7 @@ class PlantNode(ActuatorNode):
         on_parameter_change(self, fault_decls(), self._set_faults)
         # The compiled RK4 step that `sea sim` (simulation.simulate) integrates with: lockstep
         # gives the offline numbers, and a step costs ~20 us instead of ~200 us.
-        self._integrator = FastSeaModel(self.model).integrator(self.dt, sim["substeps"])
+        self._integrator = self.model.integrator(self.dt, sim["substeps"])
         self._x = self.model.held_state(self._q0)
         # The first call compiles the step (~10-50 ms): done now, not in the 1 kHz loop, where
         # it made the first tick after the first command late by tens of periods.
