@@ -2,15 +2,18 @@
 
 Every node of the loop reports on the absolute ``/diagnostics`` (what diagnostic_aggregator and
 rqt_robot_monitor read), also from a namespace, with statuses ``<node>: loop`` and
-``<node>: inputs``, ``hardware_id`` set and keys in one style (snake_case, unit last); the
-recorder records that topic, and ``sea analyze`` still finds the run's controller in it.
+``<node>: inputs`` (``<node>`` qualified by the namespace: ``arm1/dsc_node``), ``hardware_id``
+set and keys in one style (snake_case, unit last); the recorder records that topic, and
+``sea analyze`` still finds the run's controller in it, among its own namespace's statuses.
 """
 
 from __future__ import annotations
 
 import re
 import signal
+from types import SimpleNamespace
 
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -18,12 +21,14 @@ from ros_helpers import rclpy_context, spin_until
 
 from sea_bringup_scripts.analyze import controller_of
 from sea_bringup_scripts.config import config_dir
-from sea_bringup_scripts.run_data import load_run
+from sea_bringup_scripts.run_data import _run_data, load_run, status_node
 from sea_plant.ros_common import DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC
 
 pytest_plugins = ["ros_helpers"]
 
 NAMESPACE = "/arm1"
+#: The nodes' status names start with their namespace, without the leading slash.
+PREFIX = NAMESPACE.lstrip("/") + "/"
 NODES = ("plant_node", "trajectory_node", "dsc_node")
 PARTS = ("loop", "inputs")
 #: snake_case; a unit, if any, is the last component (``rate_hz``, ``compute_p50_us``).
@@ -57,10 +62,11 @@ def test_every_node_reports_on_the_absolute_diagnostics_topic(ros_env, node_proc
                 seen[status.name] = status
 
         node.create_subscription(DiagnosticArray, "/diagnostics", on_array, DIAGNOSTICS_QOS)
-        wanted = {f"{n}: {p}" for n in NODES for p in PARTS}
+        # Named by the namespace-qualified node: every arm reports on the one /diagnostics.
+        wanted = {f"{PREFIX}{n}: {p}" for n in NODES for p in PARTS}
 
         def trajectory_running() -> bool:
-            status = seen.get("trajectory_node: loop")
+            status = seen.get(f"{PREFIX}trajectory_node: loop")
             return status is not None and status.message == "running"
 
         done = spin_until(executor, lambda: wanted <= set(seen) and trajectory_running(), WAIT_S)
@@ -74,15 +80,52 @@ def test_every_node_reports_on_the_absolute_diagnostics_topic(ros_env, node_proc
             assert KEY.match(kv.key), (name, kv.key)
             # A unit is a suffix, never in parentheses or in the middle of another word.
             assert "(" not in kv.key and " " not in kv.key
-    trajectory = {kv.key: kv.value for kv in seen["trajectory_node: loop"].values}
+    trajectory = {kv.key: kv.value for kv in seen[f"{PREFIX}trajectory_node: loop"].values}
     assert int(trajectory["states"]) > 0 and int(trajectory["references"]) > 0
     assert trajectory["started"] == "true"
-    plant = {kv.key for kv in seen["plant_node: loop"].values}
+    plant = {kv.key for kv in seen[f"{PREFIX}plant_node: loop"].values}
     assert {"lifecycle_state", "rate_hz", "steps"} <= plant
-    assert any(kv.key.endswith("_" + UNITS[1]) for kv in seen["dsc_node: loop"].values)
+    assert any(kv.key.endswith("_" + UNITS[1]) for kv in seen[f"{PREFIX}dsc_node: loop"].values)
 
     # The recorder (in the namespace too) records /diagnostics; sea analyze finds the controller.
     assert recorder.stop(signal.SIGINT) == 0, recorder.output()
     run = load_run(bag)
-    assert {r.name.split(": ")[0] for r in run.diagnostics} >= set(NODES)
+    assert {r.name.split(": ")[0] for r in run.diagnostics} >= {PREFIX + n for n in NODES}
+    assert {r.node for r in run.diagnostics} >= set(NODES)
     assert controller_of(run) == "dsc"
+
+
+def _array(*names: str) -> SimpleNamespace:
+    status = [
+        SimpleNamespace(name=n, level=0, message="ok", hardware_id="sea_arm", values=[])
+        for n in names
+    ]
+    return SimpleNamespace(
+        header=SimpleNamespace(stamp=SimpleNamespace(sec=1, nanosec=0)), status=status
+    )
+
+
+@pytest.mark.parametrize(
+    "loop_namespace,diagnostics_topic,kept",
+    [
+        ("/arm1", "/diagnostics", ["arm1/dsc_node: loop", "arm1/dsc_node: inputs"]),
+        ("", "/diagnostics", ["bc_node: loop"]),
+        # An older bag: <namespace>/diagnostics held the arm's statuses alone, by node name.
+        (
+            "/arm1",
+            "/arm1/diagnostics",
+            ["arm1/dsc_node: loop", "arm1/dsc_node: inputs", "bc_node: loop", "arm2/bc_node: loop"],
+        ),
+    ],
+)
+def test_a_run_keeps_the_statuses_of_its_own_namespace(loop_namespace, diagnostics_topic, kept):
+    """Two arms in one domain share /diagnostics: a bag's run keeps its loop's statuses."""
+    array = _array(
+        "arm1/dsc_node: loop", "arm1/dsc_node: inputs", "bc_node: loop", "arm2/bc_node: loop"
+    )
+    names = dict.fromkeys(("reference", "torque_command", "clock"))
+    names |= {"joint_states": f"{loop_namespace}/joint_states", "diagnostics": diagnostics_topic}
+    run = _run_data({diagnostics_topic: [(0, array)]}, names, 0)
+    assert [r.name for r in run.diagnostics] == kept
+    assert status_node("arm1/dsc_node: loop") == ("arm1", "dsc_node")
+    assert status_node("dsc_node") == ("", "dsc_node")

@@ -290,30 +290,25 @@ class BagAnalysis:
         }
 
 
-def status_node(name: str) -> str:
-    """The node of a diagnostic status named ``<node>: <part>`` (older bags: ``<node>``)."""
-    return name.split(": ")[0]
-
-
 def controller_of(run: RunData) -> str | None:
     """The controller kind of the one controller node that published diagnostics, else None.
 
     A controller node names its diagnostic statuses after itself
-    (:data:`sea_controller.NODE_NAMES`): ``<node>: loop``, ``<node>: inputs`` (older bags:
-    ``<node>``).
+    (:data:`sea_controller.NODE_NAMES`): ``<node>: loop``, ``<node>: inputs`` (namespaced:
+    ``<namespace>/<node>: ...``; older bags: ``<node>``).
     """
     found = {
         kind
         for record in run.diagnostics
         for kind, node in NODE_NAMES.items()
-        if status_node(record.name) == node
+        if record.node == node
     }
     return found.pop() if len(found) == 1 else None
 
 
 def clipped_commands(run: RunData, controller: str) -> int | None:
     """Commands the controller clipped (magnitude and rate, every motor) by its last report."""
-    reports = [r for r in run.diagnostics if status_node(r.name) == NODE_NAMES[controller]]
+    reports = [r for r in run.diagnostics if r.node == NODE_NAMES[controller]]
     for record in reversed(reports):
         counts = [record.values.get(k) for k in (KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE)]
         if None not in counts:

@@ -50,6 +50,23 @@ class DiagnosticRecord:
     hardware_id: str
     values: dict[str, str]
 
+    @property
+    def node(self) -> str:
+        """The node's name without its namespace (see :func:`status_node`)."""
+        return status_node(self.name)[1]
+
+
+def status_node(name: str) -> tuple[str, str]:
+    """The namespace and node of a status named ``<node>: <part>``, e.g. ``("arm1", "dsc_node")``.
+
+    The suite's nodes name their statuses by their namespace-qualified name without the
+    leading slash (:func:`sea_plant.ros_common.diagnostic_status`): ``dsc_node: loop`` at the
+    root, ``arm1/dsc_node: loop`` in ``/arm1``; older bags: ``dsc_node``.
+    """
+    node = name.split(": ")[0]
+    namespace, _, base = node.rpartition("/")
+    return namespace, base
+
 
 def _empty(n: int) -> np.ndarray:
     return np.empty((0, n))
@@ -281,8 +298,14 @@ def _run_data(
         run.clock = np.array([_stamp_s(m.clock) for _, m in clock])
 
     diag = by_topic.get(names["diagnostics"] or "", [])
+    # /diagnostics is shared by every arm of the domain: only the loop's namespace's statuses
+    # are this run's (older bags recorded <namespace>/diagnostics, the arm's alone).
+    shared = names["diagnostics"] == "/diagnostics"
+    loop_namespace = (names["joint_states"] or "").rpartition("/")[0].lstrip("/")
     for t, (_, msg) in zip(times(diag), diag, strict=True):
         for status in msg.status:
+            if shared and status_node(status.name)[0] != loop_namespace:
+                continue
             run.diagnostics.append(
                 DiagnosticRecord(
                     time=float(t),

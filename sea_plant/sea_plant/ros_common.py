@@ -213,14 +213,17 @@ def diagnostic_status(
 ) -> DiagnosticStatus:
     """One status of ``node`` in the ecosystem's form: named ``<node>: <part>``, with hardware_id.
 
-    ``part`` is ``loop`` (timing, counts of the node's own work) or ``inputs`` (what it
-    received and rejected, limited or timed out on); ``values`` are keyed in the suite's one
-    style, snake_case with the unit last (``rate_hz``, ``latency_arrival_to_publish_p50_ms``;
-    counts without one).
+    ``<node>`` is the node's name qualified by its namespace, without the leading slash
+    (``plant_node`` at the root, ``arm1/plant_node`` in ``/arm1``): every arm of a domain
+    reports on the one ``/diagnostics``, and a status tells which arm it is of. ``part`` is
+    ``loop`` (timing, counts of the node's own work) or ``inputs`` (what it received and
+    rejected, limited or timed out on); ``values`` are keyed in the suite's one style,
+    snake_case with the unit last (``rate_hz``, ``latency_arrival_to_publish_p50_ms``; counts
+    without one).
     """
     return DiagnosticStatus(
         level=level,
-        name=f"{node.get_name()}: {part}",
+        name=f"{node.get_fully_qualified_name().lstrip('/')}: {part}",
         message=message,
         hardware_id=HARDWARE_ID,
         values=[KeyValue(key=k, value=format_value(v)) for k, v in values.items()],
