@@ -26,7 +26,8 @@ stopped, the loop's nodes first and the recorder last: a node shut down through 
 is given time to exit by itself, the others get SIGINT to their process group, then SIGTERM,
 then SIGKILL, each after a timeout. A node that dies early, a SIGINT/SIGTERM to ``sea run``
 itself, a start-up timeout or a stalled loop stop the run the same way, with a non-zero exit.
-After a clean run the bag is analysed like ``sea sim`` (:func:`analyze.analyze_bag`).
+After a clean run the bag is analysed like ``sea sim`` (:func:`analyze.analyze_bag`, with the
+plant section's ``joint_names`` and ``motor_names``).
 
 This module is the command line; the run's nodes are :mod:`~sea_bringup_scripts.nodes`, their
 parameters :mod:`~sea_bringup_scripts.plan`, the processes
@@ -49,6 +50,7 @@ from sea_bringup_scripts.analyze import (
     print_analysis,
     realtime_warnings,
 )
+from sea_bringup_scripts.arm_names import ArmNames
 from sea_bringup_scripts.config import (
     build_experiment,
     load_config,
@@ -187,7 +189,9 @@ def main(args: argparse.Namespace) -> int:
             }
         )
     )
-    analysis = analyze_bag(bag, duration, args.controller)
+    # The arm's names, as the plant publishes them (the config's, else the defaults).
+    names = ArmNames.of_parameters(config["plant_node"])
+    analysis = analyze_bag(bag, duration, args.controller, names)
     print_analysis([analysis])
     stalled = None
     if args.mode == "realtime":  # lockstep equals sea sim: only real time can fall short

@@ -50,6 +50,23 @@ class DiagnosticRecord:
     hardware_id: str
     values: dict[str, str]
 
+    @property
+    def node(self) -> str:
+        """The node's name without its namespace (see :func:`status_node`)."""
+        return status_node(self.name)[1]
+
+
+def status_node(name: str) -> tuple[str, str]:
+    """The namespace and node of a status named ``<node>: <part>``, e.g. ``("arm1", "dsc_node")``.
+
+    The suite's nodes name their statuses by their namespace-qualified name without the
+    leading slash (:func:`sea_plant.ros_common.diagnostic_status`): ``dsc_node: loop`` at the
+    root, ``arm1/dsc_node: loop`` in ``/arm1``; older bags: ``dsc_node``.
+    """
+    node = name.split(": ")[0]
+    namespace, _, base = node.rpartition("/")
+    return namespace, base
+
 
 def _empty(n: int) -> np.ndarray:
     return np.empty((0, n))
@@ -115,11 +132,17 @@ def _find_topic(
 ) -> str | None:
     """Name of the topic ``<namespace>/<base>`` of the type, or the only ``.../<base>``."""
     if namespace is not None:
-        name = namespace.rstrip("/") + "/" + base
+        # /clock is global; so is /diagnostics (older bags: <namespace>/diagnostics).
+        names = [namespace.rstrip("/") + "/" + base]
         if base == "clock":
-            name = "/clock"
-        info = topics.get(name)
-        return name if info is not None and info.type_name == type_name else None
+            names = ["/clock"]
+        elif base == "diagnostics":
+            names.append("/diagnostics")
+        for name in names:
+            info = topics.get(name)
+            if info is not None and info.type_name == type_name:
+                return name
+        return None
     found = [
         n for n, i in topics.items() if n.rsplit("/", 1)[-1] == base and i.type_name == type_name
     ]
@@ -275,8 +298,14 @@ def _run_data(
         run.clock = np.array([_stamp_s(m.clock) for _, m in clock])
 
     diag = by_topic.get(names["diagnostics"] or "", [])
+    # /diagnostics is shared by every arm of the domain: only the loop's namespace's statuses
+    # are this run's (older bags recorded <namespace>/diagnostics, the arm's alone).
+    shared = names["diagnostics"] == "/diagnostics"
+    loop_namespace = (names["joint_states"] or "").rpartition("/")[0].lstrip("/")
     for t, (_, msg) in zip(times(diag), diag, strict=True):
         for status in msg.status:
+            if shared and status_node(status.name)[0] != loop_namespace:
+                continue
             run.diagnostics.append(
                 DiagnosticRecord(
                     time=float(t),

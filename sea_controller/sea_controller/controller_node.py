@@ -34,7 +34,7 @@ from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -82,19 +82,29 @@ from sea_plant.param_table import (
     ParamDecl,
     help_text,
     joint_range_decls,
+    name_decls,
     physics_decls,
     validate_value,
+    without_names,
 )
 from sea_plant.params import joint_count
 from sea_plant.ros_common import (
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
+    diagnostic_status,
     lifecycle_state,
     make_executor,
     reliable_qos,
     run_node,
     spin_until_stopped,
 )
-from sea_plant.ros_params import check_known_parameters, declare_all, strip_ros_args
+from sea_plant.ros_params import (
+    check_known_parameters,
+    declare_all,
+    declare_names,
+    strip_ros_args,
+)
 from sea_plant.safety import (
     TRIPPED,
     JointRange,
@@ -127,8 +137,6 @@ REFERENCE_QOS = reliable_qos(10)
 COMMAND_QOS = LOOP_PUBLISHER_QOS
 #: QoS of ``estimates`` (adaptive_dsc_node, one per command): the QoS of ``torque_command``.
 ESTIMATES_QOS = COMMAND_QOS
-#: QoS of ``diagnostics`` (~1 Hz): RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: Reference samples held at most (the newest are kept): a few windows.
 REFERENCE_CAPACITY = 256
@@ -242,6 +250,7 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ),
         *joint_range_decls(),
         AUTOSTART_DECL,
+        *name_decls(),
     ]
     return decls
 
@@ -334,14 +343,16 @@ class ControllerNode(LifecycleNode):
     Subscribes
 
     - ``joint_states`` (sensor_msgs/msg/JointState), QoS :data:`STATE_QOS` (RELIABLE,
-      KEEP_LAST 1, VOLATILE): names must include ``joint1..N`` and ``motor1..N`` in any order
+      KEEP_LAST 1, VOLATILE): names must include ``joint_names`` and ``motor_names`` (default
+      ``joint1..N``, ``motor1..N``) in any order
       (mapped by name; the index permutation is cached and rebuilt when the list changes);
       position (rad) and velocity (rad/s) one per name; effort unused.
     - ``reference`` (trajectory_msgs/msg/JointTrajectory), QoS :data:`REFERENCE_QOS` (RELIABLE,
       KEEP_LAST 10, VOLATILE): a window of points, point ``k`` for the time ``header.stamp +
-      points[k].time_from_start`` (increasing); ``joint_names`` include ``joint1..N``;
-      positions (rad) and velocities (rad/s) one per name, accelerations (rad/s^2) one per
-      name or empty (zeros). Held in a :class:`~sea_trajectory.window.ReferenceTrack`.
+      points[k].time_from_start`` (increasing); ``joint_names`` include the parameter
+      ``joint_names``; positions (rad) and velocities (rad/s) one per name, accelerations
+      (rad/s^2) one per name or empty (zeros). Held in a
+      :class:`~sea_trajectory.window.ReferenceTrack`.
 
     Publishes
 
@@ -354,15 +365,17 @@ class ControllerNode(LifecycleNode):
       :attr:`~sea_controller.adaptive.AdaptiveDscController.estimates`, layout dim
       ``parameters``; their names (and units) are in the node's startup log line and the
       README.
-    - ``diagnostics`` (diagnostic_msgs/msg/DiagnosticArray), QoS :data:`DIAGNOSTICS_QOS`,
-      every ``diagnostics_period`` s of wall time while configured, and at each
-      deactivation: one status named after the node, OK, WARN (active: something rejected
-      or missed in the window, or no state yet) or ERROR (active: the state watchdog
-      tripped, no state for ``state_timeout``), with the values keyed by the ``KEY_*``
-      constants: ``lifecycle_state`` (``inactive`` or ``active``), loop rate from the state
-      stamps, counts (clipped torques per motor included), latency percentiles (state
-      arrival -> publish; state stamp -> publish on the
-      ROS clock only), compute time per step.
+    - ``/diagnostics`` (absolute; diagnostic_msgs/msg/DiagnosticArray), QoS
+      :data:`DIAGNOSTICS_QOS`, every ``diagnostics_period`` s of wall time while configured,
+      and at each deactivation: two statuses, hardware_id ``sea_arm``, values keyed by the
+      ``KEY_*`` constants (:meth:`diagnostic_statuses`). ``<node>: loop``: OK, WARN (active:
+      missed cycles in the window, or no state) or ERROR (active: the state watchdog
+      tripped, no state for ``state_timeout``); ``lifecycle_state`` (``inactive`` or
+      ``active``), the rate of the state stamps, counts, latency percentiles (state arrival
+      -> publish; state stamp -> publish on the ROS clock only), compute time per step.
+      ``<node>: inputs``: WARN for rejected inputs in the window; references, rejected,
+      states without a reference sample and those answered from an interpolated or an
+      extrapolated one, ignored states (not newer, stale, future), clipped torques per motor.
     - ``~/transition_event`` (lifecycle_msgs/msg/TransitionEvent) and the lifecycle services
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
       ``~/get_available_transitions`` (lifecycle_msgs/srv/*), from rclpy's LifecycleNode.
@@ -410,6 +423,8 @@ class ControllerNode(LifecycleNode):
     autostart : bool, read-only, default true
         Configure and activate at start; false: stay ``unconfigured`` until a manager
         drives the transitions.
+    joint_names, motor_names : string lists, read-only, default joint1..N, motor1..N
+        The names looked up in ``joint_states`` and ``reference``: N each, unique, non-empty.
 
     Lifecycle
     ---------
@@ -462,7 +477,7 @@ class ControllerNode(LifecycleNode):
         super().__init__(NODE_NAMES[kind], **kwargs)
         self.kind = kind
         self._decls = {d.name: d for d in parameter_decls(kind)}
-        values = declare_all(self, list(self._decls.values()))
+        values = declare_all(self, without_names(self._decls.values()))
         nominal = {name: values[f"nominal.{name}"] for name in SEA_PARAM_SPECS}
         n = joint_count(nominal)  # as the plant: the one list of another length is reported
         for name, spec in SEA_PARAM_SPECS.items():
@@ -483,9 +498,9 @@ class ControllerNode(LifecycleNode):
 
         self.n = n
         self._wait = bool(values["wait_for_reference"])
-        joints = [f"joint{i + 1}" for i in range(n)]
-        self._state_index = NameIndex(joints + [f"motor{i + 1}" for i in range(n)])
-        self._reference_index = NameIndex(joints)
+        names = declare_names(self, n)
+        self._state_index = NameIndex(names["joint_names"] + names["motor_names"])
+        self._reference_index = NameIndex(names["joint_names"])
         self._references = ReferenceTrack(n, REFERENCE_CAPACITY, values["max_extrapolation"])
         self._decode_window = WindowDecoder()
         self._pending: _PendingState | None = None
@@ -538,7 +553,9 @@ class ControllerNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Make the topics and the diagnostics timer (the parameters were validated at start)."""
         self._publisher = self.create_publisher(Float64MultiArray, "torque_command", COMMAND_QOS)
-        self._diagnostics = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
         self._entities = [self._publisher, self._diagnostics]
         self._estimates_publisher = None
         if isinstance(self.controller, AdaptiveDscController):
@@ -807,17 +824,34 @@ class ControllerNode(LifecycleNode):
         """States answered by no command, plus states missing from gaps in the stamps."""
         return self.unanswered + self._stamps.missing
 
-    def diagnostic_status(self) -> DiagnosticStatus:
-        """The status of the window since the previous call (which it closes)."""
-        values: dict[str, object] = {
+    def diagnostic_statuses(self) -> list[DiagnosticStatus]:
+        """``<node>: loop`` and ``<node>: inputs`` of the window since the previous call.
+
+        The call closes the window. ``loop``: ERROR while active with the state watchdog
+        tripped, WARN (active) for no state or missed cycles in the window. ``inputs``: WARN for
+        rejected states or references in the window.
+        """
+        loop: dict[str, object] = {
             KEY_LIFECYCLE: self.lifecycle_state,
             KEY_RATE: self._stamps.pop_rate(),
             KEY_STATES: self.states,
-            KEY_REFERENCES: self.references,
             KEY_COMMANDS: self.commands,
             KEY_MISSED: self.missed,
             KEY_UNANSWERED: self.unanswered,
             KEY_GAPS: self._stamps.missing,
+            KEY_STATE_TIMEOUTS: self._watchdog.trips,
+        }
+        arrival = summarize(self._arrival_latency.values(), 1e-6)
+        compute = summarize(self._compute.values(), 1e-3)
+        loop.update({KEY_ARRIVAL.format(k): getattr(arrival, k) for k in ("p50", "p99", "max")})
+        if not self.get_parameter("use_sim_time").value:  # stamps are ROS (wall) time
+            stamp = summarize(self._stamp_latency.values(), 1e-6)
+            loop.update({KEY_STAMP.format(k): getattr(stamp, k) for k in ("p50", "p99", "max")})
+        loop.update({KEY_COMPUTE.format(k): getattr(compute, k) for k in ("p50", "p99")})
+        for buffer in (self._arrival_latency, self._stamp_latency, self._compute):
+            buffer.clear()
+        inputs: dict[str, object] = {
+            KEY_REFERENCES: self.references,
             KEY_REJECTED: self.rejected,
             KEY_NO_REFERENCE: self.no_reference,
             KEY_INTERPOLATED: self.interpolated,
@@ -825,19 +859,9 @@ class ControllerNode(LifecycleNode):
             KEY_REPEATED: self._watchdog.out_of_order,
             KEY_STALE: self._watchdog.stale,
             KEY_FUTURE: self._watchdog.future,
-            KEY_STATE_TIMEOUTS: self._watchdog.trips,
             KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
             KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
         }
-        arrival = summarize(self._arrival_latency.values(), 1e-6)
-        compute = summarize(self._compute.values(), 1e-3)
-        values.update({KEY_ARRIVAL.format(k): getattr(arrival, k) for k in ("p50", "p99", "max")})
-        if not self.get_parameter("use_sim_time").value:  # stamps are ROS (wall) time
-            stamp = summarize(self._stamp_latency.values(), 1e-6)
-            values.update({KEY_STAMP.format(k): getattr(stamp, k) for k in ("p50", "p99", "max")})
-        values.update({KEY_COMPUTE.format(k): getattr(compute, k) for k in ("p50", "p99")})
-        for buffer in (self._arrival_latency, self._stamp_latency, self._compute):
-            buffer.clear()
 
         self._check_states()
         states, missed, rejected = self._reported
@@ -850,20 +874,23 @@ class ControllerNode(LifecycleNode):
             problems.append("no joint_states")
         if self.missed > missed:
             problems.append(f"{self.missed - missed} missed cycles")
-        if self.rejected > rejected:
-            problems.append(f"{self.rejected - rejected} rejected inputs")
+        rejected_now = self.rejected - rejected
         self._reported = (self.states, self.missed, self.rejected)
         if self.active and self._watchdog.tripped:
             level = DiagnosticStatus.ERROR
         else:
             level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        return DiagnosticStatus(
-            level=level,
-            name=self.get_name(),
-            message=", ".join(problems) if problems else ("ok" if self.active else "inactive"),
-            hardware_id="",
-            values=[KeyValue(key=k, value=_format(v)) for k, v in values.items()],
-        )
+        idle = "ok" if self.active else "inactive"
+        return [
+            diagnostic_status(self, "loop", level, ", ".join(problems) or idle, loop),
+            diagnostic_status(
+                self,
+                "inputs",
+                DiagnosticStatus.WARN if rejected_now else DiagnosticStatus.OK,
+                f"{rejected_now} rejected inputs" if rejected_now else "ok",
+                inputs,
+            ),
+        ]
 
     def _check_states(self) -> None:
         """Run the state watchdog on the node clock and log each transition once."""
@@ -883,13 +910,9 @@ class ControllerNode(LifecycleNode):
         """Publish the diagnostics of the window since the previous report."""
         if not self._entities:  # a timer event queued before the cleanup that destroyed them
             return
-        msg = DiagnosticArray(status=[self.diagnostic_status()])
+        msg = DiagnosticArray(status=self.diagnostic_statuses())
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)
-
-
-def _format(value: object) -> str:
-    return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
 def parse_args(args: list[str] | None, kind: str | None) -> str:

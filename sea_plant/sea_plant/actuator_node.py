@@ -39,7 +39,7 @@ from array import array
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -47,10 +47,20 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.param_table import ParamDecl, joint_range_decls, validate_value
+from sea_plant.param_table import (
+    ParamDecl,
+    frame_id_decl,
+    joint_range_decls,
+    name_decls,
+    validate_value,
+)
 from sea_plant.ros_common import (
+    DIAGNOSTICS_PERIOD_S,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     StopRequest,
+    diagnostic_status,
     lifecycle_state,
     period_ns,
     reliable_qos,
@@ -79,8 +89,6 @@ LOOP_QOS = LOOP_PUBLISHER_QOS
 #: Subscription QoS of torque_command: RELIABLE to match the publisher; depth 10 because only
 #: the newest command matters in real time (lockstep has one command in flight at a time).
 COMMAND_QOS = reliable_qos(10)
-#: diagnostics at ~1 Hz: RELIABLE, KEEP_LAST 10.
-DIAGNOSTICS_QOS = reliable_qos(10)
 
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
@@ -90,8 +98,6 @@ SPIN_MARGIN_S = 100e-6
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
 HOLD_POLL_PERIOD_S = 0.01
-#: Period of the diagnostics message, wall s.
-DIAGNOSTICS_PERIOD_S = 1.0
 #: After ``shutdown`` the executor is still serviced this long (wall s) before the process
 #: exits, so that the response to the shutdown request reaches the manager that sent it.
 FINALIZED_LINGER_S = 0.2
@@ -119,11 +125,6 @@ def reduce_timer_slack() -> None:
 def _seconds(ns: int) -> str:
     """A time in ns as exact decimal seconds, e.g. ``12.345000000``."""
     return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
-
-
-def joint_names(n: int) -> list[str]:
-    """``joint_states`` names of an N-joint arm: ``joint1..N`` (links), then ``motor1..N``."""
-    return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
 
 
 def joint_limit_decls() -> list[ParamDecl]:
@@ -155,8 +156,14 @@ def joint_limit_decls() -> list[ParamDecl]:
 
 
 def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The parameters of the loop and of the torque path, shared by plant_node and driver_node."""
+    """The parameters of the loop and of the torque path, shared by plant_node and driver_node.
+
+    With the names of the joints and motors (:func:`~sea_plant.param_table.name_decls`) and the
+    ``frame_id`` of ``joint_states``.
+    """
     return [
+        *name_decls(n_joints),
+        frame_id_decl("joint_states"),
         ParamDecl(
             "sample_period",
             1e-3,
@@ -239,8 +246,9 @@ class ActuatorNode(LifecycleNode):
     Topics (relative names), made at configure, destroyed at cleanup:
 
     - publishes ``joint_states`` (sensor_msgs/JointState, :data:`LOOP_QOS`) once per step from
-      the first activation on, in ``active`` and ``inactive``: ``name`` = joint1..N,
-      motor1..N; ``position`` = [q, theta] (rad); ``velocity`` = [q', theta'] (rad/s);
+      the first activation on, in ``active`` and ``inactive``: ``name`` = ``joint_names``
+      then ``motor_names`` (default joint1..N, motor1..N); ``header.frame_id`` =
+      ``frame_id``; ``position`` = [q, theta] (rad); ``velocity`` = [q', theta'] (rad/s);
       ``effort`` = [K (theta - q) (N m, spring torque on each link), u (N m, the torque
       applied on each motor over the step that ended at this state; 0 while braked)].
       A plain publisher, not a lifecycle one: the state must stay readable while inactive.
@@ -248,17 +256,21 @@ class ActuatorNode(LifecycleNode):
       torques, N m, through :class:`~sea_plant.safety.TorqueGate`; one of another length or
       with a non-finite value is rejected (logged at most once per second, counted), one that
       comes while not active is ignored (logged at most once per second, counted).
-    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`, a
-      plain publisher: it reports the inactive state too) every second: one status named
-      after the node with keys ``lifecycle_state``, ``rate_hz`` (steps per wall second over
-      the last period), ``steps``, ``commands`` (received, rejected and ignored included),
-      ``rejected``, ``ignored``, ``missed`` (realtime, since the start), ``limited_samples``,
-      ``clipped_magnitude`` and ``clipped_rate`` (per motor), ``watchdog_trips`` and
-      ``watchdog_tripped``, ``dropped`` (by the gate's fault injection, plant_node only),
-      ``commanders``, ``commander_faults``, ``interlocked``, ``joint_limit_trips``,
-      ``tripped``, ``stalls``; level WARN while the watchdog is tripped, ERROR while several
-      commanders are refused, while tripped by a joint limit, and in the reports at and after
-      a stall of the real-time loop (each change also published at once).
+    - publishes ``/diagnostics`` (absolute; diagnostic_msgs/DiagnosticArray,
+      :data:`DIAGNOSTICS_QOS`, a plain publisher: it reports the inactive state too) every
+      second, two statuses (:func:`~sea_plant.ros_common.diagnostic_status`, hardware_id
+      ``sea_arm``): ``<node>: loop`` (message: the mode) with ``lifecycle_state``, ``rate_hz``
+      (steps per wall second over the last period), ``steps``, ``missed`` (realtime, since the
+      start); ``<node>: inputs`` with ``commands`` (received, rejected and ignored included),
+      ``rejected``, ``ignored``, ``dropped`` (by the gate's fault injection, plant_node only),
+      ``watchdog_trips`` and ``watchdog_tripped``, ``limited_samples``, ``clipped_magnitude``
+      and ``clipped_rate`` (per motor), level WARN while the watchdog is tripped.
+      The ``inputs`` status also carries ``commanders`` (publishers matched on
+      torque_command), ``commander_faults``, ``interlocked`` (commands refused by an
+      interlock), ``joint_limit_trips`` and ``tripped``; the ``loop`` status ``stalls``.
+      ``inputs`` is ERROR while several commanders are refused and while tripped by a joint
+      limit; both are ERROR in the reports at and after a stall of the real-time loop (each
+      change is also published at once).
 
     Interlocks (docs/safety.md): more than one publisher matched on ``torque_command``
     (unless ``allow_multiple_commanders``): the safe torque, commands refused, until one
@@ -314,7 +326,11 @@ class ActuatorNode(LifecycleNode):
         self._limit_trips = 0
         self.add_on_set_parameters_callback(self._check_limit_change)
         self.add_post_set_parameters_callback(self._apply_limit_change)
-        self._state_msg = JointState(name=joint_names(n))  # pre-built: the names are set once
+        #: ``joint_states`` names: the joints', then the motors' (parameters joint_names,
+        #: motor_names).
+        self.names = settings["joint_names"] + settings["motor_names"]
+        self._state_msg = JointState(name=self.names)  # pre-built: the names are set once
+        self._state_msg.header.frame_id = settings["frame_id"]
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
 
@@ -388,7 +404,7 @@ class ActuatorNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._reset_run()
         self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._command_sub = self.create_subscription(
             Float64MultiArray, "torque_command", self._on_command, COMMAND_QOS
         )
@@ -760,33 +776,43 @@ class ActuatorNode(LifecycleNode):
         gate = self._gate
         limiter, tripped = gate.limiter, gate.watchdog.tripped
         level, problems = self._diagnostic_problems()
-        status = DiagnosticStatus(
-            level=level,
-            name=self.get_name(),
-            message=", ".join([self.mode, *problems]),
-            values=[
-                KeyValue(key="lifecycle_state", value=self.lifecycle_state),
-                KeyValue(key="rate_hz", value=f"{rate:.1f}"),
-                KeyValue(key="steps", value=str(steps)),
-                KeyValue(key="commands", value=str(gate.commands)),
-                KeyValue(key="rejected", value=str(gate.rejected)),
-                KeyValue(key="ignored", value=str(gate.ignored)),
-                KeyValue(key="missed", value=str(self.missed)),
-                KeyValue(key="limited_samples", value=str(limiter.samples)),
-                KeyValue(key="clipped_magnitude", value=str(limiter.clipped_magnitude.tolist())),
-                KeyValue(key="clipped_rate", value=str(limiter.clipped_rate.tolist())),
-                KeyValue(key="watchdog_trips", value=str(gate.watchdog.trips)),
-                KeyValue(key="watchdog_tripped", value=str(tripped).lower()),
-                KeyValue(key="dropped", value=str(gate.faults.dropped)),
-                KeyValue(key="commanders", value=str(gate.commanders.count)),
-                KeyValue(key="commander_faults", value=str(gate.commanders.faults)),
-                KeyValue(key="interlocked", value=str(gate.interlocked)),
-                KeyValue(key="joint_limit_trips", value=str(self._limit_trips)),
-                KeyValue(key="tripped", value=str(gate.trip_reason is not None).lower()),
-                KeyValue(key="stalls", value=str(self.stalls)),
-            ],
+        stalled = self.stalls > self._stalls_reported
+        loop = diagnostic_status(
+            self,
+            "loop",
+            DiagnosticStatus.ERROR if stalled else DiagnosticStatus.OK,
+            ", ".join([self.mode, *(p for p in problems if p.startswith("fell behind"))]),
+            {
+                "lifecycle_state": self.lifecycle_state,
+                "rate_hz": round(rate, 1),
+                "steps": steps,
+                "missed": self.missed,
+                "stalls": self.stalls,
+            },
         )
-        msg = DiagnosticArray(status=[status])
+        inputs = diagnostic_status(
+            self,
+            "inputs",
+            level,
+            ", ".join(problems) if problems else "ok",
+            {
+                "commands": gate.commands,
+                "rejected": gate.rejected,
+                "ignored": gate.ignored,
+                "dropped": gate.faults.dropped,
+                "watchdog_trips": gate.watchdog.trips,
+                "watchdog_tripped": tripped,
+                "limited_samples": limiter.samples,
+                "clipped_magnitude": limiter.clipped_magnitude.tolist(),
+                "clipped_rate": limiter.clipped_rate.tolist(),
+                "commanders": gate.commanders.count,
+                "commander_faults": gate.commanders.faults,
+                "interlocked": gate.interlocked,
+                "joint_limit_trips": self._limit_trips,
+                "tripped": gate.trip_reason is not None,
+            },
+        )
+        msg = DiagnosticArray(status=[loop, inputs])
         msg.header.stamp = stamp_msg(self._now_ns())
         self._diag_pub.publish(msg)
         if periodic:  # a stall is ERROR in the report made at it and in the next periodic one

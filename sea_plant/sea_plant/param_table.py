@@ -9,12 +9,20 @@ ROS declarations and descriptors (:mod:`sea_plant.ros_params`), the validation a
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import NamedTuple
 
 from sea_plant.params import SEA_PARAM_SPECS, SeaParams
 from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
-from sea_plant.validation import ParameterError, check_scalar, check_vector, interval_text
+from sea_plant.validation import (
+    ParameterError,
+    check_name_list,
+    check_scalar,
+    check_vector,
+    default_names,
+    interval_text,
+    names_allowed,
+)
 
 
 class ParamDecl(NamedTuple):
@@ -33,6 +41,9 @@ class ParamDecl(NamedTuple):
     lo_open: bool = False
     choices: tuple[str, ...] | None = None
     read_only: bool = True
+    #: A list of names (:func:`~sea_plant.validation.check_name_list`): as many as the default
+    #: has, unique, non-empty.
+    names: bool = False
 
     @property
     def interval(self) -> str:
@@ -44,6 +55,8 @@ class ParamDecl(NamedTuple):
         """Human-readable allowed values, as in the ParameterError messages."""
         if self.choices is not None:
             return " | ".join(self.choices)
+        if self.names:
+            return names_allowed(len(self.default))
         if isinstance(self.default, bool):
             return "true | false"
         bounded = self.lo is not None or self.hi is not None
@@ -108,12 +121,63 @@ def joint_range_decls() -> list[ParamDecl]:
     ]
 
 
+#: The name-list parameters of :func:`name_decls`, declared once N is known.
+NAME_PARAMETERS = ("joint_names", "motor_names")
+
+
+def name_decls(n: int = 2, motors: bool = True) -> list[ParamDecl]:
+    """``joint_names`` (and ``motor_names``): the names of an N-joint arm's joints and motors.
+
+    One declaration for every node that publishes or reads them (plant, driver: the
+    joint_states names; trajectory: the reference's joint_names; controllers: the names they
+    look up), so that a driver's own names (those of its URDF) go in one parameter file. The
+    defaults, ``joint1..N`` and ``motor1..N``, depend on N: a node declares these once it
+    knows N (:func:`sea_plant.ros_params.declare_names`); ``n`` here sets the defaults shown
+    by ``--help``.
+    """
+    decls = [
+        ParamDecl(
+            "joint_names",
+            default_names("joint", n),
+            "names of the joints (links), one per joint, in joint order (default joint1..N)",
+            names=True,
+        )
+    ]
+    if motors:
+        decls.append(
+            ParamDecl(
+                "motor_names",
+                default_names("motor", n),
+                "names of the motors, one per joint, in joint order (default motor1..N)",
+                names=True,
+            )
+        )
+    return decls
+
+
+def frame_id_decl(topic: str) -> ParamDecl:
+    """``frame_id``: the ``header.frame_id`` of the node's ``topic`` messages."""
+    return ParamDecl(
+        "frame_id",
+        "",
+        f"header.frame_id of {topic} (joint-space data: empty by default; e.g. the URDF's "
+        "base link)",
+    )
+
+
+def without_names(decls: Iterable[ParamDecl]) -> list[ParamDecl]:
+    """``decls`` without :data:`NAME_PARAMETERS` (declared later, by ``declare_names``)."""
+    return [d for d in decls if d.name not in NAME_PARAMETERS]
+
+
 def validate_value(decl: ParamDecl, value: object) -> object:
     """Check a value against its declaration; return it (numbers as float) or raise."""
     if decl.choices is not None:
         if value not in decl.choices:
             raise ParameterError(decl.name, value, decl.allowed)
         return value
+    if decl.names:
+        return check_name_list(decl.name, value, len(decl.default))
     if isinstance(decl.default, float):
         return check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
     if isinstance(decl.default, int) and not isinstance(decl.default, bool):

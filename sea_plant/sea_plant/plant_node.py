@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 from rclpy.executors import Executor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from sea_plant.actuator_node import (
     COMMAND_QOS,
-    DIAGNOSTICS_QOS,
     HOLD_POLL_PERIOD_S,
     LOOP_QOS,
     ActuatorNode,
@@ -38,6 +38,7 @@ from sea_plant.model import SeaModel
 from sea_plant.param_table import ParamDecl, physics_decls
 from sea_plant.params import params_from_values
 from sea_plant.ros_common import (
+    DIAGNOSTICS_QOS,
     make_executor,
     reliable_qos,
     run_node,
@@ -45,16 +46,33 @@ from sea_plant.ros_common import (
     stamp_msg,
 )
 from sea_plant.ros_params import declare_all, on_parameter_change, parse_help
+from sea_plant.urdf import robot_description
 from sea_plant.validation import check_vector
 
 # The QoS of the node's topics, importable from here as before the shared base existed.
-__all__ = ["CLOCK_QOS", "COMMAND_QOS", "DIAGNOSTICS_QOS", "LOOP_QOS", "PlantNode", "main"]
+__all__ = [
+    "CLOCK_QOS",
+    "COMMAND_QOS",
+    "DESCRIPTION_QOS",
+    "DIAGNOSTICS_QOS",
+    "LOOP_QOS",
+    "PlantNode",
+    "main",
+]
 
 NODE_NAME = "plant_node"
 MODES = ("realtime", "lockstep")
 
 #: /clock (lockstep only): every tick must reach the sim-time nodes, hence RELIABLE, depth 100.
 CLOCK_QOS = reliable_qos(100)
+#: robot_description: published once, kept for late joiners (TRANSIENT_LOCAL, RELIABLE,
+#: KEEP_LAST 1), the QoS robot_state_publisher gives the topic on Jazzy.
+DESCRIPTION_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 #: Lockstep: period (wall s) at which the held state is published again until the next
 #: command arrives, so that nodes started after the plant still get a first state.
@@ -146,7 +164,8 @@ class PlantNode(ActuatorNode):
       :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`) once per step from the first
       activation on, in ``active`` and ``inactive``: ``header.stamp`` = plant time ``t_k`` (sim time
       ``k dt`` in lockstep, ROS time of the first step + ``k dt`` in realtime);
-      ``name`` = joint1..N, motor1..N; ``position`` = [q, theta] (rad); ``velocity`` =
+      ``name`` = ``joint_names``, ``motor_names`` (default joint1..N, motor1..N);
+      ``header.frame_id`` = ``frame_id``; ``position`` = [q, theta] (rad); ``velocity`` =
       [q', theta'] (rad/s); ``effort`` = [K (theta - q) (N m, spring torque on each link),
       u (N m, torque applied on each motor over the step that ended at this state: the latest
       valid command, or the safe torque, after the limits; 0 while braked)].
@@ -155,20 +174,19 @@ class PlantNode(ActuatorNode):
       non-finite value is rejected (:func:`~sea_plant.safety.validate_command`; logged at most
       once per second, counted); the last valid command stays applied. A command received
       while not active is ignored (counted as ``ignored``; lockstep: no step).
+    - publishes ``robot_description`` (std_msgs/String, :data:`DESCRIPTION_QOS`: TRANSIENT_LOCAL,
+      RELIABLE, depth 1) once, at construction, kept in every lifecycle state: the URDF of the
+      arm (:func:`~sea_plant.urdf.robot_description`: its physics, ``joint_names``,
+      ``motor_names``, ``torque_limit``), what robot_state_publisher reads.
     - publishes ``/clock`` (rosgraph_msgs/Clock, :data:`CLOCK_QOS`) in lockstep, just before
       each joint_states, with the same time.
-    - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
-      every second: one status named after the node with keys ``lifecycle_state``,
-      ``rate_hz`` (steps per wall second over the last period), ``steps``, ``commands``
-      (received, rejected and ignored included), ``rejected``, ``ignored``, ``missed``
-      (realtime, since the start), ``limited_samples`` (steps the
-      limiter applied), ``clipped_magnitude`` and ``clipped_rate`` (per motor, samples the
-      limits clipped), ``watchdog_trips`` and ``watchdog_tripped``, ``dropped`` (commands
-      dropped by the fault injection), ``commanders`` (publishers matched on
-      torque_command), ``commander_faults``, ``interlocked`` (commands refused by an
-      interlock), ``joint_limit_trips``, ``tripped``; level WARN while the watchdog is
-      tripped, ERROR while several commanders are refused and while tripped by a joint
-      limit (published at once on each change).
+    - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, :data:`DIAGNOSTICS_QOS`)
+      every second: the statuses ``plant_node: loop`` and ``plant_node: inputs`` of
+      :class:`~sea_plant.actuator_node.ActuatorNode` (``dropped``: commands dropped by the
+      fault injection; ``commanders``, ``commander_faults``, ``interlocked``,
+      ``joint_limit_trips``, ``tripped``); ``inputs`` WARN while the watchdog is tripped, ERROR
+      while several commanders are refused and while tripped by a joint limit; ``loop`` ERROR
+      at a stall (published at once on each change).
 
     Safety (``docs/safety.md``): at each step the applied torque is
     ``limiter.apply(watchdog.command(t_k, u_latest))``:
@@ -267,6 +285,11 @@ class PlantNode(ActuatorNode):
         and every command refused (ERROR); true: all applied (WARN), for a hand-over.
     autostart : bool, default true
         Configure and activate at start; false: wait in ``unconfigured`` for a manager.
+    joint_names, motor_names : string lists, default joint1..N, motor1..N
+        The names in ``joint_states``: N each, unique, non-empty (a driver's own, e.g. its
+        URDF's).
+    frame_id : string, default ""
+        ``header.frame_id`` of ``joint_states``.
     command_delay : float, s, default 0.0, settable at run time
         Fault injection: each valid command is applied this much plant time after it came
         (:class:`~sea_plant.faults.CommandFaults`), in [0, inf).
@@ -287,6 +310,14 @@ class PlantNode(ActuatorNode):
         sim = declare_all(self, [*sim_decls(n), MODE_DECL])
         self._q0 = check_vector("initial_position", sim["initial_position"], n)
         self._declare_actuator(n, sim["mode"])
+        #: The URDF of the simulated arm (sea_plant.urdf), as ``sea urdf`` writes it.
+        self.robot_description = robot_description(
+            self.model.params, self._gate.limiter.limit, self.names[:n], self.names[n:]
+        )
+        # Made at construction and kept in every lifecycle state: the arm's description does
+        # not change with it, and robot_state_publisher may start at any time.
+        self._description_pub = self.create_publisher(String, "robot_description", DESCRIPTION_QOS)
+        self._description_pub.publish(String(data=self.robot_description))
         faults = declare_all(self, fault_decls())
         self._gate.faults = CommandFaults(
             faults["command_delay"], faults["command_drop_probability"], faults["fault_seed"]
