@@ -446,6 +446,8 @@ def test_realtime_watchdog_applies_the_safe_torque_and_recovers(
         # Silent until the diagnostics (1 Hz) report the trip, at WARN.
         client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "true", plant)
         tripped_level = client.levels[-1]
+        # A stall of the real-time loop (the machine) in this run makes the report ERROR.
+        stalled = int(client.diagnostics[-1]["stalls"]) > 0
         feeding["on"] = True
         client.wait(lambda: client.last_diagnostics("watchdog_tripped") == "false", plant)
         client.wait(lambda: np.array_equal(last_motors(client, n), u), plant)
@@ -454,7 +456,8 @@ def test_realtime_watchdog_applies_the_safe_torque_and_recovers(
 
     output = plant.output()
     trips, recoveries = logged_times(output, "tripped"), logged_times(output, "recovered")
-    assert tripped_level == 1, client.diagnostics  # WARN (ERROR: a stall, a second commander)
+    # WARN; ERROR only in a report at or after a stall of the loop (the machine's).
+    assert tripped_level == 1 or (stalled and tripped_level == 2), client.diagnostics
     # One trip per silence; a test client stalled for command_timeout under load adds a trip
     # (logged, maybe after the last diagnostics), the watchdog doing its job.
     assert trips and len(trips) - 1 <= len(recoveries) <= len(trips)
