@@ -42,6 +42,7 @@ from sea_controller.backstepping import FilterState
 from sea_controller.controller_node import (
     COMMAND_QOS,
     KEY_ARRIVAL,
+    KEY_BEYOND_LIMITS,
     KEY_CLIPPED_MAGNITUDE,
     KEY_CLIPPED_RATE,
     KEY_COMMANDS,
@@ -466,6 +467,31 @@ def test_realtime_mode_samples_the_held_window_at_the_state_stamp(start_controll
     assert driver.last_diagnostic(KEY_INTERPOLATED) == "1"
     assert driver.last_diagnostic(KEY_EXTRAPOLATED) == "2"
     assert len(driver.commands) == 7
+
+
+def test_a_measured_state_beyond_the_joint_limits_is_an_error_while_it_lasts(start_controller, rng):
+    """Links beyond joint_position_min/max plus the plant's trip margin (0.5 rad): ERROR."""
+    driver = start_controller(
+        "dsc",
+        wait_for_reference=True,
+        diagnostics_period=0.05,
+        joint_position_min=[-1.0],
+        joint_position_max=[1.0],
+    )
+    loop = ClosedLoop("dsc", rng)
+    loop.x[:2] = [0.2, -0.3]
+    beyond = loop.x.copy()
+    beyond[1] = -1.6  # link 2, 0.6 rad beyond the range
+    for k, x in enumerate([loop.x, beyond, beyond, loop.x]):
+        count = len(driver.commands)
+        driver.send_reference(k * DT_NS, loop.reference(k * DT_NS))
+        driver.send_state(k * DT_NS, x)
+        driver.next_command(count)  # still commanded: the plant does the tripping
+        # The first report after this state: its counts and its level.
+        driver.wait(lambda k=k: driver.last_diagnostic(KEY_STATES) == str(k + 1))
+        assert driver.last_diagnostic(KEY_BEYOND_LIMITS) == str(min(k, 2))
+        assert (driver.levels[-1] == DiagnosticStatus.ERROR) == (k in (1, 2)), k
+    assert driver.process.output().count("beyond the joint limits") == 1  # logged once
 
 
 def test_a_future_stamped_state_is_rejected_and_blocks_nothing(start_controller, rng):

@@ -51,6 +51,7 @@ from sea_controller.adaptive import AdaptiveDscController
 from sea_controller.backstepping import CHOICE_GAINS
 from sea_controller.loop_stats import (
     KEY_ARRIVAL,
+    KEY_BEYOND_LIMITS,
     KEY_CLIPPED_MAGNITUDE,
     KEY_CLIPPED_RATE,
     KEY_COMMANDS,
@@ -106,7 +107,9 @@ from sea_plant.ros_params import (
     strip_ros_args,
 )
 from sea_plant.safety import (
+    DEFAULT_JOINT_POSITION_MARGIN,
     TRIPPED,
+    JointLimits,
     JointRange,
     StateWatchdog,
     TorqueLimiter,
@@ -506,6 +509,16 @@ class ControllerNode(LifecycleNode):
         self._pending: _PendingState | None = None
         self._watchdog = StateWatchdog(values["state_timeout"])
         self._range = JointRange(values["joint_position_min"], values["joint_position_max"], n)
+        # The plant's trip (the same range and default margin): a measured link beyond it is
+        # a fault the controller reports (ERROR) while it lasts; the plant does the tripping.
+        self._limits = JointLimits(
+            values["joint_position_min"],
+            values["joint_position_max"],
+            DEFAULT_JOINT_POSITION_MARGIN,
+            n,
+        )
+        self.beyond_limits = 0  # states whose links were beyond the trip range
+        self._beyond: str | None = None  # why the newest state is beyond it, else None
         self._limiter = TorqueLimiter(
             values["torque_limit"], values["torque_rate_limit"], self._period, n=n
         )
@@ -758,6 +771,12 @@ class ControllerNode(LifecycleNode):
         # Only a valid state moves the watchdog and the stamp statistics.
         self._watchdog.commit(stamp, now)
         self._stamps.add(stamp)
+        beyond = self._limits.error(x[: self.n])
+        if beyond is not None:
+            self.beyond_limits += 1
+            if self._beyond is None:
+                self.get_logger().error(f"measured state beyond the joint limits: {beyond}")
+        self._beyond = beyond
         sample = self._references.sample(stamp, exact=self._wait)
         if sample is not None:
             self._step(stamp, x, sample, arrival)
@@ -828,8 +847,10 @@ class ControllerNode(LifecycleNode):
         """``<node>: loop`` and ``<node>: inputs`` of the window since the previous call.
 
         The call closes the window. ``loop``: ERROR while active with the state watchdog
-        tripped, WARN (active) for no state or missed cycles in the window. ``inputs``: WARN for
-        rejected states or references in the window.
+        tripped, WARN (active) for no state or missed cycles in the window. ``inputs``: ERROR
+        while active with the newest state's links beyond ``joint_position_min/max`` by more
+        than the plant's default trip margin (the plant trips there), WARN for rejected states
+        or references in the window.
         """
         loop: dict[str, object] = {
             KEY_LIFECYCLE: self.lifecycle_state,
@@ -859,6 +880,7 @@ class ControllerNode(LifecycleNode):
             KEY_REPEATED: self._watchdog.out_of_order,
             KEY_STALE: self._watchdog.stale,
             KEY_FUTURE: self._watchdog.future,
+            KEY_BEYOND_LIMITS: self.beyond_limits,
             KEY_CLIPPED_MAGNITUDE: self._limiter.clipped_magnitude.tolist(),
             KEY_CLIPPED_RATE: self._limiter.clipped_rate.tolist(),
         }
@@ -881,14 +903,16 @@ class ControllerNode(LifecycleNode):
         else:
             level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         idle = "ok" if self.active else "inactive"
+        input_problems = [f"{rejected_now} rejected inputs"] if rejected_now else []
+        if self.active and self._beyond is not None:
+            input_problems.insert(0, f"measured state beyond the joint limits: {self._beyond}")
+            input_level = DiagnosticStatus.ERROR
+        else:
+            input_level = DiagnosticStatus.WARN if rejected_now else DiagnosticStatus.OK
         return [
             diagnostic_status(self, "loop", level, ", ".join(problems) or idle, loop),
             diagnostic_status(
-                self,
-                "inputs",
-                DiagnosticStatus.WARN if rejected_now else DiagnosticStatus.OK,
-                f"{rejected_now} rejected inputs" if rejected_now else "ok",
-                inputs,
+                self, "inputs", input_level, ", ".join(input_problems) or "ok", inputs
             ),
         ]
 

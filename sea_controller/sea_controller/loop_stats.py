@@ -44,6 +44,7 @@ KEY_EXTRAPOLATED = "extrapolated"  # states answered from an extrapolated refere
 KEY_REPEATED = "not_newer"  # states not newer than the previous (ignored)
 KEY_STALE = "stale"  # states older than state_timeout on arrival (ignored)
 KEY_FUTURE = "future"  # states stamped more than state_timeout ahead (ignored)
+KEY_BEYOND_LIMITS = "beyond_joint_limits"  # states with links beyond the plant's trip range
 KEY_CLIPPED_MAGNITUDE = "clipped_magnitude"  # torques clipped to torque_limit, per motor
 KEY_CLIPPED_RATE = "clipped_rate"  # torques clipped to torque_rate_limit, per motor
 
