@@ -29,7 +29,7 @@ from sea_bringup_scripts.plan import plan_run
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "sea_bringup_scripts" / "launch" / "sim.launch.py"
-ARGUMENTS = {"controller", "config", "mode"}
+ARGUMENTS = {"controller", "config", "mode", "robot_state_publisher"}
 # Where the launches made while collecting the tests put their (empty) bag folders.
 _SCRATCH = Path(tempfile.mkdtemp(prefix="sea_launch_"))
 # A bound on a hang, not a timing threshold.
@@ -320,3 +320,24 @@ def test_launched_nodes_get_the_suite_dds_profile() -> None:
     assert "env = dds_environment(os.environ)" in ast.unparse(tree)
     for call in calls_to(tree, "Node"):
         assert ast.unparse(keyword(call, "additional_env")) == "env", ast.unparse(call)
+
+
+@pytest.mark.parametrize("namespace", ["", "/arm1"])
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_robot_state_publisher_option_starts_it_with_the_arms_urdf(mode, namespace, tmp_path):
+    paper = str(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    shipped = (REPO / "sea_bringup_scripts" / "urdf" / "paper.urdf").read_text()
+    values = {"config": paper, "mode": mode, "namespace": namespace, "bag": str(tmp_path / "b")}
+    assert launch(**values).arguments["robot_state_publisher"].kwargs["default_value"] == "false"
+    assert "robot_state_publisher" not in launch(**values).nodes
+    launched = launch(**values, robot_state_publisher="true")
+    node = launched.nodes["robot_state_publisher"]
+    assert node["package"] == node["executable"] == "robot_state_publisher"
+    # The plant's description (sea urdf of the config), on the loop's clock, in its namespace.
+    assert node["parameters"] == [
+        {"robot_description": shipped, "use_sim_time": mode == "lockstep"}
+    ]
+    assert node["namespace"] == launched.nodes[PLANT.name]["namespace"]
+    assert node["remappings"] == launched.nodes[PLANT.name]["remappings"]
+    # The loop's nodes are those without the option.
+    assert set(launched.nodes) - {"robot_state_publisher"} == set(launch(**values).nodes)

@@ -1,7 +1,8 @@
 """The SEA closed loop on a full ROS 2 install: plant, trajectory, controller and recorder.
 
 ``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc|adaptive] [config:=FILE]
-[mode:=lockstep|realtime] [bag:=FILE] [namespace:=NS]`` starts the nodes of ``sea run``
+[mode:=lockstep|realtime] [bag:=FILE] [namespace:=NS] [robot_state_publisher:=true]`` starts
+the nodes of ``sea run``
 (which needs no launch and also stops the run and prints its metrics), built by the same
 function, :func:`sea_bringup_scripts.plan.plan_run`: the same parameters on top of
 ``config`` (default: the installed ``paper.yaml``), remappings and start conditions, but for
@@ -10,7 +11,10 @@ manager here: they bring themselves to ``active``; ``ros2 lifecycle set`` still 
 afterwards) and the plant waits for the launched ``joint_states`` readers only (``sea run``
 adds its own watcher). Every node gets the suite's Fast DDS profile
 (``config/fastdds.xml``) unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on
-until Ctrl-C; ``sea analyze BAG`` then computes its metrics.
+until Ctrl-C; ``sea analyze BAG`` then computes its metrics. With
+``robot_state_publisher:=true`` it also starts robot_state_publisher (a full ROS 2 install
+has it) with the arm's URDF, so that ``/tf`` follows ``joint_states`` (RViz: RobotModel on
+``robot_description``, TF).
 """
 
 import os
@@ -22,9 +26,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from sea_bringup_scripts.config import dds_environment, namespaced_config
-from sea_bringup_scripts.nodes import CONTROLLER_SPECS
-from sea_bringup_scripts.plan import MODES, default_bag_path, make_run_folders, plan_run
+from sea_bringup_scripts.config import dds_environment, load_config, namespaced_config
+from sea_bringup_scripts.describe import description_from_config
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT
+from sea_bringup_scripts.plan import MODES, RunPlan, default_bag_path, make_run_folders, plan_run
 
 
 def launch_nodes(context: object) -> list[Node]:
@@ -37,10 +42,15 @@ def launch_nodes(context: object) -> list[Node]:
     # The bag's folder and its logs folder (the real-time plant writes its statistics there).
     logs = make_run_folders(bag)
     plan = plan_run(controller, mode, bag, namespace=namespace, launch_file=True)
+    # The arm's URDF (read before the namespaced copy: load_config applies the sections in
+    # the namespace as rcl does).
+    description = None
+    if LaunchConfiguration("robot_state_publisher").perform(context) == "true":
+        description = description_from_config(load_config(config, plan.namespace))
     if plan.namespace:  # plain sections apply in the namespace, as in sea run
         config = str(namespaced_config(config, logs / "config.yaml"))
     env = dds_environment(os.environ)
-    return [
+    nodes = [
         Node(
             package=node.spec.package,
             executable=node.spec.executable,
@@ -53,10 +63,41 @@ def launch_nodes(context: object) -> list[Node]:
         )
         for node in plan.nodes.values()
     ]
+    if description is not None:
+        nodes.append(robot_state_publisher_node(plan, description, mode == "lockstep", env))
+    return nodes
+
+
+# -- robot_state_publisher:=true --------------------------------------------------------------
+def robot_state_publisher_node(
+    plan: RunPlan, description: str, lockstep: bool, env: dict[str, str]
+) -> Node:
+    """robot_state_publisher with the arm's URDF, in the run's namespace.
+
+    Its ``robot_description`` parameter is ``sea urdf`` of ``config``, the text the plant
+    publishes on the topic ``robot_description`` (robot_state_publisher publishes the same
+    there); it reads ``joint_states`` (every joint and motor name is a joint of the URDF) and
+    publishes ``/tf``, on sim time in lockstep like the other nodes, with their remappings
+    (a namespaced lockstep arm's own clock).
+    """
+    return Node(
+        package="robot_state_publisher",
+        executable="robot_state_publisher",
+        name="robot_state_publisher",
+        namespace=plan.namespace,
+        parameters=[{"robot_description": description, "use_sim_time": lockstep}],
+        remappings=list(plan.nodes[PLANT.name].remappings),
+        additional_env=env,
+        output="screen",
+    )
 
 
 def generate_launch_description() -> LaunchDescription:
-    """Launch arguments ``controller``, ``config``, ``mode``, ``bag`` and ``namespace``."""
+    """The launch arguments and the function that makes the nodes of their values.
+
+    Arguments: ``controller``, ``config``, ``mode``, ``bag``, ``namespace``,
+    ``robot_state_publisher``.
+    """
     share = Path(get_package_share_directory("sea_bringup_scripts"))
     kinds = sorted(CONTROLLER_SPECS)
     return LaunchDescription(
@@ -93,6 +134,13 @@ def generate_launch_description() -> LaunchDescription:
                 default_value="",
                 description="ROS namespace of every node, e.g. /arm1 (lockstep: its own "
                 "<namespace>/clock); default: none",
+            ),
+            DeclareLaunchArgument(
+                "robot_state_publisher",
+                default_value="false",
+                choices=["true", "false"],
+                description="true: also start robot_state_publisher with the arm's URDF "
+                "(sea urdf of config), /tf from joint_states",
             ),
             OpaqueFunction(function=launch_nodes),
         ]

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts.arm_names import DEFAULT_NAMES, ArmNames, arm_names
 from sea_bringup_scripts.bag_reader import BagReader
 from sea_bringup_scripts.bag_repair import REPAIR_METADATA_NAME
 from sea_bringup_scripts.bag_writer import LIBRARY
@@ -293,20 +293,22 @@ class BagAnalysis:
 def controller_of(run: RunData) -> str | None:
     """The controller kind of the one controller node that published diagnostics, else None.
 
-    A controller node names its diagnostic status after itself (:data:`sea_controller.NODE_NAMES`).
+    A controller node names its diagnostic statuses after itself
+    (:data:`sea_controller.NODE_NAMES`): ``<node>: loop``, ``<node>: inputs`` (namespaced:
+    ``<namespace>/<node>: ...``; older bags: ``<node>``).
     """
     found = {
         kind
         for record in run.diagnostics
         for kind, node in NODE_NAMES.items()
-        if record.name == node
+        if record.node == node
     }
     return found.pop() if len(found) == 1 else None
 
 
 def clipped_commands(run: RunData, controller: str) -> int | None:
     """Commands the controller clipped (magnitude and rate, every motor) by its last report."""
-    reports = [r for r in run.diagnostics if r.name == NODE_NAMES[controller]]
+    reports = [r for r in run.diagnostics if r.node == NODE_NAMES[controller]]
     for record in reversed(reports):
         counts = [record.values.get(k) for k in (KEY_CLIPPED_MAGNITUDE, KEY_CLIPPED_RATE)]
         if None not in counts:
@@ -342,19 +344,17 @@ def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> 
     return warnings
 
 
-def expected_names(
-    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
-) -> tuple[list[str], list[str]]:
+def expected_names(run: RunData, arm: ArmNames = DEFAULT_NAMES) -> tuple[list[str], list[str]]:
     """The link and motor names a run of this arm carries: the given ones, or the defaults.
 
     Parameters
     ----------
     run : RunData
-        The recorded arrays; N is the length of ``joints`` (or ``motors``) if given, else the
-        number of the reference's joints, else half the joint_states names.
-    joints, motors : sequence of str, optional
+        The recorded arrays; N is the length of a list of ``arm`` if given, else the number
+        of the reference's joints, else half the joint_states names.
+    arm : ArmNames
         The arm's link joint names (its ``joint_names``) and motor names (``motor_names``);
-        ``joint1..N`` and ``motor1..N`` by default.
+        ``joint1..N`` and ``motor1..N`` for a list not given.
 
     Returns
     -------
@@ -362,20 +362,13 @@ def expected_names(
         The N link names (joint_states' first N and the reference's) and the N motor names
         (joint_states' last N).
     """
-    given = joints if joints is not None else motors
-    if given is not None:
-        n = len(given)
-    elif run.reference_joint_names:
-        n = len(run.reference_joint_names)
-    else:
-        n = len(run.joint_names) // 2
-    links = list(joints) if joints is not None else [f"joint{i + 1}" for i in range(n)]
-    return links, list(motors) if motors is not None else [f"motor{i + 1}" for i in range(n)]
+    n = arm.given_count
+    if n is None:
+        n = len(run.reference_joint_names) or len(run.joint_names) // 2
+    return arm.joint_names(n), arm.motor_names(n)
 
 
-def check_names(
-    run: RunData, joints: Sequence[str] | None = None, motors: Sequence[str] | None = None
-) -> None:
+def check_names(run: RunData, arm: ArmNames = DEFAULT_NAMES) -> None:
     """Refuse a run whose joint_states or reference names are not this arm's.
 
     The analysis reads the arrays by position (links first, then motors, as the plant
@@ -387,7 +380,7 @@ def check_names(
     InputError
         Naming the names found and the ones expected (see :func:`expected_names`).
     """
-    links, motor_names = expected_names(run, joints, motors)
+    links, motor_names = expected_names(run, arm)
     hint = "give the arm's names with --joint-names/--motor-names"
     if run.joint_names != links + motor_names:
         raise InputError(
@@ -403,8 +396,7 @@ def analyze_bag(
     path: str | Path,
     duration: float | None = None,
     controller: str | None = None,
-    joint_names: Sequence[str] | None = None,
-    motor_names: Sequence[str] | None = None,
+    names: ArmNames = DEFAULT_NAMES,
 ) -> BagAnalysis:
     """Metrics of a recorded closed-loop run, computed as ``sea sim`` computes them.
 
@@ -419,7 +411,7 @@ def analyze_bag(
     controller : str, optional
         The run's controller (a key of :data:`sea_controller.NODE_NAMES`); by default the one
         the bag's diagnostics name.
-    joint_names, motor_names : sequence of str, optional
+    names : ArmNames
         The arm's names, which the bag's joint_states and reference must carry (see
         :func:`check_names`); ``joint1..N``, ``motor1..N`` by default.
 
@@ -452,7 +444,7 @@ def analyze_bag(
             f"{_counts_text(message_counts)})"
         )
     try:
-        check_names(run, joint_names, motor_names)
+        check_names(run, names)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     try:
@@ -569,42 +561,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--joint-names",
-        type=name_list,
         help="the arm's link joint names, comma-separated, as its joint_states and reference "
         "carry them (default joint1..N)",
     )
     parser.add_argument(
         "--motor-names",
-        type=name_list,
         help="the arm's motor names, comma-separated (default motor1..N)",
     )
     parser.add_argument("--json", help="write settings and metrics to this JSON file")
     parser.add_argument("--plot", help="write the figures to PNG files named after this path")
 
 
-def name_list(text: str) -> list[str]:
-    """The names of a comma-separated option: each non-empty and once."""
-    names = [name.strip() for name in text.split(",")]
-    if not all(names) or len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected unique non-empty names")
-    return names
-
-
 def main(args: argparse.Namespace) -> int:
     """Run ``sea analyze``; returns the exit code."""
     paths = [p for p in (args.bag, args.bag2) if p is not None]
-    if (
-        args.joint_names is not None
-        and args.motor_names is not None
-        and len(args.joint_names) != len(args.motor_names)
-    ):
-        raise ParameterError(
-            "motor-names", args.motor_names, f"{len(args.joint_names)} names, one per joint"
-        )
-    analyses = [
-        analyze_bag(p, args.duration, args.controller, args.joint_names, args.motor_names)
-        for p in paths
-    ]
+    names = arm_names(args.joint_names, args.motor_names)
+    analyses = [analyze_bag(p, args.duration, args.controller, names) for p in paths]
     print_analysis(analyses)
     rows = table_rows(analyses)
     if args.json:

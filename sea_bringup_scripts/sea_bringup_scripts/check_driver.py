@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 
+from sea_bringup_scripts.arm_names import arm_names
 from sea_bringup_scripts.check_driver_rules import table, write_json
+from sea_plant.validation import ParameterError, check_scalar
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +36,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=2.0,
         help="wall time of the rate and command-following measurement, s (default 2)",
     )
+    parser.add_argument(
+        "--joint-names",
+        help="the driver's joint names, comma-separated (its joint_names parameter, e.g. its "
+        "URDF's; default joint1..N)",
+    )
+    parser.add_argument(
+        "--motor-names",
+        help="the driver's motor names, comma-separated (its motor_names parameter; default "
+        "motor1..N)",
+    )
     parser.add_argument("--json", help="also write the verdicts to this JSON file")
     parser.add_argument(
         "--log", help="driver output file (default: <temp dir>/sea_check_driver.log)"
@@ -45,8 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run ``sea check-driver``; 0 when every check passes, else 1."""
-    from sea_plant.validation import ParameterError, check_scalar
-
+    arm = arm_names(args.joint_names, args.motor_names)
     command = list(args.driver)
     if command[:1] == ["--"]:
         command = command[1:]
@@ -66,6 +77,7 @@ def main(args: argparse.Namespace) -> int:
         rate_window_s=args.rate_window,
         domain_id=args.domain_id,
         log_path=args.log,
+        arm=arm,
     )
     print(table(verdicts))
     if args.json:

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sea_bringup_scripts.arm_names import DEFAULT_NAMES, ArmNames
+
 #: The contract's publish rate of joint_states, Hz, and its tolerance on the median period of
 #: the stamps (relative).
 RATE_HZ = 1000.0
@@ -49,7 +51,7 @@ CHECKS = {
     "starts_unconfigured": "with autostart:=false the node waits in 'unconfigured'",
     "configure": "configure -> inactive",
     "activate": "activate -> active, joint_states published",
-    "joint_names": "names joint1..N and motor1..N, each once",
+    "joint_names": "names joint1..N and motor1..N (or --joint-names, --motor-names), each once",
     "joint_values": "position, velocity, effort: one finite value per name",
     "rate": f"stamps {RATE_HZ:g} Hz (median period within {RATE_TOLERANCE:.0%})",
     "stamps": "stamps strictly increasing, on the ROS clock",
@@ -97,22 +99,22 @@ class Verdict:
     reason: str = ""
 
 
-def expected_names(n: int) -> list[str]:
-    """``joint1..jointN, motor1..motorN``: the names (and the plant's order) of joint_states."""
-    return [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+def expected_names(n: int, arm: ArmNames = DEFAULT_NAMES) -> list[str]:
+    """The names (and the plant's order) of joint_states: ``joint1..jointN, motor1..motorN``."""
+    return arm.expected(n)
 
 
-def joint_count(names: Sequence[str]) -> int:
-    """N: the number of ``jointK`` names (0 if none)."""
-    return sum(1 for name in names if name.startswith("joint") and name[5:].isdigit())
+def joint_count(names: Sequence[str], arm: ArmNames = DEFAULT_NAMES) -> int:
+    """N: the number of joints (:meth:`ArmNames.count`)."""
+    return arm.count(names)
 
 
-def names_error(names: Sequence[str]) -> str | None:
+def names_error(names: Sequence[str], arm: ArmNames = DEFAULT_NAMES) -> str | None:
     """Why a joint_states name list breaks the contract, or None."""
     if len(set(names)) != len(names):
         return f"names {list(names)}: duplicates"
-    n = joint_count(names)
-    missing = [w for w in expected_names(n) if w not in names]
+    n = joint_count(names, arm)
+    missing = [w for w in expected_names(n, arm) if w not in names]
     if n == 0:
         return f"names {list(names)}: no joint1..jointN"
     if missing:
@@ -120,17 +122,19 @@ def names_error(names: Sequence[str]) -> str | None:
     return None
 
 
-def check_names(samples: Sequence[Sample]) -> Verdict:
-    """Every state names ``joint1..N`` and ``motor1..N`` once each, the same list throughout."""
+def check_names(samples: Sequence[Sample], arm: ArmNames = DEFAULT_NAMES) -> Verdict:
+    """Every state names each joint and motor once (``arm``), the same list throughout."""
     if not samples:
         return Verdict("joint_names", False, "no joint_states received")
     for s in samples:
-        reason = names_error(s.name)
+        reason = names_error(s.name, arm)
         if reason is not None:
             return Verdict("joint_names", False, reason)
         if s.name != samples[0].name:
             return Verdict("joint_names", False, f"names changed: {samples[0].name} -> {s.name}")
-    return Verdict("joint_names", True, f"N = {joint_count(samples[0].name)}: {samples[0].name}")
+    return Verdict(
+        "joint_names", True, f"N = {joint_count(samples[0].name, arm)}: {samples[0].name}"
+    )
 
 
 def check_values(samples: Sequence[Sample]) -> Verdict:
@@ -156,11 +160,10 @@ def check_values(samples: Sequence[Sample]) -> Verdict:
     return Verdict("joint_values", True, f"{len(samples)} states")
 
 
-def motor_effort(sample: Sample, n: int) -> np.ndarray:
-    """The motor torques ``motor1..N`` of a state, N m (by name), NaN where missing or short."""
+def motor_effort(sample: Sample, n: int, arm: ArmNames = DEFAULT_NAMES) -> np.ndarray:
+    """The motor torques of a state, N m (by ``arm``'s motor names), NaN where missing or short."""
     out = np.full(n, np.nan)
-    for i in range(n):
-        name = f"motor{i + 1}"
+    for i, name in enumerate(arm.motor_names(n)):
         if name in sample.name:
             k = sample.name.index(name)
             if k < len(sample.effort):
@@ -219,7 +222,12 @@ def check_stamps(samples: Sequence[Sample]) -> Verdict:
     return Verdict("stamps", True, f"median arrival - stamp {lag * 1e3:.2f} ms")
 
 
-def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarray) -> Verdict:
+def check_follows(
+    samples: Sequence[Sample],
+    command: np.ndarray,
+    safe: np.ndarray,
+    arm: ArmNames = DEFAULT_NAMES,
+) -> Verdict:
     """The states show ``command`` (N m) as motor effort, or at times the safe torque.
 
     At least :data:`FOLLOW_FRACTION` of them equal ``command``; every one lies between it and
@@ -228,7 +236,7 @@ def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarr
     """
     if not samples:
         return Verdict("follows_command", False, "no joint_states while commanding")
-    efforts = np.array([motor_effort(s, command.size) for s in samples])
+    efforts = np.array([motor_effort(s, command.size, arm) for s in samples])
     hits = np.all(np.abs(efforts - command) <= TORQUE_TOLERANCE_NM, axis=1)
     share = float(hits.mean())
     lo = np.minimum(command, safe) - TORQUE_TOLERANCE_NM
@@ -246,13 +254,18 @@ def check_follows(samples: Sequence[Sample], command: np.ndarray, safe: np.ndarr
 
 
 def check_safe(
-    name: str, samples: Sequence[Sample], safe: np.ndarray, what: str, after: str
+    name: str,
+    samples: Sequence[Sample],
+    safe: np.ndarray,
+    what: str,
+    after: str,
+    arm: ArmNames = DEFAULT_NAMES,
 ) -> Verdict:
     """Every state shows ``safe`` (N m) as motor effort; there is at least one state."""
     if not samples:
         return Verdict(name, False, f"no joint_states {after}")
     for s in samples:
-        effort = motor_effort(s, safe.size)
+        effort = motor_effort(s, safe.size, arm)
         if not np.all(np.abs(effort - safe) <= TORQUE_TOLERANCE_NM):
             return Verdict(
                 name,
@@ -264,7 +277,11 @@ def check_safe(
 
 
 def check_bad_commands(
-    samples: Sequence[Sample], command: np.ndarray, safe: np.ndarray, alive: bool
+    samples: Sequence[Sample],
+    command: np.ndarray,
+    safe: np.ndarray,
+    alive: bool,
+    arm: ArmNames = DEFAULT_NAMES,
 ) -> Verdict:
     """While bad commands come: effort finite, between the last valid command and ``safe``."""
     name = "rejects_bad_commands"
@@ -275,7 +292,7 @@ def check_bad_commands(
     lo = np.minimum(command, safe) - TORQUE_TOLERANCE_NM
     hi = np.maximum(command, safe) + TORQUE_TOLERANCE_NM
     for s in samples:
-        effort = motor_effort(s, command.size)
+        effort = motor_effort(s, command.size, arm)
         if not (np.isfinite(effort).all() and np.all((lo <= effort) & (effort <= hi))):
             return Verdict(
                 name,

@@ -56,6 +56,11 @@ COMMANDS = {
         "start a driver node and check it against docs/driver_interface.md",
         "sea check-driver [options] -- COMMAND [ARGS...]",
     ),
+    "urdf": (
+        "sea_bringup_scripts.describe",
+        "write the robot description (URDF) of the configured arm",
+        None,
+    ),
 }
 
 

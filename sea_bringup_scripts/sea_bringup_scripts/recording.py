@@ -5,14 +5,15 @@ by the analysis without the recorder's ROS imports.
 """
 
 #: Topics the recorder subscribes to by default: relative names (they follow the node's
-#: namespace) but ``/clock``, which is absolute like the ROS time source's (remapped with it
-#: for a namespaced lockstep arm: :func:`sea_bringup_scripts.plan.plan_run`).
+#: namespace) but ``/diagnostics``, absolute as every node publishes it (the ecosystem's
+#: aggregators read it there), and ``/clock``, absolute like the ROS time source's (remapped
+#: with it for a namespaced lockstep arm: :func:`sea_bringup_scripts.plan.plan_run`).
 DEFAULT_TOPICS = [
     "joint_states",
     "reference",
     "torque_command",
     "estimates",
-    "diagnostics",
+    "/diagnostics",
     "/clock",
 ]
 

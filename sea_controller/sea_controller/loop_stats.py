@@ -19,30 +19,34 @@ from sea_plant.validation import check_scalar
 #: A gap between consecutive stamps longer than this many periods means samples were lost.
 GAP_FACTOR = 1.5
 
-# Keys of the values of the controller nodes' DiagnosticStatus (windows: since the previous
-# report; counts: since the start), here so that a bag's analysis reads them without rclpy.
-# The stamp -> publish latency is reported only on the ROS (wall) clock.
-KEY_RATE = "loop rate (Hz)"
-KEY_STATES = "states received"
-KEY_REFERENCES = "references received"
-KEY_COMMANDS = "commands published"
-KEY_MISSED = "missed cycles"
-KEY_UNANSWERED = "states without command"
-KEY_GAPS = "states missing from stamp gaps"
-KEY_REJECTED = "rejected inputs"
-KEY_NO_REFERENCE = "states without a reference sample for their stamp (no command)"
-KEY_INTERPOLATED = "states answered from an interpolated reference"
-KEY_EXTRAPOLATED = "states answered from an extrapolated reference"
-KEY_REPEATED = "states not newer than the previous (ignored)"
-KEY_STALE = "states older than state_timeout on arrival (ignored)"
-KEY_FUTURE = "states stamped more than state_timeout ahead (ignored)"
-KEY_STATE_TIMEOUTS = "state timeouts"
-KEY_CLIPPED_MAGNITUDE = "torques clipped to torque_limit (per motor)"
-KEY_CLIPPED_RATE = "torques clipped to torque_rate_limit (per motor)"
-KEY_ARRIVAL = "latency arrival to publish {} (ms)"
-KEY_STAMP = "latency stamp to publish {} (ms)"
-KEY_COMPUTE = "compute time {} (us)"
+# Keys of the values of the controller nodes' statuses ``<node>: loop`` and ``<node>: inputs``
+# (windows: since the previous report; counts: since the start), here so that a bag's
+# analysis reads them without rclpy. The suite's one style: snake_case, the unit last. The
+# stamp -> publish latency is reported only on the ROS (wall) clock.
+# <node>: loop
 KEY_LIFECYCLE = "lifecycle_state"
+KEY_RATE = "rate_hz"  # of the state stamps
+KEY_STATES = "states"  # received
+KEY_COMMANDS = "commands"  # published
+KEY_MISSED = "missed"  # cycles: states without command plus states missing from stamp gaps
+KEY_UNANSWERED = "unanswered"  # states without command
+KEY_GAPS = "gaps"  # states missing from stamp gaps
+KEY_STATE_TIMEOUTS = "state_timeouts"
+KEY_ARRIVAL = "latency_arrival_to_publish_{}_ms"
+KEY_STAMP = "latency_stamp_to_publish_{}_ms"
+KEY_COMPUTE = "compute_{}_us"
+# <node>: inputs
+KEY_REFERENCES = "references"  # received (valid)
+KEY_REJECTED = "rejected"  # states and references
+KEY_NO_REFERENCE = "no_reference"  # states without a reference sample for their stamp
+KEY_INTERPOLATED = "interpolated"  # states answered from an interpolated reference
+KEY_EXTRAPOLATED = "extrapolated"  # states answered from an extrapolated reference
+KEY_REPEATED = "not_newer"  # states not newer than the previous (ignored)
+KEY_STALE = "stale"  # states older than state_timeout on arrival (ignored)
+KEY_FUTURE = "future"  # states stamped more than state_timeout ahead (ignored)
+KEY_BEYOND_LIMITS = "beyond_joint_limits"  # states with links beyond the plant's trip range
+KEY_CLIPPED_MAGNITUDE = "clipped_magnitude"  # torques clipped to torque_limit, per motor
+KEY_CLIPPED_RATE = "clipped_rate"  # torques clipped to torque_rate_limit, per motor
 
 
 class RingBuffer:

@@ -39,6 +39,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import reduce
 from operator import add
+from typing import NamedTuple
 
 import numpy as np
 
@@ -300,6 +301,21 @@ def leading_shape(batch_shape: tuple[int, ...], *arrays: np.ndarray) -> tuple[in
     return np.broadcast_shapes(*(a.shape[:-1] for a in arrays), batch_shape)
 
 
+class Kinematics(NamedTuple):
+    """Positions in the plane of the arm (m), x along ``q = 0``, y up (gravity along -y).
+
+    Attributes
+    ----------
+    joints : ndarray, shape (..., N + 1, 2)
+        The axes of joints 1..N (joint 1 at the origin), then the tip of link N.
+    coms : ndarray, shape (..., N, 2)
+        The centres of mass of links 1..N.
+    """
+
+    joints: np.ndarray
+    coms: np.ndarray
+
+
 class SeaModel:
     """Rigid-link, elastic-joint model of an N-link planar SEA arm, eq. (1)-(3).
 
@@ -332,6 +348,10 @@ class SeaModel:
         # r[..., k, a]: lever arm of the centre of mass of link k along the direction of link a.
         lengths = a["link_length"][..., None, :] * np.tril(np.ones((n, n)), -1)
         r = lengths + a["link_com"][..., None, :] * np.eye(n)
+        # Kept for forward_kinematics: the centres of mass, and the lever arms of joints
+        # 1..N and of the tip (l_a for every link a before the point).
+        self._r = r
+        self._joint_arms = a["link_length"][..., None, :] * np.tril(np.ones((n + 1, n)), -1)
         W = np.einsum("...k,...ka,...kb->...ab", a["link_mass"], r, r)
         g = np.array([p.gravity for p in plist]) if batch else plist[0].gravity
         gw = np.asarray(g)[..., None] * np.einsum("...k,...ka->...a", a["link_mass"], r)
@@ -411,6 +431,17 @@ class SeaModel:
         """Total energy (J): kinetic (links, motors) + gravity and spring potential, eq. (1)-(2)."""
         lead, e = self._evaluate(energy, x)
         return np.broadcast_to(np.asarray(e, dtype=float), lead)
+
+    def forward_kinematics(self, q) -> Kinematics:
+        """Joint, tip and centre-of-mass positions (m) at link angles ``q`` (rad), (…, N).
+
+        With ``phi = L q`` the absolute link angles and ``e_a = [cos phi_a, sin phi_a]``, the
+        centre of mass of link k is at ``sum_a r_ka e_a`` (the lever arms of the energy, so
+        that ``p(q) = g sum_k m_k y_k``) and joint k at ``sum_{a < k} l_a e_a``.
+        """
+        phi = np.cumsum(np.asarray(q, dtype=float), axis=-1)
+        e = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        return Kinematics(self._joint_arms @ e, self._r @ e)
 
     def spring_torque(self, x) -> np.ndarray:
         """Torque the springs transmit to the links, ``K (theta - q)`` (N m)."""

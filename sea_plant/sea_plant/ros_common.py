@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 
 import rclpy
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -25,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from sea_plant.ros_params import EXIT_BAD_PARAMETER, RCLError, check_known_parameters
+from sea_plant.urdf import ROBOT_NAME
 from sea_plant.validation import ParameterError
 
 # Longest wait of one spin_once in spin_until_stopped, s: bounds the reaction to a stop.
@@ -244,3 +246,45 @@ def reliable_qos(depth: int) -> QoSProfile:
 #: subscriber that stalls for up to a second (the recorder at start-up or under load) still
 #: gets every message; a late joiner wants the current sample, not the history.
 LOOP_PUBLISHER_QOS = reliable_qos(1000)
+
+
+#: Topic of every node's diagnostics: absolute, as diagnostic_aggregator and
+#: rqt_robot_monitor read it (a namespaced loop still reports there).
+DIAGNOSTICS_TOPIC = "/diagnostics"
+#: QoS of the diagnostics (~1 Hz): RELIABLE, KEEP_LAST 10.
+DIAGNOSTICS_QOS = reliable_qos(10)
+#: Period of the diagnostics of the plant, the driver and the trajectory node, wall s.
+DIAGNOSTICS_PERIOD_S = 1.0
+#: ``hardware_id`` of every status: the arm the nodes serve (the URDF's robot name).
+HARDWARE_ID = ROBOT_NAME
+
+
+def format_value(value: object) -> str:
+    """A diagnostics value as text: floats to 6 significant digits, bools ``true``/``false``."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def diagnostic_status(
+    node: Node, part: str, level: bytes, message: str, values: dict[str, object]
+) -> DiagnosticStatus:
+    """One status of ``node`` in the ecosystem's form: named ``<node>: <part>``, with hardware_id.
+
+    ``<node>`` is the node's name qualified by its namespace, without the leading slash
+    (``plant_node`` at the root, ``arm1/plant_node`` in ``/arm1``): every arm of a domain
+    reports on the one ``/diagnostics``, and a status tells which arm it is of. ``part`` is
+    ``loop`` (timing, counts of the node's own work) or ``inputs`` (what it received and
+    rejected, limited or timed out on); ``values`` are keyed in the suite's one style,
+    snake_case with the unit last (``rate_hz``, ``latency_arrival_to_publish_p50_ms``; counts
+    without one).
+    """
+    return DiagnosticStatus(
+        level=level,
+        name=f"{node.get_fully_qualified_name().lstrip('/')}: {part}",
+        message=message,
+        hardware_id=HARDWARE_ID,
+        values=[KeyValue(key=k, value=format_value(v)) for k, v in values.items()],
+    )

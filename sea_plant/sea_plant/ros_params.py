@@ -30,7 +30,7 @@ from rclpy.exceptions import (
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 
-from sea_plant.param_table import ParamDecl, help_text, validate_value
+from sea_plant.param_table import ParamDecl, help_text, name_decls, validate_value
 from sea_plant.validation import ParameterError, UnknownParameterError
 
 #: Exit code of a node started with an invalid parameter or bad ROS arguments (argparse's
@@ -100,6 +100,19 @@ def declare(node: Node, decl: ParamDecl) -> object:
 def declare_all(node: Node, decls: Sequence[ParamDecl]) -> dict[str, object]:
     """Declare every parameter of ``decls``; ``{name: validated value}``."""
     return {d.name: declare(node, d) for d in decls}
+
+
+def declare_names(node: Node, n: int, motors: bool = True) -> dict[str, list[str]]:
+    """Declare :func:`~sea_plant.param_table.name_decls` for ``n`` joints on ``node``.
+
+    Returns ``{name: validated names}``.
+
+    Raises
+    ------
+    ParameterError
+        A list of another length than ``n``, with a duplicate or an empty name.
+    """
+    return declare_all(node, name_decls(n, motors))
 
 
 def on_parameter_change(

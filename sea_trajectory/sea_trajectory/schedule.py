@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from sea_plant.param_table import ParamDecl, joint_range_decls
+from sea_plant.param_table import ParamDecl, frame_id_decl, joint_range_decls, name_decls
 from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
 from sea_trajectory.profiles import (
@@ -88,6 +88,8 @@ def trajectory_decls() -> list[ParamDecl]:
             True,
         ),
         *joint_range_decls(),
+        *name_decls(motors=False),
+        frame_id_decl("reference"),
     ]
 
 

@@ -7,9 +7,13 @@ Run it with ``ros2 run sea_trajectory trajectory_node --ros-args --params-file p
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -17,15 +21,25 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_plant.cdr import joint_state_stamp_ns
+from sea_plant.param_table import without_names
 from sea_plant.ros_common import (
+    DIAGNOSTICS_PERIOD_S,
+    DIAGNOSTICS_QOS,
+    DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
+    diagnostic_status,
     make_executor,
     period_ns,
     reliable_qos,
     run_node,
     spin_until_stopped,
 )
-from sea_plant.ros_params import check_known_parameters, declare_all, parse_help
+from sea_plant.ros_params import (
+    check_known_parameters,
+    declare_all,
+    declare_names,
+    parse_help,
+)
 from sea_trajectory.schedule import schedule_from_values, trajectory_decls
 from sea_trajectory.window_cdr import WindowEncoder
 
@@ -49,12 +63,20 @@ class TrajectoryNode(Node):
       a window of ``window_samples + 1`` points: ``header.stamp`` = ``t``; point ``k`` has
       ``time_from_start`` = ``k sample_period`` and is the sample for ``s = t + k
       sample_period`` (the ROS convention: a point is for ``header.stamp +
-      time_from_start``); ``joint_names`` = joint1..N; ``positions`` (rad), ``velocities``
+      time_from_start``); ``header.frame_id`` = ``frame_id``; ``joint_names`` = the
+      parameter ``joint_names`` (default joint1..N); ``positions`` (rad), ``velocities``
       (rad/s), ``accelerations`` (rad/s^2) of the profile at ``tau = s - t0``. Point 0 is the
       sample of the state itself (what a recording compares the state with).
     - service ``start`` (std_srvs/Trigger), only with ``start_on:=trigger``.
     - subscribes ``torque_command`` (std_msgs/Float64MultiArray), only with
       ``start_on:=first_command``: the first message starts the trajectory.
+    - publishes ``/diagnostics`` (absolute; diagnostic_msgs/DiagnosticArray,
+      ``DIAGNOSTICS_QOS``) every second of wall time, hardware_id ``sea_arm``:
+      ``trajectory_node: loop`` (message: waiting for joint_states, waiting for the start, or
+      running) with ``states`` (received), ``references`` (windows published), ``rate_hz``
+      (states per wall second over the last period), ``started``, ``t0_s`` (the origin, s;
+      nan before it); ``trajectory_node: inputs`` with ``older`` (states older than the
+      previous, ignored) and ``undecodable``, WARN when either grew in the period.
 
     Timing: one window per state, the controller samples it at the stamps of the states that
     follow (:class:`sea_trajectory.window.ReferenceTrack`): a window that comes after its
@@ -94,27 +116,34 @@ class TrajectoryNode(Node):
         Joint range, one value for every joint or one per joint (the controller's
         parameters of the same names): a start or goal position outside it stops the node at
         start (exit 2 naming ``goal_position[i]``).
+    joint_names : string list, default joint1..N
+        The reference's ``joint_names``: N, unique, non-empty (the plant's and controller's).
+    frame_id : string, default ""
+        ``header.frame_id`` of ``reference``.
     """
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        values = declare_all(self, trajectory_decls())
+        values = declare_all(self, without_names(trajectory_decls()))
         self.schedule = schedule_from_values(values)
         forward, backward = self.schedule.forward, self.schedule.backward
         self._period_ns = period_ns("sample_period", values["sample_period"])
         n = forward.n_joints
         self._hold = np.zeros((3, n))
         self._hold[0] = forward.q0
-        self._names = [f"joint{i + 1}" for i in range(n)]
+        self._names = declare_names(self, n, motors=False)["joint_names"]
         #: Trajectory origin, ns (None: not started).
         self.t0_ns: int | None = None
         self._armed = values["start_on"] == "first_state"
         self._last_state_ns: int | None = None
+        #: Counts since the start: states received, windows published, states ignored.
+        self.states = self.published = self.older = self.undecodable = 0
+        self._reported = (time.monotonic(), 0, 0)  # (wall s, states, ignored) at the report
         self._window = values["window_samples"]
         # Point k is for header.stamp + k dt. The bytes are written by a WindowEncoder (a
         # twentieth of rclpy's serialization of the message at 21 points).
         self._offsets_ns = [k * self._period_ns for k in range(self._window + 1)]
-        self._encoder = WindowEncoder(self._names, self._offsets_ns)
+        self._encoder = WindowEncoder(self._names, self._offsets_ns, values["frame_id"])
         # Samples (rows pos, vel, acc) by the time they are for (ns): a window shares all but
         # one with the previous one, so each is computed once.
         self._samples: dict[int, np.ndarray] = {}
@@ -129,6 +158,15 @@ class TrajectoryNode(Node):
             self._command_sub = self.create_subscription(
                 Float64MultiArray, "torque_command", self._on_first_command, STATE_QOS
             )
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS
+        )
+        # Wall-clock timer: the reports go on in lockstep even while sim time stands still.
+        self.create_timer(
+            DIAGNOSTICS_PERIOD_S,
+            self.publish_diagnostics,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
         check_known_parameters(self)  # before the summary: a misspelt key is the only line
         self.get_logger().info(
             f"{values['profile']} from {forward.q0.tolist()} to {forward.qf.tolist()} rad, "
@@ -141,10 +179,13 @@ class TrajectoryNode(Node):
         try:
             t = joint_state_stamp_ns(data)
         except ValueError as exc:
+            self.undecodable += 1
             self.get_logger().warn(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
             return
         last = self._last_state_ns
+        self.states += 1
         if last is not None and t < last:
+            self.older += 1
             self.get_logger().warn(
                 f"joint_states stamp {t} ns older than the previous {last} ns: ignored",
                 throttle_duration_sec=1.0,
@@ -198,6 +239,46 @@ class TrajectoryNode(Node):
                 sample = cache[time_ns] = self._sample(time_ns)
             rows.append(sample)
         self._publisher.publish(self._encoder.encode(stamp, np.stack(rows)))
+        self.published += 1
+
+    def diagnostic_statuses(self) -> list[DiagnosticStatus]:
+        """``<node>: loop`` and ``<node>: inputs`` since the previous call (which it closes)."""
+        now = time.monotonic()
+        last_time, last_states, last_ignored = self._reported
+        ignored = self.older + self.undecodable
+        self._reported = (now, self.states, ignored)
+        rate = (self.states - last_states) / (now - last_time) if now > last_time else 0.0
+        if self._last_state_ns is None:
+            doing = "waiting for joint_states"
+        elif self.t0_ns is None:
+            doing = "waiting for the start"
+        else:
+            doing = "running"
+        loop = {
+            "states": self.states,
+            "references": self.published,
+            "rate_hz": round(rate, 1),
+            "started": self.t0_ns is not None,
+            "t0_s": math.nan if self.t0_ns is None else self.t0_ns * 1e-9,
+        }
+        fresh = ignored - last_ignored
+        inputs = {"older": self.older, "undecodable": self.undecodable}
+        return [
+            diagnostic_status(self, "loop", DiagnosticStatus.OK, doing, loop),
+            diagnostic_status(
+                self,
+                "inputs",
+                DiagnosticStatus.WARN if fresh else DiagnosticStatus.OK,
+                f"{fresh} joint_states ignored" if fresh else "ok",
+                inputs,
+            ),
+        ]
+
+    def publish_diagnostics(self) -> None:
+        """Publish the diagnostics of the period since the previous report."""
+        msg = DiagnosticArray(status=self.diagnostic_statuses())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
 
 
 def _spin(node: Node) -> None:
