@@ -482,8 +482,9 @@ def _add_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rt-priority",
         type=int,
-        default=20,
-        help="loop, record: SCHED_FIFO priority of the plant (sea run --rt-priority; 0: none)",
+        default=0,
+        help="loop, record: SCHED_FIFO priority of the plant (sea run --rt-priority; 0: none, "
+        "the default, as sea run's); timer: of the timer loop",
     )
 
 

@@ -107,9 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rt-priority",
         type=int,
-        default=20,
+        default=0,
         help="realtime mode: SCHED_FIFO priority of the plant (controller one less, trajectory "
-        "two less) if permitted; 0: normal scheduling (default 20)",
+        "two less) if permitted; 0: normal scheduling (default 0: under the kernel's default "
+        "RT throttling, sched_rt_runtime_us 950000, a loop under SCHED_FIFO that takes more "
+        "than 95 %% of a CPU is frozen for 50 ms every second, measured; give a priority on a "
+        "machine whose RT budget is set for it, README Performance)",
     )
     parser.add_argument(
         "--stall-timeout",
