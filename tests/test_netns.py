@@ -49,7 +49,14 @@ DT_NS = 1_000_000
 #: torque to hold; a bound on a hang, not a timing requirement.
 CUT_WAIT_S = 2.0
 STAMP_S = r"t = (\d+)\.(\d{9}) s"
-PLANT_ONLY = {"torque_limit": TORQUE_LIMIT, "torque_rate_limit": 5000.0}
+# The joint trip out of the way (a margin of 1e6 rad): with the link cut the watchdog's zero
+# torque lets the arm fall past its range, which would trip it (ERROR) over the watchdog's WARN
+# these tests look at; the trip has tests of its own (tests/test_node_safety.py).
+PLANT_ONLY = {
+    "torque_limit": TORQUE_LIMIT,
+    "torque_rate_limit": 5000.0,
+    "joint_position_margin": 1e6,
+}
 
 
 @pytest.fixture
