@@ -32,7 +32,7 @@ def description_from_config(config: dict[str, dict]) -> str:
         range (names, physics, limits).
     """
     # The plant's torque_limit default; imported here: actuator_node needs rclpy.
-    from sea_plant.actuator_node import DEFAULT_TORQUE_LIMIT
+    from sea_plant.safety import DEFAULT_TORQUE_LIMIT
 
     # load_config lists the suite's nodes whatever the file: one without a section that
     # applies to the plant sets none of its parameters.

@@ -17,6 +17,7 @@ from sea_bringup_scripts.config import build_experiment, load_config, resolve_co
 from sea_bringup_scripts.metrics import Divergence, divergence, run_metrics
 from sea_bringup_scripts.simulation import LoopFaults, SimResult, simulate
 from sea_controller import NODE_NAMES
+from sea_plant.safety import DEFAULT_TORQUE_LIMIT, DEFAULT_TORQUE_RATE_LIMIT
 from sea_plant.validation import ParameterError
 from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S, DEFAULT_WINDOW_SAMPLES
 
@@ -127,7 +128,10 @@ def run_case(
         metrics = run_metrics(result.error, result.u)
     if faults is not None:
         node = config.get(NODE_NAMES[controller], {})
-        limits = (float(node.get("torque_limit", 20.0)), float(node.get("torque_rate_limit", 5e3)))
+        limits = (
+            float(node.get("torque_limit", DEFAULT_TORQUE_LIMIT)),
+            float(node.get("torque_rate_limit", DEFAULT_TORQUE_RATE_LIMIT)),
+        )
         settings["faults"] = {
             "drop_states": faults.drop_states,
             "late_commands": faults.late_commands,

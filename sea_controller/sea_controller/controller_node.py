@@ -108,6 +108,8 @@ from sea_plant.ros_params import (
 )
 from sea_plant.safety import (
     DEFAULT_JOINT_POSITION_MARGIN,
+    DEFAULT_TORQUE_LIMIT,
+    DEFAULT_TORQUE_RATE_LIMIT,
     TRIPPED,
     JointLimits,
     JointRange,
@@ -227,7 +229,7 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ),
         ParamDecl(
             "torque_limit",
-            20.0,
+            DEFAULT_TORQUE_LIMIT,
             "largest torque magnitude sent to each motor, N m: commands are clipped to it",
             0.0,
             None,
@@ -235,7 +237,7 @@ def parameter_decls(kind: str) -> list[ParamDecl]:
         ),
         ParamDecl(
             "torque_rate_limit",
-            5000.0,
+            DEFAULT_TORQUE_RATE_LIMIT,
             "largest change of each motor's torque command, N m/s (over the time between "
             "the states' stamps): commands are clipped to it",
             0.0,

@@ -70,6 +70,8 @@ from sea_plant.ros_params import declare_all, on_parameter_change
 from sea_plant.safety import (
     DEFAULT_COMMAND_TIMEOUT_S,
     DEFAULT_JOINT_POSITION_MARGIN,
+    DEFAULT_TORQUE_LIMIT,
+    DEFAULT_TORQUE_RATE_LIMIT,
     NOT_ACTIVE,
     TRIPPED,
     CommanderCheck,
@@ -103,8 +105,6 @@ HOLD_POLL_PERIOD_S = 0.01
 FINALIZED_LINGER_S = 0.2
 #: Default ``torque_limit`` (N m per motor) and ``torque_rate_limit`` (N m/s per motor): they
 #: clip none of the paper's DSC-BC runs (peaks 16.4 N m and 2200 N m/s, docs/safety.md).
-DEFAULT_TORQUE_LIMIT = 20.0
-DEFAULT_TORQUE_RATE_LIMIT = 5000.0
 #: Lifecycle states in which the node publishes (the clock, once started, keeps running).
 CONFIGURED_STATES = ("inactive", "active", "activating", "deactivating")
 

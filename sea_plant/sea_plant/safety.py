@@ -51,6 +51,10 @@ DEFAULT_JOINT_POSITION_LIMIT = math.pi
 #: trips. Half a radian holds the paper's DSC-BC tracking error (below 1e-4 rad) with room for
 #: any controller that tracks at all, and trips a runaway (8.7 and 31 rad were measured) at
 #: 3.64 rad, within a turn of the zero.
+#: Default torque limits of the plant, the driver and the controllers (parameters
+#: ``torque_limit``, N m, and ``torque_rate_limit``, N m/s): one value for every place.
+DEFAULT_TORQUE_LIMIT = 20.0
+DEFAULT_TORQUE_RATE_LIMIT = 5000.0
 DEFAULT_JOINT_POSITION_MARGIN = 0.5
 
 
