@@ -376,3 +376,35 @@ def test_a_truncated_bag_with_a_corrupt_chunk_is_read_up_to_it(
         assert sum(t.message_count for t in truncated.topics.values()) == before
     assert cli.main(["analyze", "--controller", "dsc", str(copy)]) == 0
     assert f"{before} messages" in capsys.readouterr().out
+
+
+def test_throttled_logger_logs_once_per_period_and_site() -> None:
+    """Bad input at 1 kHz: one line a second per site, the others dropped without rclpy."""
+    from sea_plant.ros_common import ThrottledLogger
+
+    lines: list[tuple[str, str]] = []
+
+    class Logger:
+        def info(self, m: str) -> None:
+            lines.append(("info", m))
+
+        def warning(self, m: str) -> None:
+            lines.append(("warning", m))
+
+        def error(self, m: str) -> None:
+            lines.append(("error", m))
+
+    now = [0.0]
+    log = ThrottledLogger(Logger(), 1.0, clock=lambda: now[0])
+    for k in range(3000):  # 3 s of bad states and bad references at 1 kHz
+        now[0] = k * 1e-3
+        log.warning("state", f"state {k}")
+        log.error("reference", f"reference {k}")
+    assert lines == [
+        ("warning", "state 0"),
+        ("error", "reference 0"),
+        ("warning", "state 1000"),
+        ("error", "reference 1000"),
+        ("warning", "state 2000"),
+        ("error", "reference 2000"),
+    ]

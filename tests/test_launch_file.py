@@ -239,8 +239,8 @@ def test_launch_file_runs_the_loop(controller: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))
 def test_launch_is_sea_run_s_plan_for_the_same_arguments(controller, mode, tmp_path):
     """Every parameter and remapping of each launched node is the one sea run gives it, but
-    for what only a lifecycle manager and its watcher change: ``autostart`` true (no
-    lifecycle manager in the launch) and the plant waiting for the launched readers only."""
+    for what only a lifecycle manager changes: ``autostart`` true (no lifecycle manager in
+    the launch). The plant waits for the same readers (sea run's watcher reads none)."""
     bag = tmp_path / "run.mcap"
     config = str(tmp_path / "config.yaml")
     launched = launch(controller=controller, mode=mode, bag=str(bag), config=config)
@@ -254,8 +254,6 @@ def test_launch_is_sea_run_s_plan_for_the_same_arguments(controller, mode, tmp_p
         if "autostart" in expected:
             assert expected["autostart"] is False  # what sea run, the lifecycle manager, passes
             expected["autostart"] = True
-        if name == PLANT.name:
-            expected["min_subscribers"] -= 1  # sea run's own watcher
         assert params == expected, name
         assert node["remappings"] == list(planned.remappings)
         assert node["namespace"] == sea_run.namespace

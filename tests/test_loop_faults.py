@@ -22,6 +22,7 @@ from sea_bringup_scripts.simulation import LoopFaults, simulate, simulate_batch
 from sea_controller import make_controller
 from sea_plant import SeaParams
 from sea_plant.safety import TorqueLimiter
+from sea_trajectory.window import DEFAULT_WINDOW_STRIDE
 
 CONFIG = load_config(resolve_config(None))  # paper.yaml
 DT = 1e-3
@@ -45,7 +46,9 @@ def run(controller: str, faults: LoopFaults | None = None, reference=None):
 @pytest.mark.parametrize("controller", ["dsc", "bc"])
 def test_one_percent_of_each_fault_keeps_torque_and_error_near_the_clean_run(controller):
     _, clean = run(controller)
-    faulted, metrics = run(controller, LoopFaults(0.01, 0.01, 0.01, seed=3))
+    # A window on every state (window_stride 1), so that 1 % of the states have a late one.
+    faults = LoopFaults(0.01, 0.01, 0.01, seed=3, window_stride=1)
+    faulted, metrics = run(controller, faults)
     counts = faulted.faults
     assert min(counts.dropped_states, counts.late_commands, counts.late_references) > 30
     assert counts.no_reference == 0
@@ -80,18 +83,21 @@ def test_one_stale_reference_sample_is_what_made_the_torque_burst():
 
 
 def test_late_windows_give_the_exact_samples_and_a_short_window_extrapolates():
-    faults = LoopFaults(late_references=0.3, seed=1, window_samples=1, max_extrapolation=0.0)
+    one = {"window_samples": 1, "window_stride": 1}  # a one-sample window on every state
+    faults = LoopFaults(late_references=0.3, seed=1, max_extrapolation=0.0, **one)
     short, _ = run("dsc", faults)
     assert short.faults.no_reference > 0  # two late windows in a row: nothing for the state
-    extrapolating = LoopFaults(late_references=0.3, seed=1, window_samples=1)
+    extrapolating = LoopFaults(late_references=0.3, seed=1, **one)
     result, _ = run("dsc", extrapolating)
     assert result.faults.extrapolated == short.faults.no_reference
     assert result.faults.no_reference == 0
-    # With the default window every late window leaves the exact samples: as the clean run.
-    default, _ = run("dsc", LoopFaults(late_references=0.3, seed=1))
+    # With the default window, on every state or every window_stride-th (the default), every
+    # late window leaves the exact samples: as the clean run.
     clean, _ = run("dsc")
-    assert default.faults.late_references > 1000
-    np.testing.assert_allclose(default.x, clean.x, rtol=0, atol=1e-12)
+    for stride, late in ((1, 1000), (DEFAULT_WINDOW_STRIDE, 100)):
+        default, _ = run("dsc", LoopFaults(late_references=0.3, seed=1, window_stride=stride))
+        assert default.faults.late_references > late
+        np.testing.assert_allclose(default.x, clean.x, rtol=0, atol=1e-12)
 
 
 def test_fault_events_are_seeded_and_nested():
@@ -105,7 +111,13 @@ def test_fault_events_are_seeded_and_nested():
 
 @pytest.mark.parametrize(
     ("name", "value"),
-    [("drop_states", -0.1), ("late_commands", 1.5), ("window_samples", 0)],
+    [
+        ("drop_states", -0.1),
+        ("late_commands", 1.5),
+        ("window_samples", 0),
+        ("window_stride", 0),
+        ("window_stride", 21),
+    ],
 )
 def test_bad_fault_settings_are_refused(name, value):
     with pytest.raises(ValueError, match=name):

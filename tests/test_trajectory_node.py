@@ -1,9 +1,11 @@
 """The trajectory node as a real process, fed fake joint_states from an in-process test node.
 
-On each state the node publishes a window: the profile's samples at ``s - t0`` for ``s`` the
-state's stamp and the ``window_samples`` periods after it; a sample, once published, is
-never revised; ``repeat`` alternates the motion; ``start_on:=trigger`` starts on the
-``start`` service. The schedule behind ``repeat`` is also checked directly, without ROS.
+On every ``window_stride``-th state the node publishes a window: the profile's samples at
+``s - t0`` for ``s`` the state's stamp and the ``window_samples`` periods after it, so that
+after every state the samples published reach ``window_samples - window_stride`` periods
+past it, also across gaps in the stamps; a sample, once published, is never revised;
+``repeat`` alternates the motion; ``start_on:=trigger`` starts on the ``start`` service.
+The schedule behind ``repeat`` is also checked directly, without ROS.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from sea_plant.plant_node import LOOP_QOS
 from sea_plant.ros_common import stamp_msg, stamp_ns
 from sea_trajectory import make_profile
 from sea_trajectory.schedule import ReferenceSchedule, trajectory_decls
-from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES
+from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, DEFAULT_WINDOW_STRIDE
 
 # Fixtures of ros_helpers, imported to be found by name (node_processes needs the other two).
 __all__ = ["node_processes", "ros_domain", "ros_env"]
@@ -46,10 +48,24 @@ TIMEOUT_S = 60.0
 
 
 class FakePlant:
-    """Publishes joint_states with chosen stamps and collects the node's reference samples."""
+    """Publishes joint_states with chosen stamps and collects the node's reference samples.
 
-    def __init__(self, context, process: NodeProcess) -> None:
+    It expects the windows of the schedule's contract, stated here on its own: a window on
+    the first state, on a state re-sent with the previous stamp, and on a state the samples
+    published so far reach at most ``window - stride`` periods past (none on the others).
+    """
+
+    def __init__(
+        self,
+        context,
+        process: NodeProcess,
+        window: int = DEFAULT_WINDOW_SAMPLES,
+        stride: int = DEFAULT_WINDOW_STRIDE,
+    ) -> None:
         self.process = process
+        self.window, self.stride = window, stride
+        #: Time of the last sample published, ns (None before the first window).
+        self.end: int | None = None
         self.node = rclpy.create_node("fake_plant", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -77,15 +93,26 @@ class FakePlant:
         assert done, f"timed out after {TIMEOUT_S} s\n{self.process.output()}"
 
     def feed(self, stamp: int) -> None:
-        """Publish a state stamped ``stamp`` (ns), wait for its window (stamped ``stamp``)."""
+        """Publish a state stamped ``stamp`` (ns); if a window is due, wait for it.
+
+        Then the samples published reach at least ``window - stride`` periods past it.
+        """
+        due = (
+            self.end is None
+            or stamp == self.fed[-1]
+            or self.end - stamp <= (self.window - self.stride) * DT_NS
+        )
         expected = len(self.references) + 1
         self.fed.append(stamp)
         msg = JointState(name=["joint1", "joint2", "motor1", "motor2"])
         msg.header.stamp = stamp_msg(stamp)
         msg.position = msg.velocity = msg.effort = [0.0] * 4
         self.pub.publish(msg)
-        self.wait(lambda: len(self.references) >= expected)
-        assert stamp_ns(self.references[-1].header.stamp) == stamp
+        if due:
+            self.wait(lambda: len(self.references) >= expected)
+            assert stamp_ns(self.references[-1].header.stamp) == stamp
+            self.end = stamp + self.window * DT_NS
+        assert self.end - stamp >= (self.window - self.stride) * DT_NS
 
     def trigger(self) -> Trigger.Response:
         assert self.start_client.wait_for_service(timeout_sec=TIMEOUT_S)
@@ -154,7 +181,10 @@ def test_windows_hold_the_profile_ahead_of_each_state(node_processes, rng, timin
         plant.close()
     assert process.stop(signal.SIGTERM) == 0, process.output()
 
-    assert [stamp_ns(r.header.stamp) for r in plant.references] == fed
+    # No window but those due (a window per state would also hold the samples).
+    stamps = [stamp_ns(r.header.stamp) for r in plant.references]
+    assert len(stamps) < len(fed) / 2
+    assert set(stamps) <= set(fed)
     by_time = samples(plant.references, DEFAULT_WINDOW_SAMPLES)
     times = np.array(sorted(by_time))
     rows = np.array([by_time[t] for t in times])
@@ -180,12 +210,13 @@ def test_repeat_goes_back_and_forth(node_processes, rng):
         "repeat": True,
         "hold_time": hold,
         "window_samples": 3,
+        "window_stride": 2,
     }
     process = start_node(node_processes, params)
     first = 3 * 10**9
     fed = random_stamps(rng, first, 3.5 * period, 4)
     with rclpy_context() as context:
-        plant = FakePlant(context, process)
+        plant = FakePlant(context, process, 3, 2)
         for stamp in fed:
             plant.feed(stamp)
         plant.close()
@@ -215,14 +246,15 @@ def test_trigger_starts_the_motion(node_processes, states_before):
         "goal_position": qf.tolist(),
         "start_on": "trigger",
         "window_samples": 4,
+        "window_stride": 2,
     }
     process = start_node(node_processes, params)
     first = 10**9
     with rclpy_context() as context:
-        plant = FakePlant(context, process)
+        plant = FakePlant(context, process, 4, 2)
         for k in range(states_before):
             plant.feed(first + k * DT_NS)
-        held = len(plant.references)
+        held, end = len(plant.references), plant.end
         assert plant.trigger().success
         assert not plant.trigger().success  # already started
         for k in range(states_before, states_before + 40):
@@ -231,7 +263,7 @@ def test_trigger_starts_the_motion(node_processes, states_before):
 
     by_time = samples(plant.references, 4)  # also: nothing published was revised
     # The origin: the first sample not published at the trigger (the first state's if none).
-    t0 = first + (states_before + 4) * DT_NS if states_before else first
+    t0 = end + DT_NS if states_before else first
     hold = np.zeros((3, 2))
     hold[0] = q0
     published_before = samples(plant.references[:held], 4)
@@ -243,17 +275,17 @@ def test_trigger_starts_the_motion(node_processes, states_before):
 
 
 def test_resent_state_gets_the_same_window_again(node_processes):
-    process = start_node(
-        node_processes, {"profile": "quintic", "duration": 0.01, "window_samples": 2}
-    )
+    params = {"profile": "quintic", "duration": 0.01, "window_samples": 2, "window_stride": 2}
+    process = start_node(node_processes, params)
     with rclpy_context() as context:
-        plant = FakePlant(context, process)
+        plant = FakePlant(context, process, 2, 2)
         plant.feed(0)
         plant.feed(0)  # the lockstep plant re-sends t_0 until the first command
-        plant.feed(DT_NS)
+        plant.feed(DT_NS)  # not due: the samples reach 2 periods past it
+        plant.feed(3 * DT_NS)  # due after a gap
         plant.close()
-    assert [stamp_ns(r.header.stamp) for r in plant.references] == [0, 0, DT_NS]
-    assert sorted(samples(plant.references, 2)) == [0, DT_NS, 2 * DT_NS, 3 * DT_NS]
+    assert [stamp_ns(r.header.stamp) for r in plant.references] == [0, 0, 3 * DT_NS]
+    assert sorted(samples(plant.references, 2)) == [k * DT_NS for k in (0, 1, 2, 3, 4, 5)]
 
 
 @pytest.mark.parametrize(
@@ -269,6 +301,8 @@ def test_resent_state_gets_the_same_window_again(node_processes):
         ({"start_on": "later"}, "start_on"),
         ({"sample_period": 0.0}, "sample_period"),
         ({"window_samples": 0}, "window_samples"),
+        ({"window_stride": 0}, "window_stride"),
+        ({"window_samples": 5, "window_stride": 6}, "window_stride"),
         # Targets outside the joint range (default [-pi, pi]; or as configured).
         ({"goal_position": [2.4, 3.2]}, "goal_position[1]"),
         ({"start_position": [-3.5, 0.0]}, "start_position[0]"),

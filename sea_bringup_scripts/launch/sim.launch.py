@@ -8,8 +8,7 @@ function, :func:`sea_bringup_scripts.plan.plan_run`: the same parameters on top 
 ``config`` (default: the installed ``paper.yaml``), remappings and start conditions, but for
 what only ``sea run`` does: the plant and the controller get ``autostart`` true (no lifecycle
 manager here: they bring themselves to ``active``; ``ros2 lifecycle set`` still drives them
-afterwards) and the plant waits for the launched ``joint_states`` readers only (``sea run``
-adds its own watcher). Every node gets the suite's Fast DDS profile
+afterwards). Every node gets the suite's Fast DDS profile
 (``config/fastdds.xml``) unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` names one. The run goes on
 until Ctrl-C; ``sea analyze BAG`` then computes its metrics. With
 ``robot_state_publisher:=true`` it also starts robot_state_publisher (a full ROS 2 install

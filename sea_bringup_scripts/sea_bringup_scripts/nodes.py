@@ -59,6 +59,11 @@ class NodeSpec:
 # plant's states too: left at normal priority, starved by the others, they held Fast DDS's
 # shared-memory locks while preempted and blocked the plant's publish for up to 25 ms
 # (measured: plant ticks late by up to 25 ms, then 11 ms with the recorder under FIFO).
+# Under normal scheduling (the default) they all run at the launcher's niceness: a reader of
+# joint_states niced (tried: trajectory 5, recorder 10) is preempted more often while it
+# holds its Fast DDS port, which is what stalls the plant's publish; the recorder and the
+# trajectory node cost little since they stopped waking for every message (README,
+# Performance).
 PLANT = NodeSpec("plant_node", "sea_plant", "plant_node", "sea_plant.plant_node", 0, False)
 TRAJECTORY = NodeSpec(
     "trajectory_node",
@@ -91,7 +96,7 @@ RECORDER = NodeSpec(
 #: ``sea run``'s own in-process node following the loop's stamps
 #: (:class:`~sea_bringup_scripts.supervisor.LoopWatcher`): not a process of the run.
 WATCHER = NodeSpec(
-    "sea_run_watcher", "sea_bringup_scripts", "sea", "sea_bringup_scripts.cli", -4, True
+    "sea_run_watcher", "sea_bringup_scripts", "sea", "sea_bringup_scripts.cli", -4, False
 )
 #: ``sea run --composed``: trajectory, controller and plant in one process
 #: (:mod:`sea_bringup_scripts.composed`), one per controller kind, at the plant's priority.

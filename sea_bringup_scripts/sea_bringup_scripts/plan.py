@@ -23,7 +23,6 @@ from sea_bringup_scripts.nodes import (
     PLANT,
     RECORDER,
     TRAJECTORY,
-    WATCHER,
     NodeSpec,
     managed_nodes,
     run_nodes,
@@ -100,11 +99,9 @@ class RunPlan:
     def state_readers(self) -> list[str]:
         """The ``joint_states`` subscribers the plant waits for (node names).
 
-        The started nodes' that read states, and ``sea run``'s watcher when ``sea run``
-        drives the run.
+        The started nodes' that read states (``sea run``'s watcher reads the reference only).
         """
-        readers = [n for n, p in self.nodes.items() if p.spec.reads_states]
-        return readers + [WATCHER.name] if self.managed else readers
+        return [n for n, p in self.nodes.items() if p.spec.reads_states]
 
 
 def transition_event_topic(plan: RunPlan, spec: NodeSpec) -> str:

@@ -15,15 +15,15 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict
-from functools import partial
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import TransitionEvent
+from rclpy.callback_groups import CallbackGroup
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import Executor
+from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -46,7 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 from sea_bringup_scripts.bag_writer import ChannelCounts, McapRecordWriter
 from sea_bringup_scripts.recording import DEFAULT_TOPICS, METADATA_NAME
 from sea_plant.param_table import ParamDecl
-from sea_plant.ros_common import bound_exit, make_executor, release_ros, reliable_qos
+from sea_plant.ros_common import ThrottledLogger, bound_exit, release_ros, reliable_qos
 from sea_plant.ros_params import check_known_parameters, declare_all, parse_help
 from sea_plant.validation import ParameterError
 
@@ -74,6 +74,31 @@ TOPIC_TYPES: dict[str, type] = {
 # that messages already delivered to the process are written; at most for _DRAIN_MAX_S.
 _DRAIN_IDLE_S = 0.1
 _DRAIN_MAX_S = 2.0
+#: Longest wait between two takes of the recorded messages, s (wall time). The loop's
+#: messages wait in the subscriptions' queues (depth 10000) meanwhile: the recorder wakes up
+#: 200 times a second instead of 3000, off the loop's cores (README, Performance).
+POLL_PERIOD_S = 0.005
+
+
+class PolledGroup(CallbackGroup):
+    """A callback group no executor runs: the node takes its subscriptions' messages itself.
+
+    :meth:`RecorderNode.take_all` empties the queues in one go, every
+    :data:`POLL_PERIOD_S`; an executor would wake up and run one Python callback per
+    message (80-200 us each at 3000 messages a second, measured), which took half a core
+    of the two that the real-time loop runs on.
+    """
+
+    def can_execute(self, entity: object) -> bool:
+        """Never: the executor does not wait on, nor take, these entities."""
+        return False
+
+    def beginning_execution(self, entity: object) -> bool:
+        """Never (see :meth:`can_execute`)."""
+        return False
+
+    def ending_execution(self, entity: object) -> None:
+        """Nothing to release."""
 
 
 def _qos_time(d: Duration) -> QosTime:
@@ -132,7 +157,8 @@ class RecorderNode(Node):
 
     Subscribed topics (names relative to the node's namespace but ``/diagnostics`` and
     ``/clock``, remappable; QoS
-    :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 10000, VOLATILE; raw CDR, no deserialization):
+    :data:`RECORDER_QOS`: RELIABLE, KEEP_LAST 10000, VOLATILE; raw CDR, no deserialization;
+    taken by :meth:`take_all` every :data:`POLL_PERIOD_S` at most, not by an executor):
 
     - ``joint_states`` (sensor_msgs/msg/JointState, 1 kHz)
     - ``reference`` (trajectory_msgs/msg/JointTrajectory, 1 kHz)
@@ -153,11 +179,11 @@ class RecorderNode(Node):
     publishers the ROS graph lists at that moment as channel metadata (none if they are gone by
     then); a topic that never publishes (``/clock`` outside lockstep mode) is not in the file.
 
-    Log time and publish time are the node clock at reception (sim time with
-    ``use_sim_time``). The source timestamp would need a MessageInfo callback, which rclpy's
-    EventsExecutor fails on (rclpy 7.1.6: "SystemError: null argument to internal routine");
-    the EventsExecutor is kept because it takes about half the CPU of the
-    SingleThreadedExecutor at 3000 messages/s (measured: 80 vs 130-200 us per message).
+    Log time and publish time, as rosbag2 records them: the reception and the source
+    timestamps of the middleware (system clock, ns); with ``use_sim_time``, the node clock
+    (sim time) when the messages are taken (each /clock message wakes the node, so that is
+    the sim time at reception). The messages of a take are written in the order of their
+    reception, across topics.
 
     Parameters (ROS, read-only)
     ---------------------------
@@ -189,43 +215,62 @@ class RecorderNode(Node):
         if not output:
             raise ParameterError("output", output, "a non-empty file path")
         types = {name: topic_type(name) for name in topics}
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         Path(output).parent.mkdir(parents=True, exist_ok=True)
         self._writer = McapRecordWriter(output, chunk_duration=chunk_duration)
         self.output = Path(output)
         self._types: dict[str, str] = {}  # resolved topic -> pkg/msg/Type
         self._subscriptions_by_topic: dict[str, Subscription] = {}
+        polled = PolledGroup()
         for name, msg_type in types.items():
             resolved = self.resolve_topic_name(name)  # namespace and remappings applied
             self._types[resolved] = _type_name(msg_type)
-            callback = partial(self._on_message, resolved)
             self._subscriptions_by_topic[resolved] = self.create_subscription(
-                msg_type, name, callback, RECORDER_QOS, raw=True
+                msg_type, name, _taken_by_take_all, RECORDER_QOS, raw=True, callback_group=polled
             )
         self.create_service(Trigger, "~/matched", self._on_matched)
         # Closes the chunk of a topic gone quiet: a chunk stays open 1.5 chunk_duration at most.
         self._timer = self.create_timer(chunk_duration / 2, self._on_timer)
         self.received = 0
         self._error_logged = False
+        self.throttled = ThrottledLogger(self.get_logger())
         self.get_logger().info(f"recording {', '.join(self._types)} to {output}")
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_message(self, topic: str, data: bytes) -> None:
-        log_time = self._now_ns()
+    def take_all(self) -> int:
+        """Take every message waiting in the subscriptions and write them; return how many.
+
+        They are written in the order of their reception (the middleware's timestamp).
+        """
+        taken: list[tuple[int, int, str, bytes]] = []
+        for topic, subscription in self._subscriptions_by_topic.items():
+            handle = subscription.handle
+            with handle:
+                while (message := handle.take_message(subscription.msg_type, True)) is not None:
+                    data, info = message
+                    received, sent = info["received_timestamp"], info["source_timestamp"]
+                    taken.append((received, sent, topic, data))
+        taken.sort(key=lambda m: m[0])
+        now = self._now_ns() if self._sim_time else None
+        for received, sent, topic, data in taken:
+            self._write(topic, data, received if now is None else now, sent if now is None else now)
+        return len(taken)
+
+    def _write(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
         self.received += 1
         channel = self._writer.channel_id(topic)
         if channel is None:
             publishers = self.get_publishers_info_by_topic(topic)
             offered = [qos_to_rosbag2(p.qos_profile) for p in publishers]
             channel = self._writer.add_channel(topic, self._types[topic], offered)
-        if not self._writer.write(channel, data, log_time):
+        if not self._writer.write(channel, data, log_time, publish_time):
             if self._writer.error is not None:
                 self._log_write_error()
             else:
-                self.get_logger().warn(
-                    f"{topic}: dropped a message that is not a CDR {self._types[topic]}",
-                    throttle_duration_sec=1.0,
+                self.throttled.warning(
+                    topic, f"{topic}: dropped a message that is not a CDR {self._types[topic]}"
                 )
 
     def matched_publishers(self) -> dict[str, int]:
@@ -291,22 +336,29 @@ class RecorderNode(Node):
         return {t: asdict(counts.get(t, ChannelCounts())) for t in self._types}
 
 
-def spin_until_stopped(
-    executor: Executor, stop: Callable[[], bool], progress: Callable[[], int]
-) -> None:
-    """Spin until ``stop()``, then until ``progress()`` stays unchanged for a short idle time.
+def _taken_by_take_all(_data: bytes) -> None:
+    """The subscriptions' callback, which no executor calls (:class:`PolledGroup`)."""
 
-    The second phase writes the messages already delivered to the process when the stop request
-    came (bounded to a few seconds if publishers keep publishing).
+
+def spin_until_stopped(
+    executor: Executor, stop: Callable[[], bool], take: Callable[[], int]
+) -> None:
+    """Spin and ``take()`` until ``stop()``, then until ``take()`` finds nothing for a short time.
+
+    ``executor`` runs the timer and the services (and, with sim time, /clock); ``take``
+    writes the recorded messages. The second phase writes the messages already delivered to
+    the process when the stop request came (bounded to a few seconds if publishers keep
+    publishing).
     """
     while not stop():
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_once(timeout_sec=POLL_PERIOD_S)
+        take()
     deadline = time.monotonic() + _DRAIN_MAX_S
-    last, idle_since = progress(), time.monotonic()
+    idle_since = time.monotonic()
     while time.monotonic() < deadline and time.monotonic() - idle_since < _DRAIN_IDLE_S:
-        executor.spin_once(timeout_sec=_DRAIN_IDLE_S / 4)
-        if progress() != last:
-            last, idle_since = progress(), time.monotonic()
+        executor.spin_once(timeout_sec=POLL_PERIOD_S)
+        if take():
+            idle_since = time.monotonic()
 
 
 def main(args: list[str] | None = None) -> int:
@@ -338,9 +390,11 @@ def main(args: list[str] | None = None) -> int:
     error = None
     try:
         node = RecorderNode()
-        executor = make_executor()
+        # Not the EventsExecutor of the loop's nodes: it ignores callback groups (measured: it
+        # runs a PolledGroup's callbacks, and the messages would be lost).
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
-        spin_until_stopped(executor, stop_requested, lambda: node.received)
+        spin_until_stopped(executor, stop_requested, node.take_all)
     except (ParameterError, InvalidParameterTypeException) as exc:
         print(f"recorder_node: {exc}", file=sys.stderr)
         return 2

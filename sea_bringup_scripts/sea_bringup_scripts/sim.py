@@ -19,7 +19,11 @@ from sea_bringup_scripts.simulation import LoopFaults, SimResult, simulate
 from sea_controller import NODE_NAMES
 from sea_plant.safety import DEFAULT_TORQUE_LIMIT, DEFAULT_TORQUE_RATE_LIMIT
 from sea_plant.validation import ParameterError
-from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S, DEFAULT_WINDOW_SAMPLES
+from sea_trajectory.window import (
+    DEFAULT_MAX_EXTRAPOLATION_S,
+    DEFAULT_WINDOW_SAMPLES,
+    DEFAULT_WINDOW_STRIDE,
+)
 
 CASES = ("nominal", "param-error")
 CONTROLLER_LABELS = {"bc": "BC", "dsc": "DSC-BC", "adaptive": "adaptive"}
@@ -81,6 +85,7 @@ def loop_faults(args: argparse.Namespace, config: dict, controller: str) -> Loop
         *probabilities,
         seed=args.seed,
         window_samples=int(trajectory.get("window_samples", DEFAULT_WINDOW_SAMPLES)),
+        window_stride=int(trajectory.get("window_stride", DEFAULT_WINDOW_STRIDE)),
         max_extrapolation=float(node.get("max_extrapolation", DEFAULT_MAX_EXTRAPOLATION_S)),
     )
 
@@ -138,6 +143,7 @@ def run_case(
             "late_references": faults.late_references,
             "seed": faults.seed,
             "window_samples": faults.window_samples,
+            "window_stride": faults.window_stride,
             "max_extrapolation_s": faults.max_extrapolation,
         }
         metrics["faults"] = {

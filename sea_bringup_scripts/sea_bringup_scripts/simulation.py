@@ -35,10 +35,12 @@ from sea_plant.validation import ParameterError, check_scalar
 from sea_trajectory.window import (
     DEFAULT_MAX_EXTRAPOLATION_S,
     DEFAULT_WINDOW_SAMPLES,
+    DEFAULT_WINDOW_STRIDE,
     EXTRAPOLATED,
     INTERPOLATED,
     MAX_WINDOW_SAMPLES,
     ReferenceTrack,
+    window_due,
 )
 
 #: Samples between two calls of a ``progress`` callback.
@@ -139,8 +141,8 @@ class LoopFaults:
         holds the last applied torque over the period, and the late command is superseded
         (never applied). In [0, 1].
     late_references : float
-        Probability that the reference window published on a state arrives after the next
-        state (instead of before it). In [0, 1].
+        Probability that the reference window published on a state (if one is,
+        ``window_stride``) arrives after the next state (instead of before it). In [0, 1].
     seed : int
         Seed of the draws: per sample ``k >= 1`` one uniform draw per kind, in the order
         drop, late command, late reference, whatever the probabilities; a fault happens when
@@ -149,6 +151,9 @@ class LoopFaults:
         no fault.
     window_samples : int
         Samples of a window after the state's own (the trajectory node's ``window_samples``).
+    window_stride : int
+        States between two windows (the trajectory node's ``window_stride``: the windows
+        are due by :func:`~sea_trajectory.window.window_due`), in [1, window_samples].
     max_extrapolation : float
         The controller's ``max_extrapolation``, s.
     """
@@ -158,6 +163,7 @@ class LoopFaults:
     late_references: float = 0.0
     seed: int = 0
     window_samples: int = DEFAULT_WINDOW_SAMPLES
+    window_stride: int = DEFAULT_WINDOW_STRIDE
     max_extrapolation: float = DEFAULT_MAX_EXTRAPOLATION_S
 
     def __post_init__(self) -> None:
@@ -166,6 +172,10 @@ class LoopFaults:
         if not 1 <= self.window_samples <= MAX_WINDOW_SAMPLES:
             raise ParameterError(
                 "window_samples", self.window_samples, f"[1, {MAX_WINDOW_SAMPLES}]"
+            )
+        if not 1 <= self.window_stride <= self.window_samples:
+            raise ParameterError(
+                "window_stride", self.window_stride, f"[1, window_samples = {self.window_samples}]"
             )
         check_scalar("max_extrapolation", self.max_extrapolation, 0.0)
 
@@ -293,16 +303,18 @@ def _run_faulted(
 ) -> FaultCounts:
     """The loop of :func:`simulate` with the events of ``faults``, into ``xs``, ``us``.
 
-    At sample ``k`` the controller holds the windows of the states before ``k`` that have
-    arrived (the window of state ``k - 1`` arrives after state ``k`` when its reference is
-    late; at ``k = 0`` the start's own window, as a lockstep start) and samples them at
-    ``t[k]`` as the node does. ``xs``/``us`` get the state and the torque the plant applies.
+    The trajectory node sees every state and publishes a window on those
+    :func:`~sea_trajectory.window.window_due` names. At sample ``k`` the controller holds
+    the windows of the states before ``k`` that have arrived (the window of state ``k - 1``
+    arrives after state ``k`` when its reference is late; at ``k = 0`` the start's own
+    window, as a lockstep start) and samples them at ``t[k]`` as the node does. ``xs``/``us``
+    get the state and the torque the plant applies.
     """
     n_steps, n = t.size, refs.shape[-1]
     dropped, late_command, late_reference = faults.events(n_steps)
     stamps = np.rint(t * 1e9).astype(np.int64)
     width = faults.window_samples + 1
-    # The window published on state m: the samples for m .. m + window_samples (the profile
+    # The window of state m (if published[m]): the samples for m .. m + window_samples (the profile
     # holds its end, so the samples past the run are the last one).
     rows = refs[:, :3]
     padded = np.concatenate([rows, np.repeat(rows[-1:], width, axis=0)])
@@ -311,6 +323,13 @@ def _run_faulted(
     def window(m: int) -> tuple[np.ndarray, np.ndarray]:
         return stamps[m] + period_ns * np.arange(width), padded[m : m + width]
 
+    published = np.zeros(n_steps, dtype=bool)
+    end = None
+    margin_ns = (faults.window_samples - faults.window_stride) * period_ns
+    for m in range(n_steps):
+        if window_due(int(stamps[m]), int(stamps[m - 1]) if m else None, end, margin_ns):
+            published[m], end = True, int(stamps[m]) + faults.window_samples * period_ns
+
     track = ReferenceTrack(n, 4 * width, faults.max_extrapolation)
     counts = FaultCounts(commands=np.full(us.shape, np.nan))
     applied = state = None
@@ -318,9 +337,10 @@ def _run_faulted(
         if k == 0:
             track.add(*window(0))
         else:
-            if k >= 2 and late_reference[k - 1]:  # came after state k - 1, before state k
+            if k >= 2 and late_reference[k - 1] and published[k - 2]:
+                # The window of state k - 2 came after state k - 1, before state k.
                 track.add(*window(k - 2))
-            if not late_reference[k]:
+            if published[k - 1] and not late_reference[k]:
                 track.add(*window(k - 1))
         u = None
         if dropped[k]:
@@ -340,7 +360,7 @@ def _run_faulted(
         if u is not None and late_command[k] and applied is not None:
             counts.late_commands += 1
             u = None
-        counts.late_references += bool(late_reference[k])
+        counts.late_references += bool(k and late_reference[k] and published[k - 1])
         if u is not None:
             applied = u
         xs[k], us[k] = x, applied

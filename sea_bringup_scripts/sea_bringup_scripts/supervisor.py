@@ -53,11 +53,14 @@ RECORDER_CALL_S = 1.0
 class LoopWatcher:
     """An in-process ROS node that follows the loop's stamps and the ROS graph.
 
-    It takes the stamps of the plant's ``joint_states`` and of the trajectory's ``reference``:
-    the run's time is the newest state's stamp minus the oldest reference's (the trajectory's
-    start; a real-time plant may run braked for a while before the trajectory node gets its
-    first state). Its subscriptions are BEST_EFFORT, KEEP_LAST 1, raw: a stamp or two more or
-    less make no difference here, and they must never slow the loop's RELIABLE publishers down.
+    It takes the stamps of the trajectory's ``reference`` windows (each stamped with the state
+    it was published on): the run's time is the newest window's stamp minus the oldest's (the
+    trajectory's start; a real-time plant may run braked for a while before the trajectory
+    node gets its first state), so it lags the plant by at most ``window_stride`` periods,
+    less than :data:`STOP_MARGIN_S`. It does not read ``joint_states``: each reader of the
+    plant's states costs the plant's publish a delivery and a process woken up in every period
+    (README, Performance). Its subscription is BEST_EFFORT, KEEP_LAST 1, raw: a stamp more or
+    less makes no difference here, and it must never slow the loop's RELIABLE publishers down.
     They are polled (:meth:`spin_once` takes the newest message of each and decodes only its
     stamp), not run by an executor: an executor woke up and deserialized every message, 2000
     a second, which took ~40 % of a core, a fifth of this 2-core machine, from the loop.
@@ -74,7 +77,6 @@ class LoopWatcher:
     def __init__(self, domain_id: int | None, namespace: str = "") -> None:
         import rclpy
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
         self._rclpy = rclpy
@@ -89,16 +91,13 @@ class LoopWatcher:
         def unused(_msg: object) -> None:  # polled, never called by an executor
             pass
 
-        self._state_sub = self.node.create_subscription(
-            JointState, "joint_states", unused, qos, raw=True
-        )
         self._reference_sub = self.node.create_subscription(
             JointTrajectory, "reference", unused, qos, raw=True
         )
-        #: Oldest reference stamp and newest state stamp seen, s (None before the first).
+        #: Oldest and newest reference stamps seen, s (None before the first).
         self.start: float | None = None
-        self.last_state: float | None = None
-        #: Wall (monotonic) time of the last new state, s.
+        self.last: float | None = None
+        #: Wall (monotonic) time of the last new stamp, s.
         self.last_progress = time.monotonic()
 
     @staticmethod
@@ -112,21 +111,21 @@ class LoopWatcher:
         return None if taken is None else joint_state_stamp_ns(taken[0]) * 1e-9
 
     def poll(self) -> None:
-        """Take the newest state and reference stamps."""
-        stamp = self._take_stamp(self._state_sub)
-        if stamp is not None and (self.last_state is None or stamp > self.last_state):
-            self.last_state = stamp
-            self.last_progress = time.monotonic()
+        """Take the newest reference stamp."""
         stamp = self._take_stamp(self._reference_sub)
-        if stamp is not None:
-            self.start = stamp if self.start is None else min(self.start, stamp)
+        if stamp is None:
+            return
+        self.start = stamp if self.start is None else min(self.start, stamp)
+        if self.last is None or stamp > self.last:
+            self.last = stamp
+            self.last_progress = time.monotonic()
 
     @property
     def elapsed(self) -> float | None:
         """Plant time since the trajectory's start, s (None before both were seen)."""
-        if self.start is None or self.last_state is None:
+        if self.start is None or self.last is None:
             return None
-        return self.last_state - self.start
+        return self.last - self.start
 
     def spin_once(self, timeout_s: float) -> None:
         """Wait ``timeout_s``, then :meth:`poll`."""
@@ -393,7 +392,7 @@ class Supervisor:
             self.check()
             if time.monotonic() - self.watcher.last_progress > stall_timeout_s:
                 raise RunError(
-                    f"the loop stalled: no new joint_states for {stall_timeout_s:g} s "
+                    f"the loop stalled: no new reference window for {stall_timeout_s:g} s "
                     f"at t = {self.watcher.elapsed:.3f} s"
                 )
             self.watcher.spin_once(_POLL_S)

@@ -93,6 +93,7 @@ from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
+    ThrottledLogger,
     diagnostic_status,
     lifecycle_state,
     make_executor,
@@ -480,6 +481,8 @@ class ControllerNode(LifecycleNode):
         if kind not in NODE_NAMES:
             raise ParameterError("controller", kind, f"one of {sorted(NODE_NAMES)}")
         super().__init__(NODE_NAMES[kind], **kwargs)
+        #: Log lines of bad input, at most one a second per kind.
+        self.throttled = ThrottledLogger(self.get_logger())
         self.kind = kind
         self._decls = {d.name: d for d in parameter_decls(kind)}
         values = declare_all(self, without_names(self._decls.values()))
@@ -749,7 +752,7 @@ class ControllerNode(LifecycleNode):
             msg = decode_joint_state(data)
         except ValueError as exc:
             self.rejected += 1
-            self.get_logger().warning(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("undecodable state", f"undecodable joint_states: {exc}")
             return
         stamp = msg.stamp_ns
         # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
@@ -765,9 +768,8 @@ class ControllerNode(LifecycleNode):
         try:
             x = self.state_from_msg(msg)
         except InputError as exc:
-            # One log call per topic: rclpy throttles per call site.
             self.rejected += 1
-            self.get_logger().warning(f"rejected joint_states: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("rejected state", f"rejected joint_states: {exc}")
             self.unanswered += 1
             return
         # Only a valid state moves the watchdog and the stamp statistics.
@@ -787,10 +789,10 @@ class ControllerNode(LifecycleNode):
         else:
             self.unanswered += 1
             self.no_reference += 1
-            self.get_logger().warning(
+            self.throttled.warning(
+                "no reference",
                 "no reference sample for the state's stamp (none held, or past the last held "
                 "by more than max_extrapolation): no command",
-                throttle_duration_sec=1.0,
             )
 
     def _on_reference(self, data: bytes) -> None:
@@ -798,7 +800,7 @@ class ControllerNode(LifecycleNode):
             times, samples = self.reference_from_msg(data)
         except InputError as exc:
             self.rejected += 1
-            self.get_logger().warning(f"rejected reference: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("rejected reference", f"rejected reference: {exc}")
             return
         self.references += 1
         self._references.add(times, samples)
@@ -821,9 +823,8 @@ class ControllerNode(LifecycleNode):
         reason = validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
-            self.get_logger().error(
-                f"bad torque ({reason}) for state {x.tolist()}: no command",
-                throttle_duration_sec=1.0,
+            self.throttled.error(
+                "bad torque", f"bad torque ({reason}) for state {x.tolist()}: no command"
             )
             return
         previous, self._limited_stamp = self._limited_stamp, stamp

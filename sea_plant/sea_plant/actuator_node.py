@@ -60,6 +60,7 @@ from sea_plant.ros_common import (
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     StopRequest,
+    ThrottledLogger,
     diagnostic_status,
     lifecycle_state,
     period_ns,
@@ -95,7 +96,9 @@ COMMAND_QOS = reliable_qos(10)
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
 #: :func:`reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
-#: took a fifth of a core from the other nodes of the loop on this 2-core machine.
+#: took a fifth of a core from the other nodes of the loop on this 2-core machine. While the
+#: command answering the last state has not come, the spin-wait polls the executor, so that a
+#: command that comes in these 100 us is applied in its period, not one period late.
 SPIN_MARGIN_S = 100e-6
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
@@ -285,6 +288,8 @@ class ActuatorNode(LifecycleNode):
 
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
+        #: Log lines of bad input, at most one a second per kind.
+        self.throttled = ThrottledLogger(self.get_logger())
         self._configure_error: Exception | None = None
         #: What the node is, logged by :meth:`_log_start` (set by the subclass).
         self._summary = node_name
@@ -501,7 +506,8 @@ class ActuatorNode(LifecycleNode):
             while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
                 executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
             while (now := time.monotonic()) < deadline:
-                pass
+                if self._published_ns is not None:  # the answer to the last state is due
+                    executor.spin_once(timeout_sec=0.0)
             if self._clock_start is None:  # cleaned up (or shut down) while waiting
                 continue
             late = now - deadline
@@ -683,21 +689,20 @@ class ActuatorNode(LifecycleNode):
         self._check_commanders()
         reason = gate.receive(msg.data, self._now_ns())
         if reason == NOT_ACTIVE:
-            self.get_logger().info(
+            self.throttled.info(
+                "ignored",
                 f"ignored torque_command: {reason}, the node is {self.lifecycle_state} "
                 f"({gate.ignored} ignored)",
-                throttle_duration_sec=1.0,
             )
         elif reason is not None and gate.interlock() is not None:
-            self.get_logger().warn(
-                f"refused torque_command: {reason} ({gate.interlocked} refused)",
-                throttle_duration_sec=1.0,
+            self.throttled.warning(
+                "refused", f"refused torque_command: {reason} ({gate.interlocked} refused)"
             )
         elif reason is not None:
-            self.get_logger().warn(
+            self.throttled.warning(
+                "rejected",
                 f"rejected torque_command {list(msg.data)}: {reason} (N m); keeping "
                 f"{gate.command.tolist()} ({gate.rejected} rejected)",
-                throttle_duration_sec=1.0,
             )
 
     def _applied_torque(self) -> np.ndarray:

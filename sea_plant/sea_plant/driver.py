@@ -305,9 +305,9 @@ class DriverNode(ActuatorNode):
             self._publish_joint_state(x.q, x.qd, x.theta, x.thetad, spring, applied)
         else:
             self.bad_measurements += 1
-            self.get_logger().error(
+            self.throttled.error(
+                "measurement",
                 f"measurement not published: {reason} ({self.bad_measurements} so far)",
-                throttle_duration_sec=1.0,
             )
         torque = self._applied_torque()
         if self._gate.braked:

@@ -14,6 +14,7 @@ import faulthandler
 import gc
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -95,6 +96,56 @@ def make_executor(context: rclpy.context.Context | None = None) -> Executor:
     except ImportError:
         return SingleThreadedExecutor(context=context)
     return EventsExecutor(context=context)
+
+
+class ThrottledLogger:
+    """A node's log lines for bad input at run time: at most one per site and ``period_s``.
+
+    rclpy's own ``throttle_duration_sec`` finds its call site by inspecting the caller's
+    frames on every call, also on those it drops: 0.1-0.9 ms per call (measured), which a node
+    getting bad input at 1 kHz cannot spend in each period. Here a dropped line costs a dict
+    look-up and a clock read (wall time: the lines of a lockstep run are throttled too).
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        The node's (``node.get_logger()``).
+    period_s : float
+        Shortest time between two lines of a site, s.
+    clock : callable
+        Wall time, s (``time.monotonic``).
+    """
+
+    def __init__(
+        self, logger: object, period_s: float = 1.0, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self._logger = logger
+        self._period_s = period_s
+        self._clock = clock
+        self._last: dict[str, float] = {}
+
+    def _due(self, site: str) -> bool:
+        now = self._clock()
+        last = self._last.get(site)
+        if last is not None and now - last < self._period_s:
+            return False
+        self._last[site] = now
+        return True
+
+    def info(self, site: str, message: str) -> None:
+        """Log ``message`` (INFO) unless ``site`` logged less than ``period_s`` ago."""
+        if self._due(site):
+            self._logger.info(message)
+
+    def warning(self, site: str, message: str) -> None:
+        """Log ``message`` (WARN) unless ``site`` logged less than ``period_s`` ago."""
+        if self._due(site):
+            self._logger.warning(message)
+
+    def error(self, site: str, message: str) -> None:
+        """Log ``message`` (ERROR) unless ``site`` logged less than ``period_s`` ago."""
+        if self._due(site):
+            self._logger.error(message)
 
 
 class StopRequest:

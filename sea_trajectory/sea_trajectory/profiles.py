@@ -30,7 +30,6 @@ References
 
 from __future__ import annotations
 
-import bisect
 import math
 
 import numpy as np
@@ -144,15 +143,8 @@ class Profile:
             Rows: position (rad), velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3),
             snap (rad/s^4), truncated to ``order + 1`` rows.
         """
-        t = check_scalar("t", t)
-        order = _check_order(order)
-        # bisect_right: a time on a breakpoint belongs to the piece that starts there.
-        piece = bisect.bisect_right(self.breakpoints, t)
-        u = min(max(t - self._origins[piece], 0.0), self._lengths[piece])
-        shape = self._coeffs[piece, : order + 1] @ (u**self._powers)
-        out = np.multiply.outer(shape, self._dq)
-        out[0] += self.q0
-        return out
+        # One formula for one time and for many (bit for bit the same samples).
+        return self.sample_many(np.array([check_scalar("t", t)]), order)[0]
 
     def sample_many(self, times: np.ndarray, order: int = MAX_ORDER) -> np.ndarray:
         """Return the reference and its time derivatives at many times, vectorised.
@@ -173,6 +165,7 @@ class Profile:
         if times.ndim != 1 or not np.all(np.isfinite(times)):
             raise ParameterError("times", times, "a 1-D array of finite numbers")
         order = _check_order(order)
+        # side="right": a time on a breakpoint belongs to the piece that starts there.
         piece = np.searchsorted(self.breakpoints, times, side="right")
         u = np.clip(times - self._origins[piece], 0.0, self._lengths[piece])
         shape = np.einsum(

@@ -26,7 +26,11 @@ from sea_trajectory.profiles import (
     TrapezoidalProfile,
     make_profile,
 )
-from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, MAX_WINDOW_SAMPLES
+from sea_trajectory.window import (
+    DEFAULT_WINDOW_SAMPLES,
+    DEFAULT_WINDOW_STRIDE,
+    MAX_WINDOW_SAMPLES,
+)
 
 START_ON = ("first_state", "first_command", "trigger")
 #: Profile kinds timed by t_accel, t_cruise, t_decel; the others (polynomials) by duration.
@@ -83,6 +87,16 @@ def trajectory_decls() -> list[ParamDecl]:
             "samples of each reference message after the state's own: the controller has the "
             "sample of every state up to this many periods after the newest message it got "
             "(a late message costs nothing), 1",
+            1,
+            MAX_WINDOW_SAMPLES,
+            True,
+        ),
+        ParamDecl(
+            "window_stride",
+            DEFAULT_WINDOW_STRIDE,
+            "states between two windows: a window is published on a state when the samples "
+            "published so far reach at most window_samples - window_stride periods past it "
+            "(and on the first state, and on a re-sent one); at most window_samples",
             1,
             MAX_WINDOW_SAMPLES,
             True,

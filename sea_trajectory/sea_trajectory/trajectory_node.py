@@ -27,6 +27,7 @@ from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
+    ThrottledLogger,
     diagnostic_status,
     make_executor,
     period_ns,
@@ -40,7 +41,9 @@ from sea_plant.ros_params import (
     declare_names,
     parse_help,
 )
+from sea_plant.validation import ParameterError
 from sea_trajectory.schedule import schedule_from_values, trajectory_decls
+from sea_trajectory.window import window_due
 from sea_trajectory.window_cdr import WindowEncoder
 
 NODE_NAME = "trajectory_node"
@@ -52,14 +55,15 @@ STATE_QOS = reliable_qos(10)
 
 
 class TrajectoryNode(Node):
-    """Publishes the reference of one profile: on each plant state, the window of samples ahead.
+    """Publishes the reference of one profile: on the plant's states, windows of samples ahead.
 
     Topics (relative names):
 
     - subscribes ``joint_states`` (sensor_msgs/JointState, :data:`STATE_QOS`: RELIABLE,
       KEEP_LAST 10): only ``header.stamp`` is used, it paces the node.
     - publishes ``reference`` (trajectory_msgs/JointTrajectory, :data:`REFERENCE_QOS`, the
-      loop QoS :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`), on the state stamped ``t``
+      loop QoS :data:`~sea_plant.ros_common.LOOP_PUBLISHER_QOS`), on every
+      ``window_stride``-th state (:func:`~sea_trajectory.window.window_due`), stamped ``t``,
       a window of ``window_samples + 1`` points: ``header.stamp`` = ``t``; point ``k`` has
       ``time_from_start`` = ``k sample_period`` and is the sample for ``s = t + k
       sample_period`` (the ROS convention: a point is for ``header.stamp +
@@ -78,17 +82,19 @@ class TrajectoryNode(Node):
       nan before it); ``trajectory_node: inputs`` with ``older`` (states older than the
       previous, ignored) and ``undecodable``, WARN when either grew in the period.
 
-    Timing: one window per state, the controller samples it at the stamps of the states that
-    follow (:class:`sea_trajectory.window.ReferenceTrack`): a window that comes after its
-    state, or a state the node never saw, leaves the controller with the samples it needs
-    for ``window_samples`` periods. A state with the stamp of the previous one (the lockstep
-    plant re-sends its first state until a command comes) gets the same window again. A
+    Timing: a window on the first state, then whenever the samples published so far reach at
+    most ``window_samples - window_stride`` periods past the state (every ``window_stride``-th
+    state, default 10: 100 windows a second at 1 kHz); the controller samples the windows at
+    the stamps of the states (:class:`sea_trajectory.window.ReferenceTrack`): a window that
+    comes late, or is lost, leaves the controller with the samples it needs for another
+    ``window_samples - window_stride`` periods. A state with the stamp of the previous one
+    (the lockstep plant re-sends its first state until a command comes, and while inactive)
+    gets the same window again, for a controller that started after the first one. A
     published sample is never revised: the origin ``t0`` is the stamp of the first state
     (``start_on:=first_state``), or, after a trigger or the first torque command, the time of
-    the first sample not yet published then (the first state's if none came yet, else
-    ``window_samples + 1`` periods after the last state). Before the origin the samples hold
-    ``start_position`` with zero derivatives. With ``repeat`` the motion goes back and forth
-    (:class:`~sea_trajectory.schedule.ReferenceSchedule`).
+    the first sample not yet published then (the first state's if none came yet). Before the
+    origin the samples hold ``start_position`` with zero derivatives. With ``repeat`` the
+    motion goes back and forth (:class:`~sea_trajectory.schedule.ReferenceSchedule`).
 
     Parameters (ROS, all read-only)
     -------------------------------
@@ -112,6 +118,8 @@ class TrajectoryNode(Node):
         Spacing of a window's samples (the plant's sample period), > 0, a whole number of ns.
     window_samples : int, default 20 (:data:`DEFAULT_WINDOW_SAMPLES`)
         Samples of a window after the state's own, in [1, 1000].
+    window_stride : int, default 10 (:data:`DEFAULT_WINDOW_STRIDE`)
+        States between two windows, in [1, window_samples].
     joint_position_min, joint_position_max : float lists, rad, default [-pi], [pi]
         Joint range, one value for every joint or one per joint (the controller's
         parameters of the same names): a start or goal position outside it stops the node at
@@ -138,8 +146,15 @@ class TrajectoryNode(Node):
         self._last_state_ns: int | None = None
         #: Counts since the start: states received, windows published, states ignored.
         self.states = self.published = self.older = self.undecodable = 0
+        self.throttled = ThrottledLogger(self.get_logger())
         self._reported = (time.monotonic(), 0, 0)  # (wall s, states, ignored) at the report
         self._window = values["window_samples"]
+        stride = values["window_stride"]
+        if stride > self._window:
+            raise ParameterError("window_stride", stride, f"[1, window_samples = {self._window}]")
+        #: The lead of :func:`window_due`, ns; the time of the last sample published.
+        self._margin_ns = (self._window - stride) * self._period_ns
+        self._published_end_ns: int | None = None
         # Point k is for header.stamp + k dt. The bytes are written by a WindowEncoder (a
         # twentieth of rclpy's serialization of the message at 21 points).
         self._offsets_ns = [k * self._period_ns for k in range(self._window + 1)]
@@ -180,31 +195,31 @@ class TrajectoryNode(Node):
             t = joint_state_stamp_ns(data)
         except ValueError as exc:
             self.undecodable += 1
-            self.get_logger().warn(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("undecodable", f"undecodable joint_states: {exc}")
             return
         last = self._last_state_ns
         self.states += 1
         if last is not None and t < last:
             self.older += 1
-            self.get_logger().warn(
-                f"joint_states stamp {t} ns older than the previous {last} ns: ignored",
-                throttle_duration_sec=1.0,
+            self.throttled.warning(
+                "older", f"joint_states stamp {t} ns older than the previous {last} ns: ignored"
             )
             return
         if last is None and self._armed:
             self.t0_ns = t
         self._last_state_ns = t
-        self._publish(t)
+        if window_due(t, last, self._published_end_ns, self._margin_ns):
+            self._publish(t)
 
     def _start(self) -> tuple[bool, str]:
         """Arm the origin now: the first sample not yet published (or the first state)."""
         if self._armed:
             return False, "already started"
         self._armed = True
-        if self._last_state_ns is None:
+        if self._published_end_ns is None:
             message = "started: the origin is the first state's stamp"
         else:
-            self.t0_ns = self._last_state_ns + (self._window + 1) * self._period_ns
+            self.t0_ns = self._published_end_ns + self._period_ns
             message = f"started: origin t0 = {self.t0_ns} ns"
         self.get_logger().info(message)
         return True, message
@@ -219,11 +234,19 @@ class TrajectoryNode(Node):
         self._start()
         self.destroy_subscription(self._command_sub)
 
-    def _sample(self, time_ns: int) -> np.ndarray:
-        """Rows position, velocity, acceleration (3, N) of the reference at ``time_ns``."""
-        if self.t0_ns is None or time_ns < self.t0_ns:
-            return self._hold
-        return self.schedule.sample((time_ns - self.t0_ns) / 1e9)
+    def _samples_at(self, times_ns: list[int]) -> np.ndarray:
+        """Rows position, velocity, acceleration (M, 3, N) of the reference at ``times_ns``.
+
+        One vectorised call for a window's new samples (10 scalar calls took 250 us, this
+        40 us).
+        """
+        rows = np.repeat(self._hold[None], len(times_ns), axis=0)
+        if self.t0_ns is not None:
+            tau = (np.array(times_ns, dtype=np.int64) - self.t0_ns) / 1e9
+            started = tau >= 0.0
+            if started.any():
+                rows[started] = self.schedule.sample_many(tau[started], 2)
+        return rows
 
     def _publish(self, stamp: int) -> None:
         """The window of the state stamped ``stamp`` (ns)."""
@@ -231,14 +254,13 @@ class TrajectoryNode(Node):
         # Samples before this window are not sent again (states only move forward).
         for old in [s for s in cache if s < stamp]:
             del cache[old]
-        rows = []
-        for offset in self._offsets_ns:
-            time_ns = stamp + offset
-            sample = cache.get(time_ns)
-            if sample is None:
-                sample = cache[time_ns] = self._sample(time_ns)
-            rows.append(sample)
-        self._publisher.publish(self._encoder.encode(stamp, np.stack(rows)))
+        times = [stamp + offset for offset in self._offsets_ns]
+        new = [t for t in times if t not in cache]
+        if new:
+            cache.update(zip(new, self._samples_at(new), strict=True))
+        rows = np.stack([cache[t] for t in times])
+        self._publisher.publish(self._encoder.encode(stamp, rows))
+        self._published_end_ns = times[-1]
         self.published += 1
 
     def diagnostic_statuses(self) -> list[DiagnosticStatus]:

@@ -1,12 +1,13 @@
 """The reference as the controller holds it: samples for future instants, sampled at any time.
 
-The trajectory node publishes, on each state stamped ``t``, a *window*: the samples of the
+The trajectory node publishes, on a state stamped ``t``, a *window*: the samples of the
 reference (position, velocity, acceleration of every joint) for ``t, t + dt, ..., t + W dt``
-(``docs/model.md``, "The reference window"). The controller keeps what the windows brought
-(:class:`ReferenceTrack`) and, for each state, takes the sample at the state's own stamp,
-never one for another instant: a window that comes late still holds the sample of the
-states that overtook it. This is how ros2_controllers' joint_trajectory_controller samples
-the trajectory it holds at the controller's own time.
+(``docs/model.md``, "The reference window"), on every ``S``-th state (:func:`window_due`).
+The controller keeps what the windows brought (:class:`ReferenceTrack`) and, for each
+state, takes the sample at the state's own stamp, never one for another instant: a window
+that comes late still holds the sample of the states that overtook it. This is how
+ros2_controllers' joint_trajectory_controller samples the trajectory it holds at the
+controller's own time.
 
 Sampling (:meth:`ReferenceTrack.sample`), in order of preference:
 
@@ -41,6 +42,11 @@ DEFAULT_MAX_EXTRAPOLATION_S = 0.01
 #: node): 20 periods, 20 ms at 1 kHz, the default ``state_timeout`` of the controller, so that
 #: a reference message may be as late as a state may be old.
 DEFAULT_WINDOW_SAMPLES = 20
+#: Default states between two windows (``window_stride``): a window every 10 ms at 1 kHz, each
+#: reaching 10 periods past the next one's state, so one late or lost window costs nothing. A
+#: window on every state cost the real-time loop a message, a wake-up of the controller and of
+#: the recorder per period (README, Performance).
+DEFAULT_WINDOW_STRIDE = 10
 #: Largest window (samples after the state's own): a bound on the message size.
 MAX_WINDOW_SAMPLES = 1000
 #: Rows of a sample handed to a controller: position, velocity, acceleration, jerk, snap.
@@ -80,6 +86,33 @@ def hermite_quintic(p0, v0, a0, p1, v1, a1, h: float, s: float) -> np.ndarray:
     velocity = v0 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
     acceleration = 2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
     return np.stack([position, velocity, acceleration])
+
+
+def window_due(
+    stamp_ns: int, previous_ns: int | None, published_end_ns: int | None, margin_ns: int
+) -> bool:
+    """Whether the state stamped ``stamp_ns`` gets a window (the trajectory node's schedule).
+
+    A window is due on the first state; on a state re-sent with the previous one's stamp
+    (the lockstep plant re-sends ``t_0`` until a command comes, for a controller that started
+    after the first window); and when the samples published so far reach at most
+    ``margin_ns`` past the state: ``margin_ns = (window_samples - window_stride) dt`` makes it
+    every ``window_stride``-th state when no state is missing, and the next state after a gap.
+
+    Parameters
+    ----------
+    stamp_ns, previous_ns : int, int or None
+        The state's stamp and the previous state's (None for the first), ns.
+    published_end_ns : int or None
+        Time of the last sample published, ns (None before the first window).
+    margin_ns : int
+        Lead kept, ns, >= 0.
+    """
+    return (
+        published_end_ns is None
+        or stamp_ns == previous_ns
+        or published_end_ns - stamp_ns <= margin_ns
+    )
 
 
 class ReferenceTrack:
