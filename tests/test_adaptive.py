@@ -11,12 +11,12 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import CONTROLLERS, make_controller
 from sea_controller.adaptive import (
-    ADAPTIVE_GAIN_SPECS,
+    ADAPTIVE_GAIN_DECLS,
     AdaptiveDscController,
     AdaptiveDscGains,
     LinkRegressor,
 )
-from sea_controller.backstepping import CHOICE_GAINS, DscController, DscGains
+from sea_controller.backstepping import DscController, DscGains
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
 from sea_plant.codegen import arguments, stack, stack_matrix
 from sea_plant.model import link_terms
@@ -355,10 +355,11 @@ def test_registry_gains_and_estimate_names():
     assert ctrl.estimate_names[0] == "W11+I1/K1" and ctrl.estimate_names[-1] == "J3"
     lo, hi = ctrl.estimate_bounds
     assert np.all(lo <= ctrl.estimates) and np.all(ctrl.estimates <= hi)
-    # Every gain of the class has a spec (or choices), so that a node can declare it.
-    names = set(AdaptiveDscGains().to_dict()) - set(CHOICE_GAINS)
-    assert names <= set(AdaptiveDscGains.specs)
-    assert set(ADAPTIVE_GAIN_SPECS) <= names
+    # Every gain of the class (choices included) has a declaration, so that a node can
+    # declare it.
+    names = set(AdaptiveDscGains().to_dict())
+    assert names <= set(AdaptiveDscGains.decls)
+    assert set(ADAPTIVE_GAIN_DECLS) <= names
 
 
 @pytest.mark.parametrize(

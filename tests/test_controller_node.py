@@ -884,8 +884,13 @@ def test_gain_change_keeps_the_estimates_and_restarts_the_gains_only_with_a_new_
 @pytest.mark.parametrize("kind", sorted(NODE_NAMES))
 def test_sea_sim_knows_every_node_setting_that_is_not_a_gain(kind):
     """`sea sim` reads the same YAML controller sections: it must tell settings from gains."""
-    from sea_bringup_scripts.config import CONTROLLER_NODE_SETTINGS
+    from sea_bringup_scripts.config import split_controller_params
+    from sea_controller.node_params import SETTING_NAMES
 
     names = [d.name for d in parameter_decls(kind)]
     settings = {n for n in names if not n.startswith("nominal.") and n not in gain_names(kind)}
-    assert settings <= set(CONTROLLER_NODE_SETTINGS)
+    assert settings <= set(SETTING_NAMES)
+    # A section that sets every setting (to its default) has no gains for sea sim.
+    decls = parameter_decls(kind)
+    section = {d.name: d.default for d in decls if d.name in settings}
+    assert split_controller_params(section)[1] == {}

@@ -46,7 +46,7 @@ class FlakyTransport(LoopbackTransport):
     def from_parameters(cls, declare):
         transport = super().from_parameters(declare)
         values = declare([
-            ParamDecl("bad_every", 10, "every n-th measurement is NaN", 1, 1000),
+            ParamDecl("bad_every", 10, "every n-th measurement is NaN", lo=1, hi=1000),
             ParamDecl("open_error", "", "open raises OSError with this text if not empty"),
         ])
         transport.bad_every, transport.open_error = values["bad_every"], values["open_error"]

@@ -21,7 +21,7 @@ MARKER = re.compile(r"(<!-- params:(\w+) -->\n)(.*?)(<!-- /params -->)", re.S)
 def declarations() -> dict[str, list]:
     """Every node's parameter declarations, by node name."""
     from sea_bringup_scripts.recorder_node import RECORDER_DECLS
-    from sea_controller.controller_node import parameter_decls
+    from sea_controller.node_params import parameter_decls
     from sea_plant.driver import LoopbackTransport, driver_decls
     from sea_plant.plant_node import plant_decls
     from sea_trajectory.schedule import trajectory_decls
@@ -43,7 +43,7 @@ def table(decls: list) -> str:
     for d in decls:
         allowed = d.allowed.replace(" | ", " or ")
         ro = "yes" if d.read_only else "no (validated at run time)"
-        lines.append(f"| `{d.name}` | `{d.default!r}` | {d.description} | {allowed} | {ro} |")
+        lines.append(f"| `{d.name}` | `{d.default!r}` | {d.meaning} | {allowed} | {ro} |")
     return "\n".join(lines) + "\n"
 
 

@@ -21,8 +21,9 @@ import yaml
 
 from sea_bringup_scripts.errors import InputError, one_line
 from sea_controller import NODE_NAMES, make_controller
-from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
-from sea_plant.param_table import section_values
+from sea_controller.node_params import SETTING_NAMES, SETTINGS_DECLS
+from sea_plant import PHYSICS_DECLS, SeaModel, SeaParams
+from sea_plant.param_table import section_values, without_names
 from sea_plant.validation import ParameterError
 from sea_trajectory import Profile
 from sea_trajectory.schedule import ReferenceSchedule, schedule_from_values, trajectory_decls
@@ -188,42 +189,24 @@ def namespaced_config(path: str | Path, out: Path) -> Path:
 
 def physics_params(params: dict, prefix: str = "") -> SeaParams:
     """The :class:`SeaParams` fields found (optionally under ``prefix``) in a parameter dict."""
-    return SeaParams(**{k: params[prefix + k] for k in SEA_PARAM_SPECS if prefix + k in params})
-
-
-#: Parameters of a controller node that are neither its nominal model nor gains of the
-#: control law (node settings: ROS timing, limits, watchdog, lifecycle); ``sea sim`` leaves
-#: them out.
-#: ``tests/test_controller_node.py`` checks this list against the node's declarations.
-CONTROLLER_NODE_SETTINGS = (
-    "control_period",
-    "wait_for_reference",
-    "max_extrapolation",
-    "diagnostics_period",
-    "torque_limit",
-    "torque_rate_limit",
-    "state_timeout",
-    "joint_position_min",
-    "joint_position_max",
-    "autostart",
-    "joint_names",
-    "motor_names",
-    "use_sim_time",
-)
+    return SeaParams(**{k: params[prefix + k] for k in PHYSICS_DECLS if prefix + k in params})
 
 
 def split_controller_params(params: dict) -> tuple[SeaParams, dict, float]:
     """Nominal model, gains and control period (s) from a controller node's parameters.
 
-    Every other key is a gain: an unknown one (a typo) is rejected when the gains are built.
+    Read through the controller nodes' table (:mod:`sea_controller.node_params`): the keys
+    under ``nominal.`` are the nominal model, those of
+    :data:`~sea_controller.node_params.SETTING_NAMES` the node settings
+    (validated as the node validates them, the node's defaults for those left out), every
+    other key a gain: an unknown one (a typo) is rejected when the gains are built.
     """
+    settings = section_values(without_names(SETTINGS_DECLS), params)
     nominal = physics_params(params, "nominal.")
     gains = {
-        k: v
-        for k, v in params.items()
-        if not k.startswith("nominal.") and k not in CONTROLLER_NODE_SETTINGS
+        k: v for k, v in params.items() if not k.startswith("nominal.") and k not in SETTING_NAMES
     }
-    return nominal, gains, float(params.get("control_period", 1e-3))
+    return nominal, gains, settings["control_period"]
 
 
 @dataclass

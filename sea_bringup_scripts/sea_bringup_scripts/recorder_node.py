@@ -122,7 +122,13 @@ RECORDER_DECLS = (
         "topics", list(DEFAULT_TOPICS), "topics to record (names ending in a known topic name)"
     ),
     ParamDecl(
-        "chunk_duration", 0.5, "longest log-time span of an MCAP chunk, s", 0.0, 3600.0, True
+        "chunk_duration",
+        0.5,
+        "longest log-time span of an MCAP chunk",
+        unit="s",
+        lo=0.0,
+        hi=3600.0,
+        lo_open=True,
     ),
 )
 

@@ -46,62 +46,69 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from sea_controller.backstepping import (
-    GAIN_SPECS,
+    GAIN_DECLS,
     DscController,
     DscGains,
     FilterState,
 )
 from sea_plant import SeaModel, SeaParams
 from sea_plant.model import ModelConstants, link_terms
-from sea_plant.params import ParamSpec
-from sea_plant.validation import check_scalar
+from sea_plant.param_table import ParamDecl
 
-#: The gains the adaptive controller adds to DSC-BC's, as :data:`GAIN_SPECS` entries.
-ADAPTIVE_GAIN_SPECS: dict[str, ParamSpec] = {
-    "adapt_gain": ParamSpec(
-        "adaptation gain of the link-side estimates Theta_i = p / K_i of joint i: initial "
-        "least-squares gain in units of each estimate's squared box half-width (0: DSC-BC)",
-        "1/rad^2",
-        0.0,
-        None,
-        False,
-        True,
-    ),
-    "ident_gain": ParamSpec(
-        "weight of the filtered prediction error of the link and motor equations against the "
-        "tracking errors e2, e4 in the updates",
-        "1/s",
-        0.0,
-        None,
-        False,
-        False,
-    ),
-    "ident_bandwidth": ParamSpec(
-        "bandwidth lambda of the filter lambda / (s + lambda) of the prediction error",
-        "rad/s",
-        0.0,
-        None,
-        True,
-        False,
-    ),
-    "adapt_gain_motor": ParamSpec(
-        "adaptation gain of the motor-side estimates K_i, J_i of joint i, as adapt_gain (0: "
-        "the nominal K, J in the torque law)",
-        "1/(N m rad)",
-        0.0,
-        None,
-        False,
-        True,
-    ),
-    "adapt_bound": ParamSpec(
-        "projection box: every nominal physical parameter within +-adapt_bound (relative, "
-        "< 1) of the true one",
-        "1",
-        0.0,
-        1.0,
-        False,
-        False,
-    ),
+#: The gains the adaptive controller adds to DSC-BC's, as :data:`GAIN_DECLS` entries.
+ADAPTIVE_GAIN_DECLS: dict[str, ParamDecl] = {
+    d.name: d
+    for d in (
+        ParamDecl(
+            "adapt_gain",
+            0.1,
+            "adaptation gain of the link-side estimates Theta_i = p / K_i of joint i: initial "
+            "least-squares gain in units of each estimate's squared box half-width (0: DSC-BC)",
+            unit="1/rad^2",
+            lo=0.0,
+            read_only=False,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "ident_gain",
+            1000.0,
+            "weight of the filtered prediction error of the link and motor equations against "
+            "the tracking errors e2, e4 in the updates",
+            unit="1/s",
+            lo=0.0,
+            read_only=False,
+        ),
+        ParamDecl(
+            "ident_bandwidth",
+            50.0,
+            "bandwidth lambda of the filter lambda / (s + lambda) of the prediction error",
+            unit="rad/s",
+            lo=0.0,
+            lo_open=True,
+            read_only=False,
+        ),
+        ParamDecl(
+            "adapt_gain_motor",
+            0.0,
+            "adaptation gain of the motor-side estimates K_i, J_i of joint i, as adapt_gain "
+            "(0: the nominal K, J in the torque law)",
+            unit="1/(N m rad)",
+            lo=0.0,
+            read_only=False,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "adapt_bound",
+            0.6,
+            "projection box: every nominal physical parameter within +-adapt_bound (relative, "
+            "< 1) of the true one",
+            unit="1",
+            lo=0.0,
+            hi=1.0,
+            hi_open=True,
+            read_only=False,
+        ),
+    )
 }
 
 
@@ -229,7 +236,7 @@ def estimated_link_terms(rows: list[ModelConstants], K: list, q: list, qd: list)
 class AdaptiveDscGains(DscGains):
     """DSC-BC gains plus the adaptation gains and the projection bound.
 
-    Units and ranges in :data:`ADAPTIVE_GAIN_SPECS`; tuning in ``docs/robustness.md``.
+    Units, ranges and defaults in :data:`ADAPTIVE_GAIN_DECLS`; tuning in ``docs/robustness.md``.
 
     Attributes
     ----------
@@ -248,17 +255,13 @@ class AdaptiveDscGains(DscGains):
         within ``+-adapt_bound`` of the true one.
     """
 
-    adapt_gain: list[float] | float = 0.1
-    adapt_gain_motor: list[float] | float = 0.0
-    ident_gain: float = 1000.0
-    ident_bandwidth: float = 50.0
-    adapt_bound: float = 0.6
+    adapt_gain: list[float] | float = ADAPTIVE_GAIN_DECLS["adapt_gain"].default
+    adapt_gain_motor: list[float] | float = ADAPTIVE_GAIN_DECLS["adapt_gain_motor"].default
+    ident_gain: float = ADAPTIVE_GAIN_DECLS["ident_gain"].default
+    ident_bandwidth: float = ADAPTIVE_GAIN_DECLS["ident_bandwidth"].default
+    adapt_bound: float = ADAPTIVE_GAIN_DECLS["adapt_bound"].default
 
-    specs: ClassVar[dict[str, ParamSpec]] = {**GAIN_SPECS, **ADAPTIVE_GAIN_SPECS}
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_scalar("adapt_bound", self.adapt_bound, 0.0, 1.0, hi_open=True)
+    decls: ClassVar[dict[str, ParamDecl]] = {**GAIN_DECLS, **ADAPTIVE_GAIN_DECLS}
 
 
 class Adaptation(NamedTuple):

@@ -49,7 +49,7 @@ from sea_controller.laws import bc_torque, dsc_step, motor_angle_series, start_f
 from sea_plant import SeaModel
 from sea_plant.codegen import arguments, stack
 from sea_plant.model import ModelKernel, leading_shape, link_terms
-from sea_plant.params import ParamSpec
+from sea_plant.param_table import ParamDecl
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
 ROBUST_KINDS = ("sign", "tanh")
@@ -57,75 +57,108 @@ ROBUST_KINDS = ("sign", "tanh")
 #: (the paper's eq. 11), or one lag behind them (bumpless when started mid-motion).
 FILTER_STARTS = ("input", "lagged")
 
-#: The gains that take one of a few words: their choices and description.
-CHOICE_GAINS: dict[str, tuple[tuple[str, ...], str]] = {
-    "robust": (
-        ROBUST_KINDS,
-        "robust switching term s(e) of eq. (19), (38), 'sign' (the paper's sgn) or 'tanh' "
-        "(boundary layer of width boundary_width)",
-    ),
-    "filter_start": (
-        FILTER_STARTS,
-        "start of the DSC filters: 'input' (Fi(0) = Fib(0), the paper's eq. 11) or 'lagged' "
-        "(Fi = Fib - tau_i Fib': a controller started mid-motion commands what a running one "
-        "would, docs/safety.md); DSC-BC only",
-    ),
+
+def _rate(name: str, default: float, what: str) -> ParamDecl:
+    """A decay rate ``c_i`` of the chain, 1/s, > 0, one per joint."""
+    return ParamDecl(
+        name, default, what, unit="1/s", lo=0.0, lo_open=True, read_only=False, per_joint=True
+    )
+
+
+def _tau(name: str, default: float, what: str) -> ParamDecl:
+    """A DSC filter time constant ``tau_i``, s, > 0 (and > the control period), one per joint."""
+    return ParamDecl(
+        name, default, what, unit="s", lo=0.0, lo_open=True, read_only=False, per_joint=True
+    )
+
+
+#: The gains table: every gain with its description (paper symbol), unit, range or choices
+#: and default; changeable while a node runs. The gains classes take their fields' defaults
+#: from it and validate against it; the controller nodes declare the fields of their class.
+GAIN_DECLS: dict[str, ParamDecl] = {
+    d.name: d
+    for d in (
+        _rate("c1", 180.0, "c1, decay rate of the link position error e1, eq. (9)"),
+        _rate("c2", 170.0, "c2, decay rate of the link velocity error e2, eq. (19)"),
+        _rate("c3", 36.0, "c3, decay rate of the motor angle error e3, eq. (28)"),
+        _rate("c4", 215.0, "c4, decay rate of the motor velocity error e4, eq. (38)"),
+        ParamDecl(
+            "delta_q",
+            0.2,
+            "delta_q, robust gain on s(e2): bound of the link-side model error, eq. (19)",
+            unit="N m",
+            lo=0.0,
+            read_only=False,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "delta_theta",
+            0.1,
+            "delta_theta, robust gain on s(e4): bound of the motor-side model error, eq. (38)",
+            unit="N m",
+            lo=0.0,
+            read_only=False,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "robust",
+            "tanh",
+            "robust switching term s(e) of eq. (19), (38), 'sign' (the paper's sgn) or 'tanh' "
+            "(boundary layer of width boundary_width)",
+            choices=ROBUST_KINDS,
+            read_only=False,
+        ),
+        ParamDecl(
+            "boundary_width",
+            0.5,
+            "width of the tanh boundary layer of the robust terms (e2, e4 are velocity errors)",
+            unit="rad/s",
+            lo=0.0,
+            lo_open=True,
+            read_only=False,
+        ),
+        _tau("tau1", 0.015, "tau1, time constant of the filter of F1, eq. (11); DSC-BC only"),
+        _tau("tau2", 0.003, "tau2, time constant of the filter of F2, eq. (21); DSC-BC only"),
+        _tau("tau3", 0.0017, "tau3, time constant of the filter of F3, eq. (31); DSC-BC only"),
+        ParamDecl(
+            "filter_start",
+            "lagged",
+            "start of the DSC filters: 'input' (Fi(0) = Fib(0), the paper's eq. 11) or 'lagged' "
+            "(Fi = Fib - tau_i Fib': a controller started mid-motion commands what a running "
+            "one would, docs/safety.md); DSC-BC only",
+            choices=FILTER_STARTS,
+            read_only=False,
+        ),
+    )
 }
 
 
-#: Every gain with its description (paper symbol), unit and range (``ParamSpec`` as for physics).
-GAIN_SPECS: dict[str, ParamSpec] = {
-    "c1": ParamSpec(
-        "c1, decay rate of the link position error e1, eq. (9)", "1/s", 0.0, None, True, True
-    ),
-    "c2": ParamSpec(
-        "c2, decay rate of the link velocity error e2, eq. (19)", "1/s", 0.0, None, True, True
-    ),
-    "c3": ParamSpec(
-        "c3, decay rate of the motor angle error e3, eq. (28)", "1/s", 0.0, None, True, True
-    ),
-    "c4": ParamSpec(
-        "c4, decay rate of the motor velocity error e4, eq. (38)", "1/s", 0.0, None, True, True
-    ),
-    "delta_q": ParamSpec(
-        "delta_q, robust gain on s(e2): bound of the link-side model error, eq. (19)",
-        "N m",
-        0.0,
-        None,
-        False,
-        True,
-    ),
-    "delta_theta": ParamSpec(
-        "delta_theta, robust gain on s(e4): bound of the motor-side model error, eq. (38)",
-        "N m",
-        0.0,
-        None,
-        False,
-        True,
-    ),
-    "boundary_width": ParamSpec(
-        "width of the tanh boundary layer of the robust terms (e2, e4 are velocity errors)",
-        "rad/s",
-        0.0,
-        None,
-        True,
-        False,
-    ),
-    "tau1": ParamSpec(
-        "tau1, time constant of the filter of F1, eq. (11); DSC-BC only", "s", 0.0, None, True, True
-    ),
-    "tau2": ParamSpec(
-        "tau2, time constant of the filter of F2, eq. (21); DSC-BC only", "s", 0.0, None, True, True
-    ),
-    "tau3": ParamSpec(
-        "tau3, time constant of the filter of F3, eq. (31); DSC-BC only", "s", 0.0, None, True, True
-    ),
-}
+def check_gains(gains: object) -> None:
+    """Validate every field of a gains dataclass against its class's ``decls``.
+
+    A per-joint gain is one number (every joint) or a list; any other gain one number or
+    one of its choices.
+
+    Raises
+    ------
+    ParameterError
+        For the first field out of its range or choices.
+    """
+    for f in fields(gains):
+        d = type(gains).decls[f.name]
+        value = getattr(gains, f.name)
+        if d.choices is not None:
+            if value not in d.choices:
+                raise ParameterError(f.name, value, f"one of {list(d.choices)}")
+        elif d.per_joint and not np.isscalar(value):
+            check_vector(f.name, value, None, **d.bounds)
+        else:
+            check_scalar(f.name, value, **d.bounds)
 
 
 @dataclass(frozen=True)
 class BacksteppingGains:
-    """Gains of the backstepping chain; units and ranges in :data:`GAIN_SPECS`.
+    """Gains of the backstepping chain; units, ranges and defaults in :data:`GAIN_DECLS`.
 
     Per-joint gains are a list of length N or one scalar for every joint.
 
@@ -142,43 +175,32 @@ class BacksteppingGains:
         Width of the boundary layer (rad/s), > 0.
     """
 
-    c1: list[float] | float = 180.0
-    c2: list[float] | float = 170.0
-    c3: list[float] | float = 36.0
-    c4: list[float] | float = 215.0
-    delta_q: list[float] | float = 0.2
-    delta_theta: list[float] | float = 0.1
-    robust: str = "tanh"
-    boundary_width: float = 0.5
+    c1: list[float] | float = GAIN_DECLS["c1"].default
+    c2: list[float] | float = GAIN_DECLS["c2"].default
+    c3: list[float] | float = GAIN_DECLS["c3"].default
+    c4: list[float] | float = GAIN_DECLS["c4"].default
+    delta_q: list[float] | float = GAIN_DECLS["delta_q"].default
+    delta_theta: list[float] | float = GAIN_DECLS["delta_theta"].default
+    robust: str = GAIN_DECLS["robust"].default
+    boundary_width: float = GAIN_DECLS["boundary_width"].default
 
-    #: The specs that validate the fields; a subclass with more gains extends it.
-    specs: ClassVar[dict[str, ParamSpec]] = GAIN_SPECS
+    #: The table that validates the fields (one entry per field); a subclass with more gains
+    #: extends it.
+    decls: ClassVar[dict[str, ParamDecl]] = GAIN_DECLS
 
     def __post_init__(self) -> None:
-        for name, (choices, _) in CHOICE_GAINS.items():
-            value = getattr(self, name, None)
-            if value is not None and value not in choices:
-                raise ParameterError(name, value, f"one of {list(choices)}")
-        for f in fields(self):
-            spec = self.specs.get(f.name)
-            value = getattr(self, f.name)
-            if spec is None:
-                continue
-            if np.isscalar(value):
-                check_scalar(f.name, value, spec.lo, spec.hi, lo_open=spec.lo_open)
-            else:
-                check_vector(f.name, value, None, spec.lo, spec.hi, lo_open=spec.lo_open)
+        check_gains(self)
 
     def per_joint(self, n: int) -> dict[str, np.ndarray]:
         """Validated per-joint gain arrays of shape (n,)."""
         out = {}
         for f in fields(self):
-            spec = self.specs.get(f.name)
-            if spec is None or not spec.per_joint:
+            d = self.decls[f.name]
+            if not d.per_joint:
                 continue
             value = getattr(self, f.name)
             values = [value] * n if np.isscalar(value) else value
-            out[f.name] = check_vector(f.name, values, n, spec.lo, spec.hi, lo_open=spec.lo_open)
+            out[f.name] = check_vector(f.name, values, n, **d.bounds)
         return out
 
     @classmethod
@@ -203,10 +225,10 @@ class DscGains(BacksteppingGains):
     ``filter_start`` is how the filters start (:data:`FILTER_STARTS`, :func:`start_filters`).
     """
 
-    tau1: list[float] | float = 0.015
-    tau2: list[float] | float = 0.003
-    tau3: list[float] | float = 0.0017
-    filter_start: str = "lagged"
+    tau1: list[float] | float = GAIN_DECLS["tau1"].default
+    tau2: list[float] | float = GAIN_DECLS["tau2"].default
+    tau3: list[float] | float = GAIN_DECLS["tau3"].default
+    filter_start: str = GAIN_DECLS["filter_start"].default
 
 
 # -- the controllers: the laws compiled, the state explicit --------------------------------------

@@ -30,7 +30,6 @@ import argparse
 import sys
 import time
 from array import array
-from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
@@ -46,9 +45,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_controller import CONTROLLERS, NODE_NAMES, make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_controller.adaptive import AdaptiveDscController
-from sea_controller.backstepping import CHOICE_GAINS
 from sea_controller.loop_stats import (
     KEY_ARRIVAL,
     KEY_BEYOND_LIMITS,
@@ -76,19 +74,12 @@ from sea_controller.loop_stats import (
     StampMonitor,
     summarize,
 )
-from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
-from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
+from sea_controller.node_params import gain_names, parameter_decls
+from sea_plant import SeaModel
+from sea_plant.actuator_node import FINALIZED_LINGER_S
 from sea_plant.cdr import JointStateView, decode_joint_state
-from sea_plant.param_table import (
-    ParamDecl,
-    help_text,
-    joint_range_decls,
-    name_decls,
-    physics_decls,
-    validate_value,
-    without_names,
-)
-from sea_plant.params import joint_count
+from sea_plant.param_table import help_text, validate_value, without_names
+from sea_plant.params import params_from_values
 from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
@@ -108,8 +99,6 @@ from sea_plant.ros_params import (
 )
 from sea_plant.safety import (
     DEFAULT_JOINT_POSITION_MARGIN,
-    DEFAULT_TORQUE_LIMIT,
-    DEFAULT_TORQUE_RATE_LIMIT,
     TRIPPED,
     JointLimits,
     JointRange,
@@ -118,9 +107,8 @@ from sea_plant.safety import (
     validate_command,
     validate_state,
 )
-from sea_plant.validation import ParameterError, check_vector
+from sea_plant.validation import ParameterError
 from sea_trajectory.window import (
-    DEFAULT_MAX_EXTRAPOLATION_S,
     EXTRAPOLATED,
     INTERPOLATED,
     STAMP_TOLERANCE_NS,
@@ -149,120 +137,8 @@ REFERENCE_CAPACITY = 256
 STATS_CAPACITY = 8192
 
 
-#: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
-AUTOSTART_DECL = next(d for d in actuator_decls() if d.name == "autostart")
-
-
 class InputError(ValueError):
     """A joint_states or reference message the controller cannot use."""
-
-
-def parameter_decls(kind: str) -> list[ParamDecl]:
-    """Every parameter of the ``kind`` ("dsc", "bc", "adaptive") controller node, with defaults.
-
-    Generated from :data:`sea_plant.SEA_PARAM_SPECS` (the nominal model ``nominal.<field>``,
-    read-only, defaults of :class:`~sea_plant.SeaParams`) and the ``specs`` of the kind's gains
-    class (:data:`sea_controller.backstepping.GAIN_SPECS`, plus
-    :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS` for "adaptive"; the fields with their
-    defaults; changeable while running). A gain is one value for every joint. Then the loop's
-    and the limits' parameters (issue 5, ``docs/safety.md``).
-    """
-    if kind not in CONTROLLERS:
-        raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
-    decls = physics_decls("nominal.", what="nominal model: ")
-    gains_cls = CONTROLLERS[kind][1]
-    for f in fields(gains_cls):
-        spec = gains_cls.specs.get(f.name)
-        if spec is None:  # a gain that is one of a few words
-            choices, description = CHOICE_GAINS[f.name]
-            decls.append(
-                ParamDecl(
-                    f.name, f.default, f"gain: {description}", choices=choices, read_only=False
-                )
-            )
-        else:
-            decls.append(
-                ParamDecl(
-                    f.name,
-                    float(f.default),
-                    f"gain: {spec.description}, {spec.unit}",
-                    spec.lo,
-                    spec.hi,
-                    spec.lo_open,
-                    read_only=False,
-                )
-            )
-    decls += [
-        ParamDecl(
-            "control_period",
-            1e-3,
-            "control period, s: step of the DSC filters, each tau_i must exceed it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "wait_for_reference",
-            False,
-            "true (lockstep): a state waits for the reference sample with its stamp (the run "
-            "equals sea sim); false (realtime): a state is answered from the held samples at "
-            "its stamp, interpolated between them, or past the last one extrapolated up to "
-            "max_extrapolation",
-        ),
-        ParamDecl(
-            "max_extrapolation",
-            DEFAULT_MAX_EXTRAPOLATION_S,
-            "realtime: how far past the last held reference sample a state may be answered "
-            "from the constant-acceleration continuation of that sample (the last resort "
-            "when the trajectory node is more than a window late; beyond it, no command), s",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "diagnostics_period",
-            1.0,
-            "period of the diagnostics messages, s of wall-clock time",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "torque_limit",
-            DEFAULT_TORQUE_LIMIT,
-            "largest torque magnitude sent to each motor, N m: commands are clipped to it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "torque_rate_limit",
-            DEFAULT_TORQUE_RATE_LIMIT,
-            "largest change of each motor's torque command, N m/s (over the time between "
-            "the states' stamps): commands are clipped to it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "state_timeout",
-            0.02,
-            "state watchdog, s of the node clock (sim time in lockstep): a state older on "
-            "arrival is ignored; none for this long reports ERROR",
-            0.0,
-            None,
-            True,
-        ),
-        *joint_range_decls(),
-        AUTOSTART_DECL,
-        *name_decls(),
-    ]
-    return decls
-
-
-def gain_names(kind: str) -> list[str]:
-    """Names of the gains of a controller kind (the fields of its gains class)."""
-    return [f.name for f in fields(CONTROLLERS[kind][1])]
 
 
 def carry_over_state(old: object, new: object) -> None:
@@ -385,50 +261,43 @@ class ControllerNode(LifecycleNode):
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
       ``~/get_available_transitions`` (lifecycle_msgs/srv/*), from rclpy's LifecycleNode.
 
-    Parameters (generated by :func:`parameter_decls`; ``--help`` prints them with ranges)
-    ---------------------------------------------------------------------------------------
-    nominal.<field> : read-only, defaults of :class:`~sea_plant.SeaParams` (the paper's Table 1)
-        The controller's own model: ``link_mass`` (kg), ``link_length``, ``link_com`` (m),
-        ``link_inertia``, ``motor_inertia`` (kg m^2), ``spring_stiffness`` (N m/rad), lists of
-        N; ``gravity`` (m/s^2).
-    c1, c2, c3, c4 : float, 1/s, in (0, inf); delta_q, delta_theta : float, N m, in [0, inf)
-        Gains of eq. (9)-(40), one value for every joint; defaults of the gains class.
-    robust : string, ``sign`` or ``tanh``; boundary_width : float, rad/s, in (0, inf)
-        Robust switching term.
-    tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node``, ``adaptive_dsc_node``
-        DSC filter time constants.
-    filter_start : string, ``input`` or ``lagged`` (default); ``dsc_node``, ``adaptive_dsc_node``
-        How the DSC filters start at each (re)start: ``Fi(0) = Fib(0)`` (the paper's) or one
-        lag behind their inputs (bumpless mid-motion, ``docs/safety.md``).
-    adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound : ``adaptive_dsc_node``
-        Adaptation gains and projection bound, :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS`.
-    control_period : float, s, read-only, default 0.001
+    Parameters: the table :func:`~sea_controller.node_params.parameter_decls`
+    ----------------------------------------------------------------------------
+    Types, units, defaults and ranges are the table's (``--help`` and the README print it).
+
+    nominal.<field> : read-only
+        The controller's own model (:data:`~sea_plant.params.PHYSICS_DECLS`): link masses,
+        lengths, centres of mass and inertias, spring stiffnesses, motor inertias (lists of
+        N), gravity.
+    c1..c4, delta_q, delta_theta, robust, boundary_width; tau1..tau3, filter_start (DSC-BC);
+    adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound (adaptive)
+        Gains of eq. (9)-(40), one value for every joint
+        (:data:`~sea_controller.backstepping.GAIN_DECLS`,
+        :data:`~sea_controller.adaptive.ADAPTIVE_GAIN_DECLS`), changeable while running.
+    control_period : read-only
         Nominal period of the states: each tau_i must exceed it, and a step between stamps
         of more than 1.5 periods counts as missed states. (The DSC filters advance over the
         time between the stamps themselves.)
-    wait_for_reference : bool, read-only, default false (true in lockstep)
-        See the notes.
-    max_extrapolation : float, s, read-only, default 0.01
-        See the notes.
-    diagnostics_period : float, s of wall time, read-only, default 1.0
-    torque_limit : float, N m, read-only, default 20.0; torque_rate_limit : float, N m/s,
-    read-only, default 5000.0
+    wait_for_reference, max_extrapolation : read-only
+        See the notes (true in lockstep).
+    diagnostics_period : read-only
+    torque_limit, torque_rate_limit : read-only
         Limits of every motor's command (:class:`~sea_plant.safety.TorqueLimiter`); the rate
         limit applies over the time between the stamps of two commanded states; the first
         command is limited in magnitude only.
-    joint_position_min, joint_position_max : float lists, rad, read-only, default [-pi], [pi]
+    joint_position_min, joint_position_max : read-only
         Joint range, one value for every joint or one per joint
         (:class:`~sea_plant.safety.JointRange`): a reference with a position
         outside it is rejected like a malformed one (logged, counted, no command from it).
-    state_timeout : float, s, read-only, default 0.02
+    state_timeout : read-only
         State watchdog (:class:`~sea_plant.safety.StateWatchdog`) on the node clock: sim time
         with ``use_sim_time`` (lockstep), the ROS (system) clock otherwise, the clock the plant
         stamps with. A state whose stamp is older than this on arrival is ignored; with no
         accepted state for this long the diagnostics report ERROR (checked at each report).
-    autostart : bool, read-only, default true
+    autostart : read-only
         Configure and activate at start; false: stay ``unconfigured`` until a manager
         drives the transitions.
-    joint_names, motor_names : string lists, read-only, default joint1..N, motor1..N
+    joint_names, motor_names : read-only
         The names looked up in ``joint_states`` and ``reference``: N each, unique, non-empty.
 
     Lifecycle
@@ -483,15 +352,9 @@ class ControllerNode(LifecycleNode):
         self.kind = kind
         self._decls = {d.name: d for d in parameter_decls(kind)}
         values = declare_all(self, without_names(self._decls.values()))
-        nominal = {name: values[f"nominal.{name}"] for name in SEA_PARAM_SPECS}
-        n = joint_count(nominal)  # as the plant: the one list of another length is reported
-        for name, spec in SEA_PARAM_SPECS.items():
-            if spec.per_joint:
-                check_vector(f"nominal.{name}", nominal[name], n)
-        try:
-            self._nominal = SeaParams(**nominal)
-        except ParameterError as exc:  # a cross-field check (e.g. link_com <= link_length)
-            raise ParameterError(f"nominal.{exc.name}", exc.value, exc.allowed) from None
+        # As the plant builds its model: the one list of another length is reported.
+        self._nominal = params_from_values(values, "nominal.")
+        n = self._nominal.n_joints
         self._period = values["control_period"]
         self._gains = {name: values[name] for name in gain_names(kind)}
         self._warm_x = SeaModel(self._nominal).held_state(np.zeros(n))

@@ -2,11 +2,11 @@
 
 from sea_plant.integrator import ZohIntegrator, rk4_step
 from sea_plant.model import SeaModel
-from sea_plant.params import SEA_PARAM_SPECS, SeaParams
+from sea_plant.params import PHYSICS_DECLS, SeaParams
 from sea_plant.validation import ParameterError
 
 __all__ = [
-    "SEA_PARAM_SPECS",
+    "PHYSICS_DECLS",
     "ParameterError",
     "SeaModel",
     "SeaParams",

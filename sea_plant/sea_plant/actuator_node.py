@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import time
 from array import array
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,7 @@ from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
 from sea_plant.param_table import (
+    AUTOSTART_DECL,
     ParamDecl,
     frame_id_decl,
     joint_range_decls,
@@ -140,7 +142,7 @@ def joint_limit_decls() -> list[ParamDecl]:
     )
     return [
         *(
-            d._replace(description=d.description.split("; a reference")[0] + trip, read_only=False)
+            replace(d, description=d.description.split("; a reference")[0] + trip, read_only=False)
             for d in joint_range_decls()
         ),
         ParamDecl(
@@ -148,8 +150,7 @@ def joint_limit_decls() -> list[ParamDecl]:
             DEFAULT_JOINT_POSITION_MARGIN,
             "how far a link may go beyond joint_position_min/max before the node trips, rad "
             "(settable at run time within the value set at start)",
-            0.0,
-            None,
+            lo=0.0,
             read_only=False,
         ),
     ]
@@ -169,9 +170,8 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             1e-3,
             "dt, time between two states, over which each applied torque is held, s (a whole "
             "number of ns)",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "min_subscribers",
@@ -179,8 +179,8 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             "hold the first state (lockstep) or the start of the clock (realtime) until "
             "joint_states has this many matched subscriptions (a recorder, a controller, ...); "
             "0: start at once (realtime) or after a short settling wait (lockstep)",
-            0,
-            1000,
+            lo=0,
+            hi=1000,
         ),
         ParamDecl(
             "stats_output",
@@ -193,27 +193,24 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             DEFAULT_TORQUE_LIMIT,
             "largest torque magnitude applied to each motor, N m (a driver does not trust its "
             "commander: a command beyond it is clipped and counted)",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "torque_rate_limit",
             DEFAULT_TORQUE_RATE_LIMIT,
             "largest change of each motor's applied torque, N m/s (per sample: this times "
             "sample_period)",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "command_timeout",
             DEFAULT_COMMAND_TIMEOUT_S,
             "realtime: without a valid torque_command for longer than this (s, time of the "
             "joint_states stamps) the node applies safe_torque until commands return",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "safe_torque",
@@ -231,12 +228,7 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
             read_only=False,
         ),
         *joint_limit_decls(),
-        ParamDecl(
-            "autostart",
-            True,
-            "true: configure and activate at start; false: wait in the lifecycle state "
-            "unconfigured for a manager (sea run, sea check-driver) to drive the transitions",
-        ),
+        AUTOSTART_DECL,
     ]
 
 

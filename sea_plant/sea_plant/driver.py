@@ -14,7 +14,7 @@ brake, command watchdog and safe torque, limits), diagnostics. The device I/O si
     from sea_plant.param_table import ParamDecl
 
     DEVICE_DECLS = [
-        ParamDecl("spring_stiffness", [40.0, 30.0], "K_i, N m/rad", 0.0, None, True),
+        ParamDecl("spring_stiffness", [40.0, 30.0], "K_i", unit="N m/rad", lo=0.0, lo_open=True),
         ParamDecl("can_interface", "can0", "SocketCAN interface of the drives"),
     ]
 
@@ -68,8 +68,8 @@ from rclpy.executors import Executor
 
 from sea_plant.actuator_node import ActuatorNode, actuator_decls
 from sea_plant.model import SeaModel
-from sea_plant.param_table import ParamDecl, physics_decls
-from sea_plant.params import params_from_values
+from sea_plant.param_table import ParamDecl
+from sea_plant.params import PHYSICS_DECLS, params_from_values
 from sea_plant.plant_node import sim_decls
 from sea_plant.ros_common import make_executor, run_node
 from sea_plant.ros_params import declare_all, parse_help
@@ -189,7 +189,7 @@ class LoopbackTransport(Transport):
     @classmethod
     def from_parameters(cls, declare: Declare) -> LoopbackTransport:
         """The plant's parameters: physics, ``initial_position``, ``substeps``."""
-        model = SeaModel(params_from_values(declare(physics_decls())))
+        model = SeaModel(params_from_values(declare(list(PHYSICS_DECLS.values()))))
         sim = declare(sim_decls(model.n))
         q0 = check_vector("initial_position", sim["initial_position"], model.n)
         return cls(model, q0, sim["substeps"])

@@ -1,18 +1,20 @@
-"""A node's parameter table, free of rclpy: declarations, validation, ``--help`` text.
+"""The one parameter table of a node, free of rclpy: declarations, validation, ``--help`` text.
 
-A node lists its parameters once, as :class:`ParamDecl` entries (physics ones generated from
-:data:`~sea_plant.params.SEA_PARAM_SPECS` by :func:`physics_decls`). The same list gives the
-ROS declarations and descriptors (:mod:`sea_plant.ros_params`), the validation at start, the
-``--help`` text, the README tables and the offline reading of a parameter file's section
+A node lists its parameters once, as :class:`ParamDecl` entries: name, default (its type
+too), description, unit, range or choices, read-only. The core objects' tables are made of
+the same entries (the physics, :data:`sea_plant.params.PHYSICS_DECLS`; the gains,
+:data:`sea_controller.backstepping.GAIN_DECLS`), which validate the core objects too. The
+node's list gives the ROS declarations and descriptors (:mod:`sea_plant.ros_params`), the
+validation at start and at run time, the ``--help`` text, the README tables
+(``tools/readme_params.py``) and the offline reading of a parameter file's section
 (:func:`section_values`, what ``sea sim`` uses), so that a value means the same everywhere.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from typing import NamedTuple
+from dataclasses import KW_ONLY, dataclass, replace
 
-from sea_plant.params import SEA_PARAM_SPECS, SeaParams
 from sea_plant.safety import DEFAULT_JOINT_POSITION_LIMIT
 from sea_plant.validation import (
     ParameterError,
@@ -24,31 +26,52 @@ from sea_plant.validation import (
     names_allowed,
 )
 
+#: The parameters rclpy declares on every node itself (a parameter file may set them).
+RCLPY_PARAMETERS = ("use_sim_time",)
 
-class ParamDecl(NamedTuple):
-    """One ROS parameter of a node: name, default (its type too), meaning and allowed values.
 
-    ``lo``/``hi``/``lo_open`` bound a number or every element of a number list (None:
-    unbounded); ``choices`` lists the allowed strings. ``description`` says what it is and its
-    unit.
+@dataclass(frozen=True)
+class ParamDecl:
+    """One parameter: name, default (its type too), meaning, unit and allowed values.
+
+    Everything after ``description`` is keyword-only. ``lo``/``hi`` bound a number or every
+    element of a number list (None: unbounded; ``lo_open``/``hi_open``: the end excluded);
+    ``choices`` lists the allowed strings. ``per_joint``: the value is one per joint (a list)
+    or, for a gain, one value for every joint.
     """
 
     name: str
     default: object
     description: str
+    _: KW_ONLY
+    unit: str = ""
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
+    hi_open: bool = False
     choices: tuple[str, ...] | None = None
     read_only: bool = True
+    per_joint: bool = False
     #: A list of names (:func:`~sea_plant.validation.check_name_list`): as many as the default
     #: has, unique, non-empty.
     names: bool = False
 
     @property
+    def meaning(self) -> str:
+        """The description with the unit (and ``one per joint`` for a per-joint list)."""
+        unit = f", {self.unit}" if self.unit else ""
+        per_joint = ", one per joint" if self.per_joint and isinstance(self.default, list) else ""
+        return f"{self.description}{unit}{per_joint}"
+
+    @property
+    def bounds(self) -> dict[str, object]:
+        """The range as the keywords of ``check_scalar`` and ``check_vector``."""
+        return {"lo": self.lo, "hi": self.hi, "lo_open": self.lo_open, "hi_open": self.hi_open}
+
+    @property
     def interval(self) -> str:
         """The allowed interval of a number or of each element of a list, e.g. ``(0, inf)``."""
-        return interval_text(self.lo, self.hi, self.lo_open, False)
+        return interval_text(self.lo, self.hi, self.lo_open, self.hi_open)
 
     @property
     def allowed(self) -> str:
@@ -70,35 +93,18 @@ class ParamDecl(NamedTuple):
         return f"a {type(self.default).__name__}"
 
 
-def physics_decls(
-    prefix: str = "", defaults: SeaParams | None = None, what: str = ""
+def prefixed(
+    decls: Iterable[ParamDecl], prefix: str, what: str = "", **changes: object
 ) -> list[ParamDecl]:
-    """Declarations of the :class:`SeaParams` fields, from :data:`SEA_PARAM_SPECS`.
+    """``decls`` named ``prefix + name``, described ``what + description`` (a node's view).
 
-    Parameters
-    ----------
-    prefix : str
-        Prepended to each field name (e.g. ``"nominal."`` for a controller's nominal model).
-    defaults : SeaParams, optional
-        Default values; the paper's Table 1 (``SeaParams()``) if omitted.
-    what : str
-        Prepended to each description (e.g. ``"nominal "``).
+    E.g. the physics table as a controller's nominal model (``"nominal."``, read-only) or the
+    gains table as a node's run-time parameters (``read_only=False``); ``changes`` replace
+    other fields.
     """
-    values = (defaults or SeaParams()).to_dict()
-    decls = []
-    for name, spec in SEA_PARAM_SPECS.items():
-        per_joint = ", one per joint" if spec.per_joint else ""
-        decls.append(
-            ParamDecl(
-                prefix + name,
-                values[name],
-                f"{what}{spec.description}, {spec.unit}{per_joint}",
-                spec.lo,
-                spec.hi,
-                spec.lo_open,
-            )
-        )
-    return decls
+    return [
+        replace(d, name=prefix + d.name, description=what + d.description, **changes) for d in decls
+    ]
 
 
 def joint_range_decls() -> list[ParamDecl]:
@@ -165,6 +171,15 @@ def frame_id_decl(topic: str) -> ParamDecl:
     )
 
 
+#: The lifecycle's start parameter of every managed node (``docs/driver_interface.md``).
+AUTOSTART_DECL = ParamDecl(
+    "autostart",
+    True,
+    "true: configure and activate at start; false: wait in the lifecycle state "
+    "unconfigured for a manager (sea run, sea check-driver) to drive the transitions",
+)
+
+
 def without_names(decls: Iterable[ParamDecl]) -> list[ParamDecl]:
     """``decls`` without :data:`NAME_PARAMETERS` (declared later, by ``declare_names``)."""
     return [d for d in decls if d.name not in NAME_PARAMETERS]
@@ -179,12 +194,12 @@ def validate_value(decl: ParamDecl, value: object) -> object:
     if decl.names:
         return check_name_list(decl.name, value, len(decl.default))
     if isinstance(decl.default, float):
-        return check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
+        return check_scalar(decl.name, value, **decl.bounds)
     if isinstance(decl.default, int) and not isinstance(decl.default, bool):
-        check_scalar(decl.name, value, decl.lo, decl.hi, lo_open=decl.lo_open)
+        check_scalar(decl.name, value, **decl.bounds)
         return value
     if isinstance(decl.default, list) and all(isinstance(v, float) for v in decl.default):
-        arr = check_vector(decl.name, value, None, decl.lo, decl.hi, lo_open=decl.lo_open)
+        arr = check_vector(decl.name, value, None, **decl.bounds)
         return [float(v) for v in arr]
     return value
 
@@ -199,7 +214,7 @@ def help_text(decls: Sequence[ParamDecl]) -> str:
             kind = type(d.default).__name__
         ro = ", read-only" if d.read_only else ""
         lines.append(f"  {d.name} ({kind}{ro}, default {d.default!r})")
-        lines.append(f"      {d.description}; allowed: {d.allowed}")
+        lines.append(f"      {d.meaning}; allowed: {d.allowed}")
     return "\n".join(lines)
 
 

@@ -1,98 +1,130 @@
 """Physical parameters of a planar serial SEA arm (numpy only).
 
-:class:`SeaParams` is the single source of truth for the plant's physics: the plant node
-declares its ROS parameters from :data:`SEA_PARAM_SPECS` and builds a ``SeaParams`` from
-them, ``sea sim`` builds one from a YAML file, and the controllers build their nominal
-model from another ``SeaParams``.
+:data:`PHYSICS_DECLS` is the one table of the arm's physics (description, unit, range,
+default): the plant node declares its ROS parameters from it, a controller node its nominal
+model, and :class:`SeaParams` validates against it. Both nodes build their ``SeaParams``
+with :func:`params_from_values`; ``sea sim`` builds one from a YAML file.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import NamedTuple
 
 import numpy as np
 
+from sea_plant.param_table import ParamDecl
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
-
-class ParamSpec(NamedTuple):
-    """Description of one physical parameter: what it is, its unit and its allowed range."""
-
-    description: str
-    unit: str
-    lo: float | None
-    hi: float | None
-    lo_open: bool
-    per_joint: bool
-
-
-#: Every field of :class:`SeaParams` with its description (paper symbol), unit and range.
-SEA_PARAM_SPECS: dict[str, ParamSpec] = {
-    "link_mass": ParamSpec("m_i, mass of link i", "kg", 0.0, None, True, True),
-    "link_length": ParamSpec(
-        "l_i, length of link i (joint i to joint i+1)", "m", 0.0, None, True, True
-    ),
-    "link_com": ParamSpec(
-        "l_ci, distance from joint i to the centre of mass of link i", "m", 0.0, None, False, True
-    ),
-    "link_inertia": ParamSpec(
-        "I_i, inertia of link i about its centre of mass (0: point mass, as in the paper)",
-        "kg m^2",
-        0.0,
-        None,
-        False,
-        True,
-    ),
-    "spring_stiffness": ParamSpec(
-        "K_i, stiffness of the spring of joint i", "N m/rad", 0.0, None, True, True
-    ),
-    "motor_inertia": ParamSpec(
-        "J_i, rotor inertia of motor i (reflected to the joint)", "kg m^2", 0.0, None, True, True
-    ),
-    "gravity": ParamSpec(
-        "g, gravitational acceleration along -y; q = 0 is the arm along +x (horizontal); 0 for a "
-        "horizontal arm",
-        "m/s^2",
-        0.0,
-        None,
-        False,
-        False,
-    ),
+#: The physics table: every field of :class:`SeaParams` with its description (paper symbol),
+#: unit, range and default (the paper's Table 1). The plant declares it as is, a controller
+#: as its nominal model (``nominal.<field>``); :class:`SeaParams` validates against it.
+PHYSICS_DECLS: dict[str, ParamDecl] = {
+    d.name: d
+    for d in (
+        ParamDecl(
+            "link_mass",
+            [2.35, 1.53],
+            "m_i, mass of link i",
+            unit="kg",
+            lo=0.0,
+            lo_open=True,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "link_length",
+            [0.25, 0.25],
+            "l_i, length of link i (joint i to joint i+1)",
+            unit="m",
+            lo=0.0,
+            lo_open=True,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "link_com",
+            [0.125, 0.125],
+            "l_ci, distance from joint i to the centre of mass of link i",
+            unit="m",
+            lo=0.0,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "link_inertia",
+            [0.0, 0.0],
+            "I_i, inertia of link i about its centre of mass (0: point mass, as in the paper)",
+            unit="kg m^2",
+            lo=0.0,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "spring_stiffness",
+            [40.0, 30.0],
+            "K_i, stiffness of the spring of joint i",
+            unit="N m/rad",
+            lo=0.0,
+            lo_open=True,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "motor_inertia",
+            [0.0185, 0.0185],
+            "J_i, rotor inertia of motor i (reflected to the joint)",
+            unit="kg m^2",
+            lo=0.0,
+            lo_open=True,
+            per_joint=True,
+        ),
+        ParamDecl(
+            "gravity",
+            9.81,
+            "g, gravitational acceleration along -y; q = 0 is the arm along +x (horizontal); 0 "
+            "for a horizontal arm",
+            unit="m/s^2",
+            lo=0.0,
+        ),
+    )
 }
 
 
-def _default(values: list[float]):
-    return field(default_factory=lambda: list(values))
+def _default(name: str):
+    return field(default_factory=lambda: list(PHYSICS_DECLS[name].default))
 
 
-def joint_count(physics: dict[str, list[float]]) -> int:
+def joint_count(physics: Mapping[str, list[float]]) -> int:
     """Number of joints N: the length that most per-joint parameters share.
 
-    Ties go to the earliest parameter of :data:`SEA_PARAM_SPECS`, so that the one parameter
+    Ties go to the earliest parameter of :data:`PHYSICS_DECLS`, so that the one parameter
     given with a wrong length is the one reported.
     """
-    lengths = [len(physics[name]) for name, spec in SEA_PARAM_SPECS.items() if spec.per_joint]
+    lengths = [len(physics[name]) for name, d in PHYSICS_DECLS.items() if d.per_joint]
     return Counter(lengths).most_common(1)[0][0]
 
 
-def params_from_values(physics: dict[str, object]) -> SeaParams:
-    """:class:`SeaParams` from declared values (a node's physics parameters, by field name).
+def params_from_values(values: Mapping[str, object], prefix: str = "") -> SeaParams:
+    """:class:`SeaParams` from a node's declared physics values ``{prefix + field: value}``.
 
     Each per-joint list is first checked to have the length N of :func:`joint_count`, so that
-    the one list of another length is the parameter reported.
+    the one list of another length is the parameter reported. ``prefix`` is that of the
+    node's names (``"nominal."`` for a controller's nominal model); errors name the node's
+    parameter.
 
     Raises
     ------
     ParameterError
         A list of another length, or a value :class:`SeaParams` rejects.
     """
-    n = joint_count(physics)
-    for name, spec in SEA_PARAM_SPECS.items():
-        if spec.per_joint:
-            check_vector(name, physics[name], n)
-    return SeaParams(**physics)
+    physics = {name: values[prefix + name] for name in PHYSICS_DECLS}
+    try:
+        n = joint_count(physics)
+        for name, d in PHYSICS_DECLS.items():
+            if d.per_joint:
+                check_vector(name, physics[name], n)
+        return SeaParams(**physics)
+    except ParameterError as exc:
+        if not prefix:
+            raise
+        raise ParameterError(prefix + exc.name, exc.value, exc.allowed) from None
 
 
 @dataclass(frozen=True)
@@ -100,33 +132,33 @@ class SeaParams:
     """Validated physical parameters of an N-link planar SEA arm (defaults: the paper's Table 1).
 
     Each ``link_*``, ``spring_stiffness`` and ``motor_inertia`` field is a list with one value per
-    link/joint; N is their common length. Units in :data:`SEA_PARAM_SPECS`. Construction validates
-    every field and raises :class:`~sea_plant.validation.ParameterError` (a ``ValueError``) naming
-    the field, the value and the allowed range. The paper's Table 1 prints K in N/m and J in
-    kg/m^2; the consistent units are N m/rad and kg m^2 (``docs/model.md``).
+    link/joint; N is their common length. Units, ranges and defaults in :data:`PHYSICS_DECLS`.
+    Construction validates every field and raises :class:`~sea_plant.validation.ParameterError`
+    (a ``ValueError``) naming the field, the value and the allowed range. The paper's Table 1
+    prints K in N/m and J in kg/m^2; the consistent units are N m/rad and kg m^2
+    (``docs/model.md``).
     """
 
-    link_mass: list[float] = _default([2.35, 1.53])
-    link_length: list[float] = _default([0.25, 0.25])
-    link_com: list[float] = _default([0.125, 0.125])
+    link_mass: list[float] = _default("link_mass")
+    link_length: list[float] = _default("link_length")
+    link_com: list[float] = _default("link_com")
+    #: None: point masses (zeros) for any N.
     link_inertia: list[float] | None = None
-    spring_stiffness: list[float] = _default([40.0, 30.0])
-    motor_inertia: list[float] = _default([0.0185, 0.0185])
-    gravity: float = 9.81
+    spring_stiffness: list[float] = _default("spring_stiffness")
+    motor_inertia: list[float] = _default("motor_inertia")
+    gravity: float = PHYSICS_DECLS["gravity"].default
 
     def __post_init__(self) -> None:
         n = len(check_vector("link_mass", self.link_mass))
         if self.link_inertia is None:
             object.__setattr__(self, "link_inertia", [0.0] * n)
-        for name, spec in SEA_PARAM_SPECS.items():
+        for name, d in PHYSICS_DECLS.items():
             value = getattr(self, name)
-            if spec.per_joint:
-                arr = check_vector(name, value, n, spec.lo, spec.hi, lo_open=spec.lo_open)
+            if d.per_joint:
+                arr = check_vector(name, value, n, **d.bounds)
                 object.__setattr__(self, name, [float(v) for v in arr])
             else:
-                object.__setattr__(
-                    self, name, check_scalar(name, value, spec.lo, spec.hi, lo_open=spec.lo_open)
-                )
+                object.__setattr__(self, name, check_scalar(name, value, **d.bounds))
         for i, (lc, length) in enumerate(zip(self.link_com, self.link_length, strict=True)):
             if lc > length:
                 raise ParameterError(
@@ -174,6 +206,6 @@ def as_arrays(params: SeaParams) -> dict[str, np.ndarray]:
     """Per-joint fields of ``params`` as float arrays of shape (N,)."""
     return {
         name: np.asarray(getattr(params, name), dtype=float)
-        for name, spec in SEA_PARAM_SPECS.items()
-        if spec.per_joint
+        for name, d in PHYSICS_DECLS.items()
+        if d.per_joint
     }

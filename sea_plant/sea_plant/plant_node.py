@@ -35,8 +35,8 @@ from sea_plant.faults import (
     CommandFaults,
 )
 from sea_plant.model import SeaModel
-from sea_plant.param_table import ParamDecl, physics_decls
-from sea_plant.params import params_from_values
+from sea_plant.param_table import ParamDecl
+from sea_plant.params import PHYSICS_DECLS, params_from_values
 from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
     make_executor,
@@ -93,7 +93,7 @@ def sim_decls(n_joints: int = 2) -> list[ParamDecl]:
             "q0, link angles at start, rad, one per joint (default zeros); the arm is held "
             "there (theta0 = q0 + K^-1 G(q0), at rest) until the first command",
         ),
-        ParamDecl("substeps", 1, "RK4 steps per sample period", 1, 10_000),
+        ParamDecl("substeps", 1, "RK4 steps per sample period", lo=1, hi=10_000),
     ]
 
 
@@ -108,9 +108,9 @@ MODE_DECL = ParamDecl(
 
 
 def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The plant node's parameters: physics (:data:`SEA_PARAM_SPECS`), simulation, mode, loop."""
+    """The plant node's parameters: physics (:data:`~sea_plant.params.PHYSICS_DECLS`) and more."""
     return [
-        *physics_decls(),
+        *PHYSICS_DECLS.values(),
         *sim_decls(n_joints),
         MODE_DECL,
         *actuator_decls(n_joints),
@@ -126,7 +126,7 @@ def fault_decls() -> list[ParamDecl]:
             DEFAULT_COMMAND_DELAY_S,
             "fault injection: each valid torque_command becomes the applied one this long "
             "after it came, s of plant time (default 0: at once)",
-            0.0,
+            lo=0.0,
             read_only=False,
         ),
         ParamDecl(
@@ -134,16 +134,15 @@ def fault_decls() -> list[ParamDecl]:
             DEFAULT_DROP_PROBABILITY,
             "fault injection: probability that a valid torque_command is dropped as if never "
             "received (default 0)",
-            0.0,
-            1.0,
+            lo=0.0,
+            hi=1.0,
             read_only=False,
         ),
         ParamDecl(
             "fault_seed",
             DEFAULT_FAULT_SEED,
             "seed of the drops: the same seed drops the same commands",
-            0,
-            None,
+            lo=0,
         ),
     ]
 
@@ -305,7 +304,7 @@ class PlantNode(ActuatorNode):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.model = SeaModel(params_from_values(declare_all(self, physics_decls())))
+        self.model = SeaModel(params_from_values(declare_all(self, list(PHYSICS_DECLS.values()))))
         n = self.model.n
         sim = declare_all(self, [*sim_decls(n), MODE_DECL])
         self._q0 = check_vector("initial_position", sim["initial_position"], n)

@@ -48,7 +48,7 @@ def descriptor(decl: ParamDecl) -> ParameterDescriptor:
     """The rcl_interfaces descriptor of a declaration: description with range, ranges, read-only."""
     desc = ParameterDescriptor(
         name=decl.name,
-        description=f"{decl.description}; allowed: {decl.allowed}",
+        description=f"{decl.meaning}; allowed: {decl.allowed}",
         read_only=decl.read_only,
     )
     if decl.choices is not None:
@@ -64,7 +64,7 @@ def descriptor(decl: ParamDecl) -> ParameterDescriptor:
             )
         ]
     elif isinstance(decl.default, float) and (decl.lo is not None or decl.hi is not None):
-        # Closed interval only: an open end (lo_open) is checked by validate_value.
+        # Closed interval only: an open end (lo_open, hi_open) is checked by validate_value.
         desc.floating_point_range = [
             FloatingPointRange(
                 from_value=-math.inf if decl.lo is None else float(decl.lo),

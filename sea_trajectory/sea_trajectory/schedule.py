@@ -55,7 +55,9 @@ def trajectory_decls() -> list[ParamDecl]:
         ParamDecl("t_cruise", lspb["t_cruise"].default, "lspb: constant-velocity part, s, >= 0"),
         ParamDecl("t_decel", lspb["t_decel"].default, "lspb: constant-deceleration blend, s, > 0"),
         ParamDecl("duration", DEFAULT_DURATION_S, "quintic, septic, nonic: motion time, s, > 0"),
-        ParamDecl("t_start", 0.0, "start of the motion after the trajectory origin, s", 0.0),
+        ParamDecl(
+            "t_start", 0.0, "start of the motion after the trajectory origin", unit="s", lo=0.0
+        ),
         ParamDecl(
             "start_on",
             "first_state",
@@ -67,25 +69,27 @@ def trajectory_decls() -> list[ParamDecl]:
         ParamDecl(
             "repeat", False, "go back and forth between start and goal, hold_time at each end"
         ),
-        ParamDecl("hold_time", 1.0, "repeat: time at rest at each end of a motion, s", 0.0),
+        ParamDecl(
+            "hold_time", 1.0, "repeat: time at rest at each end of a motion", unit="s", lo=0.0
+        ),
         ParamDecl(
             "sample_period",
             1e-3,
             "spacing of the samples of a window, s (the plant's sample period): on a state "
             "stamped t the samples for t, t + this, ..., t + window_samples times this",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "window_samples",
             DEFAULT_WINDOW_SAMPLES,
             "samples of each reference message after the state's own: the controller has the "
             "sample of every state up to this many periods after the newest message it got "
-            "(a late message costs nothing), 1",
-            1,
-            MAX_WINDOW_SAMPLES,
-            True,
+            "(a late message costs nothing)",
+            unit="1",
+            lo=1,
+            hi=MAX_WINDOW_SAMPLES,
+            lo_open=True,
         ),
         *joint_range_decls(),
         *name_decls(motors=False),
