@@ -34,10 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
@@ -78,7 +76,7 @@ from sea_controller.node_params import gain_names, parameter_decls
 from sea_plant import SeaModel
 from sea_plant.actuator_node import FINALIZED_LINGER_S
 from sea_plant.cdr import JointStateView, decode_joint_state
-from sea_plant.param_table import help_text, validate_value, without_names
+from sea_plant.param_table import help_text, without_names
 from sea_plant.params import params_from_values
 from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
@@ -95,6 +93,7 @@ from sea_plant.ros_params import (
     check_known_parameters,
     declare_all,
     declare_names,
+    on_parameter_change,
     strip_ros_args,
 )
 from sea_plant.safety import (
@@ -360,9 +359,9 @@ class ControllerNode(LifecycleNode):
         self._warm_x = SeaModel(self._nominal).held_state(np.zeros(n))
         self._warm_reference = np.zeros((5, n))
         self.controller = self._make_controller(self._gains)
-        self._staged: tuple[dict, object] | None = None
-        self.add_on_set_parameters_callback(self._validate_gains)
-        self.add_post_set_parameters_callback(self._apply_gains)
+        on_parameter_change(
+            self, [self._decls[name] for name in self._gains], self._apply_gains, self._stage_gains
+        )
 
         self.n = n
         self._wait = bool(values["wait_for_reference"])
@@ -527,32 +526,18 @@ class ControllerNode(LifecycleNode):
         return warmed_up(controller, self._warm_x, self._warm_reference)
 
     # -- parameters ------------------------------------------------------------------------------
-    def _validate_gains(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Accept a change of gains only if a controller can be built with the new full set."""
-        gains = dict(self._gains)
-        changed = [p for p in parameters if p.name in gains]
-        self._staged = None
-        if not changed:
-            return SetParametersResult(successful=True)
-        try:
-            for p in changed:
-                gains[p.name] = validate_value(self._decls[p.name], p.value)
-            controller = self._make_controller(gains)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self._staged = (gains, controller)
-        return SetParametersResult(successful=True)
+    def _stage_gains(self, changes: dict[str, object]) -> tuple[dict, object]:
+        """The changed gains and a controller built with the new full set (or ParameterError)."""
+        return changes, self._make_controller({**self._gains, **changes})
 
-    def _apply_gains(self, parameters: list[Parameter]) -> None:
-        """Swap in the controller validated by :meth:`_validate_gains` (after rclpy set them)."""
-        if self._staged is None:
-            return
-        gains, controller = self._staged
-        self._staged = None
+    def _apply_gains(self, staged: tuple[dict, object]) -> None:
+        """Swap in the controller of :meth:`_stage_gains` (after rclpy set the gains)."""
+        changes, controller = staged
         carry_over_state(self.controller, controller)
-        self.controller, self._gains = controller, gains
-        changes = ", ".join(f"{p.name}={gains[p.name]!r}" for p in parameters if p.name in gains)
-        self.get_logger().info(f"gains changed: {changes}")
+        self.controller, self._gains = controller, {**self._gains, **changes}
+        self.get_logger().info(
+            f"gains changed: {', '.join(f'{k}={v!r}' for k, v in changes.items())}"
+        )
 
     # -- the loop --------------------------------------------------------------------------------
     def state_from_msg(self, msg: JointState | JointStateView) -> np.ndarray:

@@ -41,7 +41,6 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
@@ -54,7 +53,6 @@ from sea_plant.param_table import (
     frame_id_decl,
     joint_range_decls,
     name_decls,
-    validate_value,
 )
 from sea_plant.ros_common import (
     DIAGNOSTICS_PERIOD_S,
@@ -316,8 +314,12 @@ class ActuatorNode(LifecycleNode):
         )
         self._limits = self._start_limits
         self._limit_trips = 0
-        self.add_on_set_parameters_callback(self._check_limit_change)
-        self.add_post_set_parameters_callback(self._apply_limit_change)
+        on_parameter_change(
+            self,
+            joint_limit_decls(),
+            self._set_limits,
+            lambda values: self._start_limits.narrowed(values, self._limits),
+        )
         #: ``joint_states`` names: the joints', then the motors' (parameters joint_names,
         #: motor_names).
         self.names = settings["joint_names"] + settings["motor_names"]
@@ -589,29 +591,11 @@ class ActuatorNode(LifecycleNode):
         )
         self._publish_diagnostics(periodic=False)
 
-    def _limit_changes(self, parameters: list) -> dict[str, object]:
-        """The validated new values of the joint limit parameters among ``parameters``."""
-        decls = {d.name: d for d in joint_limit_decls()}
-        ours = [p for p in parameters if p.name in decls]
-        return {p.name: validate_value(decls[p.name], p.value) for p in ours}
-
-    def _check_limit_change(self, parameters: list) -> SetParametersResult:
-        try:
-            values = self._limit_changes(parameters)
-            if values:
-                self._start_limits.narrowed(values, self._limits)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
-
-    def _apply_limit_change(self, parameters: list) -> None:
-        values = self._limit_changes(parameters)
-        if values:
-            self._limits = self._start_limits.narrowed(values, self._limits)
-            limits = self._limits
-            self.get_logger().info(
-                f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
-            )
+    def _set_limits(self, limits: JointLimits) -> None:
+        self._limits = limits
+        self.get_logger().info(
+            f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
+        )
 
     def _check_joint_limits(self, q: np.ndarray) -> None:
         """Trip (brake, ERROR) when a link is beyond its trip range while active."""

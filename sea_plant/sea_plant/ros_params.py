@@ -116,31 +116,41 @@ def declare_names(node: Node, n: int, motors: bool = True) -> dict[str, list[str
 
 
 def on_parameter_change(
-    node: Node, decls: Sequence[ParamDecl], apply: Callable[[dict[str, object]], None]
+    node: Node,
+    decls: Sequence[ParamDecl],
+    apply: Callable[[object], None],
+    prepare: Callable[[dict[str, object]], object] | None = None,
 ) -> None:
     """Let the (not read-only) parameters of ``decls`` change at run time, validated.
 
-    A new value is checked as at start (:func:`validate_value`); an invalid one is refused,
-    with the :class:`~sea_plant.validation.ParameterError` text as the reason. Once rclpy has
-    set them, ``apply`` gets ``{name: validated value}`` of the changed ones of ``decls``.
+    A new value is checked as at start (:func:`validate_value`); then ``prepare``, if given,
+    gets ``{name: validated value}`` of the changed ones of ``decls`` and returns what
+    ``apply`` needs, or raises :class:`~sea_plant.validation.ParameterError` for a change
+    the values alone do not show to be invalid (e.g. a controller built with the new full set
+    of gains). A refused change keeps every value, with the ParameterError text as the
+    reason. Once rclpy has set them, ``apply`` gets what ``prepare`` returned (without
+    ``prepare``: the validated values).
     """
     by_name = {d.name: d for d in decls}
-
-    def changed(parameters: list) -> dict[str, object]:
-        ours = [p for p in parameters if p.name in by_name]
-        return {p.name: validate_value(by_name[p.name], p.value) for p in ours}
+    staged: list[object] = []  # what validate prepared for the post callback
 
     def validate(parameters: list) -> SetParametersResult:
+        staged.clear()
         try:
-            changed(parameters)
+            values = {
+                p.name: validate_value(by_name[p.name], p.value)
+                for p in parameters
+                if p.name in by_name
+            }
+            if values:
+                staged.append(values if prepare is None else prepare(values))
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def post(parameters: list) -> None:
-        values = changed(parameters)
-        if values:
-            apply(values)
+        if staged:
+            apply(staged.pop())
 
     node.add_on_set_parameters_callback(validate)
     node.add_post_set_parameters_callback(post)
