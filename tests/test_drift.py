@@ -2,7 +2,8 @@
 
 - ``sea sim``/``sea study`` and the trajectory node build the reference through one function
   (:func:`sea_trajectory.schedule.schedule_from_values`): every trajectory option means the
-  same offline and in the node.
+  same offline and in the node; a lockstep ``sea run`` of every shipped config, and of one
+  with every trajectory option, is the offline run to 1e-6 rad (issue 11 item 3).
 - Every node of a run has its real-time priority, from the one table of nodes.
 - The docstrings of the loop's QoS name the depth the code uses.
 - The share folder is found without ``AMENT_PREFIX_PATH``.
@@ -24,6 +25,7 @@ import yaml
 from rclpy.context import Context
 
 from sea_bringup_scripts.config import build_experiment, config_dir, load_config
+from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.nodes import (
     CONTROLLER_SPECS,
     PLANT,
@@ -55,6 +57,19 @@ def config_with(tmp_path: Path, trajectory: dict[str, object]) -> Path:
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(tree))
     return path
+
+
+#: TRAJECTORY_OPTIONS timed for a short run: one cycle (t_start + duration + hold_time) is
+#: 0.6 s, so that LOCKSTEP_OPTIONS_S covers the motion there, the hold and most of the way back.
+SHORT_TRAJECTORY_OPTIONS = {**TRAJECTORY_OPTIONS, "t_start": 0.1, "duration": 0.4, "hold_time": 0.1}
+LOCKSTEP_OPTIONS_S = 1.0
+#: Length of the lockstep run of each shipped config, s (its first motion).
+LOCKSTEP_CONFIG_S = 0.5
+#: Bound on a hung run, not a timing threshold.
+RUN_TIMEOUT_S = 300.0
+#: The shipped configs, and the one with every trajectory option.
+EVERY_OPTION = "every_trajectory_option"
+LOCKSTEP_CASES = [*sorted(p.name for p in config_dir().glob("*.yaml")), EVERY_OPTION]
 
 
 def node_schedule(config: Path, domain: int):
@@ -91,6 +106,27 @@ def test_every_trajectory_option_means_the_same_offline_and_in_the_node(tmp_path
     np.testing.assert_allclose(offline.sample(2 * period - 1e-3, 0)[0], [0.1, -0.2])
 
 
+def test_sea_sim_starts_the_arm_where_the_plant_node_does(tmp_path):
+    """Without ``initial_position`` the plant node starts at its table's default (zeros), not
+    at the reference's start (``sea sim`` took ``start_position``); ``substeps`` is checked
+    as the node checks it."""
+    from sea_plant import ParameterError
+    from sea_plant.node_params import plant_decls
+
+    config = config_with(tmp_path, {"start_position": [0.1, -0.2]})
+    tree = yaml.safe_load(config.read_text())
+    del tree["plant_node"]["ros__parameters"]["initial_position"]
+    config.write_text(yaml.safe_dump(tree))
+    exp = build_experiment(load_config(config), "dsc")
+    default = next(d.default for d in plant_decls() if d.name == "initial_position")
+    assert not np.array_equal(default, exp.profile.q0)
+    np.testing.assert_array_equal(exp.x0, exp.plant.held_state(np.asarray(default)))
+    tree["plant_node"]["ros__parameters"]["substeps"] = 0
+    config.write_text(yaml.safe_dump(tree))
+    with pytest.raises(ParameterError, match="invalid parameter 'substeps': 0"):
+        build_experiment(load_config(config), "dsc")
+
+
 def test_sea_sim_runs_the_repeated_reference(tmp_path):
     """The offline loop samples the repeated reference (not the first motion only)."""
     config = config_with(tmp_path, TRAJECTORY_OPTIONS)
@@ -101,6 +137,66 @@ def test_sea_sim_runs_the_repeated_reference(tmp_path):
     np.testing.assert_allclose(sim.reference, exp.reference.sample_many(sim.t, 4))
     # At t = 3.5 s the arm is on its way back (cycle 2 starts at 2.3 s, the motion at 2.6 s).
     assert np.all(sim.q_ref[3500] < np.asarray(TRAJECTORY_OPTIONS["goal_position"]) - 0.1)
+
+
+def lockstep_analysis(config: Path, duration: float, tmp_path: Path):
+    """``sea run --mode lockstep`` of ``config`` with DSC-BC in a domain of its own; its bag's
+    analysis."""
+    from domain_coordinator import domain_id
+    from ros_helpers import ros_environment
+
+    from sea_bringup_scripts.analyze import analyze_bag
+
+    bag = tmp_path / "run.mcap"
+    with domain_id() as domain:
+        proc = subprocess.run(
+            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller", "dsc"]
+            + ["--mode", "lockstep", "--duration", str(duration), "--config", str(config)]
+            + ["--bag", str(bag), "--domain-id", str(domain)],
+            env=ros_environment(domain),
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=RUN_TIMEOUT_S,
+            check=False,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return analyze_bag(bag, duration, "dsc")
+
+
+@pytest.mark.parametrize("case", LOCKSTEP_CASES)
+def test_lockstep_run_of_every_config_is_the_offline_run(tmp_path, case):
+    """The nodes and ``sea sim`` read the same file through the same tables and builders."""
+    if case == EVERY_OPTION:
+        config = config_with(tmp_path, SHORT_TRAJECTORY_OPTIONS)
+        # The arm starts where the reference does (no start step for the limiter to clip).
+        tree = yaml.safe_load(config.read_text())
+        start = SHORT_TRAJECTORY_OPTIONS["start_position"]
+        tree["plant_node"]["ros__parameters"]["initial_position"] = list(start)
+        config.write_text(yaml.safe_dump(tree))
+        duration = LOCKSTEP_OPTIONS_S
+    else:
+        config = tmp_path / case
+        config.write_text((config_dir() / case).read_text())
+        duration = LOCKSTEP_CONFIG_S
+    analysis = lockstep_analysis(config, duration, tmp_path)
+    exp = build_experiment(load_config(config), "dsc", None, duration)
+    from sea_bringup_scripts.simulation import simulate
+
+    sim = simulate(exp.plant, exp.controller, exp.reference, exp.duration, exp.x0, exp.dt)
+    assert analysis.steps.head == 0 and analysis.steps.gaps == [] and analysis.lost == {}
+    np.testing.assert_allclose(analysis.trace.t, sim.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(analysis.trace.q, sim.q, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        analysis.metrics["max_abs_error"],
+        run_metrics(sim.error, sim.u)["max_abs_error"],
+        rtol=0,
+        atol=1e-6,
+    )
+    if case == EVERY_OPTION:  # the run went there and is on its way back (cycle 2 at 0.7 s)
+        goal = np.asarray(SHORT_TRAJECTORY_OPTIONS["goal_position"])
+        assert np.all(sim.q_ref[round(0.95 / exp.dt)] < goal - 0.1)
+        assert np.all(analysis.trace.q[-1] < goal - 0.1)
 
 
 @pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])

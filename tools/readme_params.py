@@ -23,7 +23,7 @@ def declarations() -> dict[str, list]:
     from sea_bringup_scripts.recorder_node import RECORDER_DECLS
     from sea_controller.node_params import parameter_decls
     from sea_plant.driver import LoopbackTransport, driver_decls
-    from sea_plant.plant_node import plant_decls
+    from sea_plant.node_params import plant_decls
     from sea_trajectory.schedule import trajectory_decls
 
     return {

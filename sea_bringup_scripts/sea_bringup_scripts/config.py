@@ -23,8 +23,9 @@ from sea_bringup_scripts.errors import InputError, one_line
 from sea_controller import NODE_NAMES, make_controller
 from sea_controller.node_params import SETTING_NAMES, SETTINGS_DECLS
 from sea_plant import PHYSICS_DECLS, SeaModel, SeaParams
+from sea_plant.node_params import sim_decls
 from sea_plant.param_table import section_values, without_names
-from sea_plant.validation import ParameterError
+from sea_plant.validation import ParameterError, check_vector
 from sea_trajectory import Profile
 from sea_trajectory.schedule import ReferenceSchedule, schedule_from_values, trajectory_decls
 
@@ -242,6 +243,10 @@ def build_experiment(
 ) -> Experiment:
     """Plant, controller (nominal model + gains), reference and initial state of a run.
 
+    Each section is read through its node's table, as the node reads it: the plant's
+    ``initial_position`` and ``substeps`` (:func:`sea_plant.node_params.sim_decls`), the
+    controller's (:func:`split_controller_params`), the trajectory's
+    (:func:`reference_from_params`).
     ``error`` (relative, either sign) replaces the controller's nominal model by the plant's
     parameters scaled by ``1 + error`` (:meth:`SeaParams.scaled`); ``None`` keeps the file's.
     """
@@ -255,7 +260,9 @@ def build_experiment(
     reference = reference_from_params(config.get("trajectory_node", {}))
     profile = reference.forward
     plant = SeaModel(true)
-    q0 = np.asarray(plant_cfg.get("initial_position", profile.q0), dtype=float)
+    # The plant node's table: its defaults (zeros) and checks, not the reference's start.
+    sim = section_values(sim_decls(plant.n), plant_cfg)
+    q0 = check_vector("initial_position", sim["initial_position"], plant.n)
     if duration is None:
         duration = float(config["trajectory_node"].get("run_duration", profile.t_end + 1.0))
     return Experiment(
@@ -266,6 +273,6 @@ def build_experiment(
         reference=reference,
         x0=plant.held_state(q0),
         dt=dt,
-        substeps=int(plant_cfg.get("substeps", 1)),
+        substeps=sim["substeps"],
         duration=duration,
     )

@@ -1,7 +1,8 @@
 """The ROS side that ``plant_node`` and ``driver_node`` share: a managed (lifecycle) SEA node.
 
 Both nodes stand for the same arm on the same topics, so everything but the device lives here
-once: the parameters of the loop and of the torque path (:func:`actuator_decls`), the lifecycle
+once: the parameters of the loop and of the torque path
+(:func:`~sea_plant.node_params.actuator_decls`), the lifecycle
 transitions and ``autostart``, the ``torque_command`` subscription and its path to the motors
 (:class:`~sea_plant.safety.TorqueGate`: checks, brake, watchdog, limits), the ``joint_states``
 message, the diagnostics, and the real-time loop on absolute wall-clock deadlines with its
@@ -36,7 +37,6 @@ from __future__ import annotations
 import json
 import time
 from array import array
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +47,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.param_table import (
-    AUTOSTART_DECL,
-    ParamDecl,
-    frame_id_decl,
-    joint_range_decls,
-    name_decls,
-)
+from sea_plant.node_params import actuator_decls, joint_limit_decls
 from sea_plant.ros_common import (
     DIAGNOSTICS_PERIOD_S,
     DIAGNOSTICS_QOS,
@@ -68,10 +62,6 @@ from sea_plant.ros_common import (
 )
 from sea_plant.ros_params import declare_all, on_parameter_change
 from sea_plant.safety import (
-    DEFAULT_COMMAND_TIMEOUT_S,
-    DEFAULT_JOINT_POSITION_MARGIN,
-    DEFAULT_TORQUE_LIMIT,
-    DEFAULT_TORQUE_RATE_LIMIT,
     NOT_ACTIVE,
     TRIPPED,
     CommanderCheck,
@@ -127,109 +117,6 @@ def _seconds(ns: int) -> str:
     return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
 
 
-def joint_limit_decls() -> list[ParamDecl]:
-    """The joint trip range (:class:`~sea_plant.safety.JointLimits`), narrowed at run time only.
-
-    ``joint_position_min`` / ``joint_position_max`` have the names and defaults of the
-    controller's and the trajectory node's (:func:`~sea_plant.ros_params.joint_range_decls`),
-    so that one file sets the range for all.
-    """
-    trip = (
-        "; a link beyond it by more than joint_position_margin trips the node (brake, ERROR) "
-        "until re-activated; settable at run time within the range set at start"
-    )
-    return [
-        *(
-            replace(d, description=d.description.split("; a reference")[0] + trip, read_only=False)
-            for d in joint_range_decls()
-        ),
-        ParamDecl(
-            "joint_position_margin",
-            DEFAULT_JOINT_POSITION_MARGIN,
-            "how far a link may go beyond joint_position_min/max before the node trips, rad "
-            "(settable at run time within the value set at start)",
-            lo=0.0,
-            read_only=False,
-        ),
-    ]
-
-
-def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The parameters of the loop and of the torque path, shared by plant_node and driver_node.
-
-    With the names of the joints and motors (:func:`~sea_plant.param_table.name_decls`) and the
-    ``frame_id`` of ``joint_states``.
-    """
-    return [
-        *name_decls(n_joints),
-        frame_id_decl("joint_states"),
-        ParamDecl(
-            "sample_period",
-            1e-3,
-            "dt, time between two states, over which each applied torque is held, s (a whole "
-            "number of ns)",
-            lo=0.0,
-            lo_open=True,
-        ),
-        ParamDecl(
-            "min_subscribers",
-            0,
-            "hold the first state (lockstep) or the start of the clock (realtime) until "
-            "joint_states has this many matched subscriptions (a recorder, a controller, ...); "
-            "0: start at once (realtime) or after a short settling wait (lockstep)",
-            lo=0,
-            hi=1000,
-        ),
-        ParamDecl(
-            "stats_output",
-            "",
-            "realtime: JSON file written at the stop with the loop statistics measured at the "
-            "node (state-to-command latency, missed cycles, stalls); empty: none",
-        ),
-        ParamDecl(
-            "torque_limit",
-            DEFAULT_TORQUE_LIMIT,
-            "largest torque magnitude applied to each motor, N m (a driver does not trust its "
-            "commander: a command beyond it is clipped and counted)",
-            lo=0.0,
-            lo_open=True,
-        ),
-        ParamDecl(
-            "torque_rate_limit",
-            DEFAULT_TORQUE_RATE_LIMIT,
-            "largest change of each motor's applied torque, N m/s (per sample: this times "
-            "sample_period)",
-            lo=0.0,
-            lo_open=True,
-        ),
-        ParamDecl(
-            "command_timeout",
-            DEFAULT_COMMAND_TIMEOUT_S,
-            "realtime: without a valid torque_command for longer than this (s, time of the "
-            "joint_states stamps) the node applies safe_torque until commands return",
-            lo=0.0,
-            lo_open=True,
-        ),
-        ParamDecl(
-            "safe_torque",
-            [0.0] * n_joints,
-            "torque applied to each motor while the command watchdog is tripped, N m, one per "
-            "motor (default zeros), each within torque_limit",
-        ),
-        ParamDecl(
-            "allow_multiple_commanders",
-            False,
-            "false: while more than one publisher is matched on torque_command the node "
-            "applies safe_torque, refuses every command and reports ERROR, until one remains; "
-            "true (settable at run time, for a deliberate hand-over between two controllers): "
-            "commands from all are applied, reported as WARN",
-            read_only=False,
-        ),
-        *joint_limit_decls(),
-        AUTOSTART_DECL,
-    ]
-
-
 class ActuatorNode(LifecycleNode):
     """Base of the nodes that stand for the SEA arm: see the module docstring.
 
@@ -280,7 +167,7 @@ class ActuatorNode(LifecycleNode):
         self._summary = node_name
 
     def _declare_actuator(self, n: int, mode: str) -> None:
-        """Declare and validate :func:`actuator_decls` for ``n`` joints; build the torque path.
+        """Declare and validate ``actuator_decls`` for ``n`` joints; build the torque path.
 
         Raises
         ------

@@ -66,11 +66,11 @@ from typing import NamedTuple
 import numpy as np
 from rclpy.executors import Executor
 
-from sea_plant.actuator_node import ActuatorNode, actuator_decls
+from sea_plant.actuator_node import ActuatorNode
 from sea_plant.model import SeaModel
+from sea_plant.node_params import actuator_decls, sim_decls
 from sea_plant.param_table import ParamDecl
 from sea_plant.params import PHYSICS_DECLS, params_from_values
-from sea_plant.plant_node import sim_decls
 from sea_plant.ros_common import make_executor, run_node
 from sea_plant.ros_params import declare_all, parse_help
 from sea_plant.safety import array_error
@@ -240,7 +240,7 @@ class DriverNode(ActuatorNode):
 
     Parameters (ROS, read-only): the transport's (:meth:`Transport.from_parameters`; for
     :class:`LoopbackTransport` the plant's physics, ``initial_position``, ``substeps``), then
-    :func:`~sea_plant.actuator_node.actuator_decls`: ``sample_period``, ``min_subscribers``,
+    :func:`~sea_plant.node_params.actuator_decls`: ``sample_period``, ``min_subscribers``,
     ``stats_output``, ``torque_limit``, ``torque_rate_limit``, ``command_timeout``,
     ``safe_torque``, ``autostart`` (as for plant_node).
 

@@ -26,16 +26,10 @@ from sea_plant.actuator_node import (
     HOLD_POLL_PERIOD_S,
     LOOP_QOS,
     ActuatorNode,
-    actuator_decls,
 )
-from sea_plant.faults import (
-    DEFAULT_COMMAND_DELAY_S,
-    DEFAULT_DROP_PROBABILITY,
-    DEFAULT_FAULT_SEED,
-    CommandFaults,
-)
+from sea_plant.faults import CommandFaults
 from sea_plant.model import SeaModel
-from sea_plant.param_table import ParamDecl
+from sea_plant.node_params import MODE_DECL, fault_decls, plant_decls, sim_decls
 from sea_plant.params import PHYSICS_DECLS, params_from_values
 from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
@@ -61,7 +55,6 @@ __all__ = [
 ]
 
 NODE_NAME = "plant_node"
-MODES = ("realtime", "lockstep")
 
 #: /clock (lockstep only): every tick must reach the sim-time nodes, hence RELIABLE, depth 100.
 CLOCK_QOS = reliable_qos(100)
@@ -82,69 +75,6 @@ HOLD_RESEND_PERIOD_S = 0.5
 #: subscriptions the ROS graph shows to match.
 HOLD_SETTLE_S = 0.25
 HOLD_MATCH_TIMEOUT_S = 1.0
-
-
-def sim_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """Parameters of the simulated arm beyond its physics: initial state and RK4 substeps."""
-    return [
-        ParamDecl(
-            "initial_position",
-            [0.0] * n_joints,
-            "q0, link angles at start, rad, one per joint (default zeros); the arm is held "
-            "there (theta0 = q0 + K^-1 G(q0), at rest) until the first command",
-        ),
-        ParamDecl("substeps", 1, "RK4 steps per sample period", lo=1, hi=10_000),
-    ]
-
-
-#: The plant's mode parameter.
-MODE_DECL = ParamDecl(
-    "mode",
-    "realtime",
-    "realtime: steps on the wall clock with the latest command; lockstep: one step per "
-    "command, publishes /clock",
-    choices=MODES,
-)
-
-
-def plant_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The plant node's parameters: physics (:data:`~sea_plant.params.PHYSICS_DECLS`) and more."""
-    return [
-        *PHYSICS_DECLS.values(),
-        *sim_decls(n_joints),
-        MODE_DECL,
-        *actuator_decls(n_joints),
-        *fault_decls(),
-    ]
-
-
-def fault_decls() -> list[ParamDecl]:
-    """Fault injection (:class:`~sea_plant.faults.CommandFaults`): settable at run time."""
-    return [
-        ParamDecl(
-            "command_delay",
-            DEFAULT_COMMAND_DELAY_S,
-            "fault injection: each valid torque_command becomes the applied one this long "
-            "after it came, s of plant time (default 0: at once)",
-            lo=0.0,
-            read_only=False,
-        ),
-        ParamDecl(
-            "command_drop_probability",
-            DEFAULT_DROP_PROBABILITY,
-            "fault injection: probability that a valid torque_command is dropped as if never "
-            "received (default 0)",
-            lo=0.0,
-            hi=1.0,
-            read_only=False,
-        ),
-        ParamDecl(
-            "fault_seed",
-            DEFAULT_FAULT_SEED,
-            "seed of the drops: the same seed drops the same commands",
-            lo=0,
-        ),
-    ]
 
 
 class PlantNode(ActuatorNode):
