@@ -10,6 +10,7 @@ from sea_controller.backstepping import (
     DscGains,
 )
 from sea_plant import SeaModel, SeaParams
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.validation import ParameterError
 
 #: Controller kinds: (class, gains class).
@@ -27,7 +28,7 @@ def make_controller(
     kind: str,
     nominal: SeaParams | Sequence[SeaParams],
     gains: dict,
-    dt: float = 1e-3,
+    dt: float = DEFAULT_SAMPLE_PERIOD_S,
 ):
     """A controller of ``kind`` ("bc", "dsc" or "adaptive") on the nominal model ``nominal``.
 

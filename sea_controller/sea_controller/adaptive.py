@@ -53,6 +53,7 @@ from sea_controller.backstepping import (
 )
 from sea_plant import SeaModel, SeaParams
 from sea_plant.model import ModelConstants, link_terms
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.param_table import ParamDecl
 
 #: The gains the adaptive controller adds to DSC-BC's, as :data:`GAIN_DECLS` entries.
@@ -336,7 +337,9 @@ class AdaptiveDscController(DscController):
     #: Its chain runs on arrays of estimates that change every step: no traced step.
     traced_step = None
 
-    def __init__(self, model: SeaModel, gains: AdaptiveDscGains, dt: float = 1e-3) -> None:
+    def __init__(
+        self, model: SeaModel, gains: AdaptiveDscGains, dt: float = DEFAULT_SAMPLE_PERIOD_S
+    ) -> None:
         super().__init__(model, gains, dt)
         self.regressor = reg = LinkRegressor(model.n)
         b = gains.adapt_bound

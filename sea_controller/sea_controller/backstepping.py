@@ -49,6 +49,7 @@ from sea_controller.laws import bc_torque, dsc_step, motor_angle_series, start_f
 from sea_plant import SeaModel
 from sea_plant.codegen import arguments, stack
 from sea_plant.model import ModelKernel, leading_shape, link_terms
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.param_table import ParamDecl
 from sea_plant.validation import ParameterError, check_scalar, check_vector
 
@@ -451,7 +452,9 @@ class DscController(_Law):
     name = "dsc"
     reference_rows = 2
 
-    def __init__(self, model: SeaModel, gains: DscGains, dt: float = 1e-3) -> None:
+    def __init__(
+        self, model: SeaModel, gains: DscGains, dt: float = DEFAULT_SAMPLE_PERIOD_S
+    ) -> None:
         super().__init__(model, gains)
         self.dt = check_scalar("control_period", dt, 0.0, None, lo_open=True)
         for name in ("tau1", "tau2", "tau3"):

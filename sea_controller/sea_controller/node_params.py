@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import fields
 
 from sea_controller import CONTROLLERS
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.param_table import (
     AUTOSTART_DECL,
     RCLPY_PARAMETERS,
@@ -33,7 +34,7 @@ from sea_trajectory.window import DEFAULT_MAX_EXTRAPOLATION_S
 SETTINGS_DECLS: tuple[ParamDecl, ...] = (
     ParamDecl(
         "control_period",
-        1e-3,
+        DEFAULT_SAMPLE_PERIOD_S,
         "control period, s: step of the DSC filters, each tau_i must exceed it",
         lo=0.0,
         lo_open=True,

@@ -34,6 +34,9 @@ from sea_plant.safety import (
 
 #: The plant's modes: steps on the wall clock, or one step per command (``docs/model.md``).
 MODES = ("realtime", "lockstep")
+#: The loop's period, s (1 kHz): the default of the plant's ``sample_period``, and so of the
+#: trajectory's ``sample_period`` and the controllers' ``control_period``.
+DEFAULT_SAMPLE_PERIOD_S = 1e-3
 
 
 def joint_limit_decls() -> list[ParamDecl]:
@@ -74,7 +77,7 @@ def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
         frame_id_decl("joint_states"),
         ParamDecl(
             "sample_period",
-            1e-3,
+            DEFAULT_SAMPLE_PERIOD_S,
             "dt, time between two states, over which each applied torque is held, s (a whole "
             "number of ns)",
             lo=0.0,

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.param_table import ParamDecl, frame_id_decl, joint_range_decls, name_decls
 from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
@@ -74,7 +75,7 @@ def trajectory_decls() -> list[ParamDecl]:
         ),
         ParamDecl(
             "sample_period",
-            1e-3,
+            DEFAULT_SAMPLE_PERIOD_S,
             "spacing of the samples of a window, s (the plant's sample period): on a state "
             "stamped t the samples for t, t + this, ..., t + window_samples times this",
             lo=0.0,
