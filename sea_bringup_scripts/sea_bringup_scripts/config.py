@@ -247,6 +247,7 @@ def build_experiment(
     ``initial_position`` and ``substeps`` (:func:`sea_plant.node_params.sim_decls`), the
     controller's (:func:`split_controller_params`), the trajectory's
     (:func:`reference_from_params`).
+
     ``error`` (relative, either sign) replaces the controller's nominal model by the plant's
     parameters scaled by ``1 + error`` (:meth:`SeaParams.scaled`); ``None`` keeps the file's.
     """

@@ -59,17 +59,10 @@ ROBUST_KINDS = ("sign", "tanh")
 FILTER_STARTS = ("input", "lagged")
 
 
-def _rate(name: str, default: float, what: str) -> ParamDecl:
-    """A decay rate ``c_i`` of the chain, 1/s, > 0, one per joint."""
+def _positive_per_joint(name: str, default: float, what: str, unit: str) -> ParamDecl:
+    """A gain > 0, one per joint: a decay rate ``c_i`` or a filter time constant ``tau_i``."""
     return ParamDecl(
-        name, default, what, unit="1/s", lo=0.0, lo_open=True, read_only=False, per_joint=True
-    )
-
-
-def _tau(name: str, default: float, what: str) -> ParamDecl:
-    """A DSC filter time constant ``tau_i``, s, > 0 (and > the control period), one per joint."""
-    return ParamDecl(
-        name, default, what, unit="s", lo=0.0, lo_open=True, read_only=False, per_joint=True
+        name, default, what, unit=unit, lo=0.0, lo_open=True, read_only=False, per_joint=True
     )
 
 
@@ -79,10 +72,18 @@ def _tau(name: str, default: float, what: str) -> ParamDecl:
 GAIN_DECLS: dict[str, ParamDecl] = {
     d.name: d
     for d in (
-        _rate("c1", 180.0, "c1, decay rate of the link position error e1, eq. (9)"),
-        _rate("c2", 170.0, "c2, decay rate of the link velocity error e2, eq. (19)"),
-        _rate("c3", 36.0, "c3, decay rate of the motor angle error e3, eq. (28)"),
-        _rate("c4", 215.0, "c4, decay rate of the motor velocity error e4, eq. (38)"),
+        _positive_per_joint(
+            "c1", 180.0, "c1, decay rate of the link position error e1, eq. (9)", "1/s"
+        ),
+        _positive_per_joint(
+            "c2", 170.0, "c2, decay rate of the link velocity error e2, eq. (19)", "1/s"
+        ),
+        _positive_per_joint(
+            "c3", 36.0, "c3, decay rate of the motor angle error e3, eq. (28)", "1/s"
+        ),
+        _positive_per_joint(
+            "c4", 215.0, "c4, decay rate of the motor velocity error e4, eq. (38)", "1/s"
+        ),
         ParamDecl(
             "delta_q",
             0.2,
@@ -118,9 +119,15 @@ GAIN_DECLS: dict[str, ParamDecl] = {
             lo_open=True,
             read_only=False,
         ),
-        _tau("tau1", 0.015, "tau1, time constant of the filter of F1, eq. (11); DSC-BC only"),
-        _tau("tau2", 0.003, "tau2, time constant of the filter of F2, eq. (21); DSC-BC only"),
-        _tau("tau3", 0.0017, "tau3, time constant of the filter of F3, eq. (31); DSC-BC only"),
+        _positive_per_joint(
+            "tau1", 0.015, "tau1, time constant of the filter of F1, eq. (11); DSC-BC only", "s"
+        ),
+        _positive_per_joint(
+            "tau2", 0.003, "tau2, time constant of the filter of F2, eq. (21); DSC-BC only", "s"
+        ),
+        _positive_per_joint(
+            "tau3", 0.0017, "tau3, time constant of the filter of F3, eq. (31); DSC-BC only", "s"
+        ),
         ParamDecl(
             "filter_start",
             "lagged",
@@ -132,29 +139,6 @@ GAIN_DECLS: dict[str, ParamDecl] = {
         ),
     )
 }
-
-
-def check_gains(gains: object) -> None:
-    """Validate every field of a gains dataclass against its class's ``decls``.
-
-    A per-joint gain is one number (every joint) or a list; any other gain one number or
-    one of its choices.
-
-    Raises
-    ------
-    ParameterError
-        For the first field out of its range or choices.
-    """
-    for f in fields(gains):
-        d = type(gains).decls[f.name]
-        value = getattr(gains, f.name)
-        if d.choices is not None:
-            if value not in d.choices:
-                raise ParameterError(f.name, value, f"one of {list(d.choices)}")
-        elif d.per_joint and not np.isscalar(value):
-            check_vector(f.name, value, None, **d.bounds)
-        else:
-            check_scalar(f.name, value, **d.bounds)
 
 
 @dataclass(frozen=True)
@@ -190,7 +174,18 @@ class BacksteppingGains:
     decls: ClassVar[dict[str, ParamDecl]] = GAIN_DECLS
 
     def __post_init__(self) -> None:
-        check_gains(self)
+        # A per-joint gain is one number (every joint) or a list; any other gain one number
+        # or one of its choices.
+        for f in fields(self):
+            d = self.decls[f.name]
+            value = getattr(self, f.name)
+            if d.choices is not None:
+                if value not in d.choices:
+                    raise ParameterError(f.name, value, f"one of {list(d.choices)}")
+            elif d.per_joint and not np.isscalar(value):
+                check_vector(f.name, value, None, **d.bounds)
+            else:
+                check_scalar(f.name, value, **d.bounds)
 
     def per_joint(self, n: int) -> dict[str, np.ndarray]:
         """Validated per-joint gain arrays of shape (n,)."""

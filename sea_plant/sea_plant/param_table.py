@@ -93,18 +93,13 @@ class ParamDecl:
         return f"a {type(self.default).__name__}"
 
 
-def prefixed(
-    decls: Iterable[ParamDecl], prefix: str, what: str = "", **changes: object
-) -> list[ParamDecl]:
+def prefixed(decls: Iterable[ParamDecl], prefix: str, what: str = "") -> list[ParamDecl]:
     """``decls`` named ``prefix + name``, described ``what + description`` (a node's view).
 
-    E.g. the physics table as a controller's nominal model (``"nominal."``, read-only) or the
-    gains table as a node's run-time parameters (``read_only=False``); ``changes`` replace
-    other fields.
+    E.g. the physics table as a controller's nominal model (``"nominal."``, "nominal model:
+    "), or the gains table as a node's gains (``"gain: "``).
     """
-    return [
-        replace(d, name=prefix + d.name, description=what + d.description, **changes) for d in decls
-    ]
+    return [replace(d, name=prefix + d.name, description=what + d.description) for d in decls]
 
 
 def joint_range_decls() -> list[ParamDecl]:
