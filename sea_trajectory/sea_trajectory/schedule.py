@@ -94,7 +94,6 @@ def trajectory_decls() -> list[ParamDecl]:
             unit="1",
             lo=1,
             hi=MAX_WINDOW_SAMPLES,
-            lo_open=True,
         ),
         ParamDecl(
             "window_stride",
@@ -102,9 +101,9 @@ def trajectory_decls() -> list[ParamDecl]:
             "states between two windows: a window is published on a state when the samples "
             "published so far reach at most window_samples - window_stride periods past it "
             "(and on the first state, and on a re-sent one); at most window_samples",
-            1,
-            MAX_WINDOW_SAMPLES,
-            True,
+            unit="1",
+            lo=1,
+            hi=MAX_WINDOW_SAMPLES,
         ),
         *joint_range_decls(),
         *name_decls(motors=False),
