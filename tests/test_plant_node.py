@@ -78,6 +78,8 @@ class PlantClient:
         self.executor.add_node(self.node)
         self.states: dict[int, JointState] = {}
         self.arrivals: list[float] = []
+        #: ROS-clock (system clock) time of each new state's arrival, ns.
+        self.arrivals_ros_ns: list[int] = []
         self.clock: list[int] = []
         self.diagnostics: list[dict[str, str]] = []
         self.levels: list[int] = []  # DiagnosticStatus level of each diagnostics message
@@ -95,6 +97,7 @@ class PlantClient:
         if stamp in self.states:
             return
         self.states[stamp] = msg
+        self.arrivals_ros_ns.append(time.time_ns())
         if self._on_state is not None:
             self._on_state(stamp, msg)
 
@@ -274,6 +277,13 @@ def test_realtime_pace_stamps_and_effort(node_processes, realtime_module, model,
     assert 500.0 < rate < 1500.0  # sanity only: the loop runs at about 1 kHz
     assert np.all(np.diff(stamps) > 0)
     assert np.all(np.diff(stamps) % DT_NS == 0)
+    # How far the stamps moved from the ROS clock (the clock a controller judges their age by)
+    # over the run, reported, not asserted: the receiving side's own lag under load moves it
+    # by a few ms too. Stamped on a monotonic clock they drifted 5 ms a second from the system
+    # clock of a VM whose clock was slewed; on the ROS clock they do not (README, Performance).
+    age_ms = (np.array(client.arrivals_ros_ns) - stamps) * 1e-6
+    drift_ms = np.median(age_ms[-200:]) - np.median(age_ms[500:700])
+    record_property("realtime_stamp_drift_ms", round(float(drift_ms), 3))
 
     held = model.held_state(np.zeros(model.n))
     applied_seen = False

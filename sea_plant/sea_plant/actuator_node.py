@@ -222,8 +222,10 @@ class ActuatorNode(LifecycleNode):
 
     def _reset_run(self) -> None:
         """Forget the clock and the loop figures: a configure starts a new run."""
-        self._clock_start: float | None = None  # monotonic time of t_0 (realtime), s
-        self._stamp0_ns = 0
+        #: Realtime: the deadline of ``t_0`` on the ROS clock (the system clock), ns; None
+        #: until the clock starts.
+        self._clock_start_ns: int | None = None
+        self._stamp0_ns = 0  # the stamp of t_0, ns (realtime: the same; lockstep: 0)
         #: Steps taken (= index k of the state published last).
         self.steps = 0
         #: Realtime: cycles whose command did not arrive before the next state was due
@@ -341,7 +343,7 @@ class ActuatorNode(LifecycleNode):
         self.destroy_publisher(self._state_pub)
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._cleanup_device()
-        self._clock_start = None
+        self._clock_start_ns = None
 
     def _log_start(self) -> None:
         """The node's summary line, once it runs (after the check of its parameters)."""
@@ -375,33 +377,46 @@ class ActuatorNode(LifecycleNode):
 
         The clock starts at the first activation, once joint_states has ``min_subscribers``
         matched subscriptions; it runs on through ``inactive`` (zero torque) until cleanup.
+        The deadlines are on the ROS clock (the system clock, ``time.time_ns``), the clock
+        every node judges a stamp's age by, so that the stamps stay the present: on a
+        monotonic clock they drifted from it as fast as the system clock is slewed (measured
+        on this VM: 5 ms a second, so after 4 s the controller found every state older than
+        its ``state_timeout`` and stopped commanding). A clock that steps forward is a late
+        tick (caught up, or a stall past ``command_timeout``); one that steps back makes the
+        loop wait for its next deadline, the simulated time standing still meanwhile (logged),
+        so that a stamp never goes back and never runs ahead of the clock.
         """
         stop = StopRequest()
         reduce_timer_slack()
         while not stop.requested and self.context.ok() and not self.finalized:
-            if self._clock_start is None:
+            if self._clock_start_ns is None:
                 executor.spin_once(timeout_sec=HOLD_POLL_PERIOD_S)
                 self._start_clock()
                 continue
-            deadline = self._clock_start + (self.steps + 1) * self.dt
-            while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
+            deadline = self._clock_start_ns + (self.steps + 1) * self._dt_ns
+            if (back := deadline - self._dt_ns - time.time_ns()) > self._dt_ns:
+                self.get_logger().warn(
+                    f"the system clock went back {back * 1e-6:.1f} ms: waiting for it (no state "
+                    "until then)"
+                )
+            while (remaining := (deadline - time.time_ns()) * 1e-9) > SPIN_MARGIN_S:
                 executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
-            while (now := time.monotonic()) < deadline:
+            while (now := time.time_ns()) < deadline:
                 if self._published_ns is not None:  # the answer to the last state is due
                     executor.spin_once(timeout_sec=0.0)
-            if self._clock_start is None:  # cleaned up (or shut down) while waiting
+            if self._clock_start_ns is None:  # cleaned up (or shut down) while waiting
                 continue
-            late = now - deadline
+            late = (now - deadline) * 1e-9
             if late > self.dt:
                 self.late_ticks += 1
             self.lateness_max_s = max(self.lateness_max_s, late)
-            skipped = stall_periods(round(late * 1e9), self._dt_ns, self._gate.watchdog.timeout_ns)
+            skipped = stall_periods(now - deadline, self._dt_ns, self._gate.watchdog.timeout_ns)
             if skipped:
                 self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
             self._tick()
-            self._wall_s = time.monotonic() - self._clock_start
+            self._wall_s = (time.time_ns() - self._clock_start_ns) * 1e-9
         if self.stats_output:
             Path(self.stats_output).write_text(json.dumps(self.loop_statistics()))
         self._linger(executor)
@@ -413,7 +428,7 @@ class ActuatorNode(LifecycleNode):
         with the present; nothing is integrated or applied over them (the simulated arm held
         by the brake). The brake releases at the next valid command, as after an activation.
         """
-        self._clock_start += skipped * self.dt
+        self._clock_start_ns += skipped * self._dt_ns
         self._stamp0_ns += skipped * self._dt_ns
         self.stalls += 1
         self.skipped_steps += skipped
@@ -436,8 +451,7 @@ class ActuatorNode(LifecycleNode):
             return
         if self._state_pub.get_subscription_count() < self.min_subscribers:
             return
-        self._clock_start = time.monotonic()
-        self._stamp0_ns = self.get_clock().now().nanoseconds
+        self._clock_start_ns = self._stamp0_ns = time.time_ns()
         if not self._gate.braked:  # a command came before the clock started: fed at t_0
             self._gate.watchdog.feed(self._now_ns())
         self._start_tick()
