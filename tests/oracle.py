@@ -439,7 +439,9 @@ def reference_rows(reference, rows: int, n: int) -> np.ndarray:
     return out
 
 
-def start_filters(model: OracleModel, g: dict[str, np.ndarray], gains, x, reference) -> np.ndarray:
+def start_filters(
+    model: OracleModel, g: dict[str, np.ndarray], gains, dt: float, x, reference
+) -> np.ndarray:
     """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, shape (3, ..., N).
 
     ``gains.filter_start``:
@@ -447,38 +449,52 @@ def start_filters(model: OracleModel, g: dict[str, np.ndarray], gains, x, refere
     - ``"input"``: each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)``
       (eq. 11, 21, 31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a
       controller started mid-motion drops the feedforward ``Fi'`` (a torque step).
-    - ``"lagged"``: one lag behind its input, ``Fi = Fib - tau_i Fib'`` (the first-order
-      steady state of ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once
-      and a restarted controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d'
-      - q')`` is exact. ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 =
-      e2 = 0`` and ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact
-      derivatives from the reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b'
-      - theta')``. Not along the motion the nominal model predicts from ``x``, as BC does: with
-      a model error that prediction is far off (a 98.5 N m peak torque in the paper's +20 %
-      run, against 16 N m).
+    - ``"lagged"``: where the filter sampled every ``dt`` s is while it tracks its input:
+      ``Fi = Fib - Li Fib'`` with ``Li = dt / (1 - exp(-dt / tau_i))``, the lag of
+      ``Fi[k+1] = a Fi[k] + (1 - a) Fib[k]`` (``a = exp(-dt / tau_i)``) behind a ramp, so
+      that the chain's ``(Fib - Fi) / tau_i = (Li / tau_i) Fib'`` is what a running chain
+      computes. The rates follow the motion that goes on from the measured ``q``, ``q'``
+      with the reference's acceleration and jerk: ``F1b' = x1d'' + c1 (x1d' - q')``;
+      ``F2b'``, ``F2b''`` of ``F2b`` with a lagging ``F1`` (``F1' = (L1 / tau1) F1b'``,
+      ``e2 = F1b - L1 F1b' - q'``, nominal model); ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' -
+      theta')``. Each ``Fib`` is the chain's input at ``x`` with the filters below started.
 
     ``g`` holds the per-joint gains with ``tau1..tau3``.
     """
     m, kind, width = model, gains.robust, gains.boundary_width
     q, qd, th, thd = m.split(np.asarray(x, dtype=float))
     ref = reference_rows(reference, 5, m.n)
-    lagged = gains.filter_start == "lagged"
-    dFb1 = ref[2] + g["c1"] * (ref[1] - qd) if lagged else np.zeros_like(q)
-    dFb2 = ddFb2 = np.zeros_like(q)
-    if lagged:
-        pos = Jet.from_derivatives(ref)  # order 4
-        vel, acc = pos.derivative(), pos.derivative().derivative()
-        zero = _truncate(vel, 2) * 0.0
-        desired = virtual_motor_angle(
-            m, _truncate(pos, 2), _truncate(vel, 2), acc, zero, g["c2"], g["delta_q"], kind, width
+    tau = np.stack([g["tau1"], g["tau2"], g["tau3"]])
+    zero = np.zeros_like(q)
+    lag, dFb1, dFb2, dFb3 = np.zeros_like(tau), zero, zero, zero
+    if gains.filter_start == "lagged":
+        lag = dt / -np.expm1(-dt / tau)
+        ref_jet = Jet.from_derivatives(ref)  # order 4
+        q_jet = Jet.from_derivatives(np.broadcast_arrays(q, qd, ref[2], ref[3]))  # order 3
+        qd_jet = q_jet.derivative()
+        F1b = virtual_link_velocity(_truncate(ref_jet, 3), ref_jet.derivative(), q_jet, g["c1"])
+        rate = F1b.derivative()
+        F2b = virtual_motor_angle(
+            m,
+            _truncate(q_jet, 2),
+            qd_jet,
+            rate * (lag[0] / tau[0]),
+            _truncate(F1b, 2) - rate * lag[0] - qd_jet,
+            g["c2"],
+            g["delta_q"],
+            kind,
+            width,
         )
-        _, dFb2, ddFb2 = desired.derivatives()
+        _, dFb2, ddFb2 = F2b.derivatives()
+        dFb1 = rate.c[0]
+        dFb3 = ddFb2 * (lag[1] / tau[1]) + g["c3"] * (dFb2 - thd)
     F = np.zeros((3,) + q.shape)
-    F[0] = virtual_link_velocity(ref[0], ref[1], q, g["c1"]) - g["tau1"] * dFb1
-    Fb2 = virtual_motor_angle(m, q, qd, dFb1, F[0] - qd, g["c2"], g["delta_q"], kind, width)
-    F[1] = Fb2 - g["tau2"] * dFb2
-    dFb3 = ddFb2 + g["c3"] * (dFb2 - thd) if lagged else np.zeros_like(q)
-    F[2] = dFb2 + g["c3"] * (F[1] - th) - g["tau3"] * dFb3
+    Fb1 = virtual_link_velocity(ref[0], ref[1], q, g["c1"])
+    F[0] = Fb1 - lag[0] * dFb1
+    dF1 = (Fb1 - F[0]) / tau[0]
+    Fb2 = virtual_motor_angle(m, q, qd, dF1, F[0] - qd, g["c2"], g["delta_q"], kind, width)
+    F[1] = Fb2 - lag[1] * dFb2
+    F[2] = (Fb2 - F[1]) / tau[1] + g["c3"] * (F[1] - th) - lag[2] * dFb3
     return F
 
 
@@ -619,7 +635,7 @@ class OracleDsc:
 
     def _start_filters(self, x: np.ndarray, reference) -> None:
         """Filters started by :func:`start_filters` on the nominal model; their inputs to come."""
-        self._F = start_filters(self.model, self._g, self.gains, x, reference)
+        self._F = start_filters(self.model, self._g, self.gains, self.dt, x, reference)
         self._Fb = np.zeros_like(self._F)
 
     def _chain_model(self):

@@ -12,11 +12,15 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import simulate
 from sea_controller import make_controller
 from sea_controller.backstepping import BacksteppingController, BacksteppingGains, DscGains
+from sea_controller.laws import advance_filters, filter_lag
 from sea_controller.taylor import Series
 from sea_plant import ParameterError, SeaModel, SeaParams, ZohIntegrator
 from sea_plant.codegen import cos, sin, tanh
 from sea_plant.model import solve_spd
 from sea_trajectory import make_profile
+
+#: The configurations whose DSC-BC gains a restart is checked on.
+RESTART_CONFIGS = ["paper.yaml", "paper_tuned.yaml"]
 
 
 def central_derivatives(f, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -126,11 +130,14 @@ def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
     np.testing.assert_allclose(ctrl.state.outputs, expected, atol=1e-12)
 
 
-def restart_steps(restart_s: float, filter_start: str) -> tuple[float, float]:
-    """The paper's DSC-BC run (paper.yaml, no model error): the largest torque step of the run
-    after its first 10 ms, and the step when a new controller with ``filter_start`` takes over
-    at ``restart_s``."""
-    config = load_config(config_dir() / "paper.yaml")
+def restart_steps(
+    restart_s: float, filter_start: str, config_name: str = "paper.yaml"
+) -> tuple[float, float, float]:
+    """The paper's DSC-BC run (``config_name``, no model error): the largest torque step of the
+    run after its first 10 ms, the step when a new controller with ``filter_start`` takes
+    over at ``restart_s``, and how far the new controller's first torque is from the one the
+    running controller commands at that instant (N m, largest over the joints)."""
+    config = load_config(config_dir() / config_name)
     exp = build_experiment(config, "dsc")
     config["dsc_node"]["filter_start"] = filter_start
     new = build_experiment(config, "dsc").controller
@@ -140,9 +147,15 @@ def restart_steps(restart_s: float, filter_start: str) -> tuple[float, float]:
         us.append(exp.controller.step(k * exp.dt, x, exp.reference.sample(k * exp.dt, 4)))
         x = integ.step(x, us[-1])
     t = len(us) * exp.dt  # the restart: the new controller's first torque against the last
-    restarted = new.step(t, x, exp.reference.sample(t, 4))
+    reference = exp.reference.sample(t, 4)
+    restarted = new.step(t, x, reference)
+    running = exp.controller.step(t, x, reference)
     normal = np.abs(np.diff(us[10:], axis=0)).max()
-    return float(normal), float(np.abs(restarted - us[-1]).max())
+    return (
+        float(normal),
+        float(np.abs(restarted - us[-1]).max()),
+        float(np.abs(restarted - running).max()),
+    )
 
 
 @pytest.mark.parametrize("restart_s", [0.5, 1.0, 2.5])
@@ -150,10 +163,36 @@ def test_lagged_filter_start_makes_a_restart_bumpless(restart_s):
     """A DSC-BC started mid-motion with filter_start "lagged" steps the torque by less than
     the run's own largest step; the paper's Fi(0) = Fib(0) ("input") steps it several times
     more (it drops the feedforward Fi')."""
-    normal, lagged = restart_steps(restart_s, "lagged")
-    _, at_input = restart_steps(restart_s, "input")
+    normal, lagged, _ = restart_steps(restart_s, "lagged")
+    _, at_input, _ = restart_steps(restart_s, "input")
     assert lagged < normal
     assert lagged < at_input / 4
+
+
+@pytest.mark.parametrize("restart_s", [0.5, 1.0, 2.5, 4.5])
+@pytest.mark.parametrize("config_name", RESTART_CONFIGS)
+def test_lagged_restart_commands_what_the_running_controller_does(config_name, restart_s):
+    """A controller started mid-motion with filter_start "lagged" commands at once the torque
+    of the controller that ran from the start, within 1/40 of the miss of the paper's start
+    ("input"), in acceleration, cruise and deceleration: its filters start where the sampled
+    filters are, one discrete lag ``h / (1 - exp(-h / tau))`` behind their inputs. With the
+    continuous filter's lag ``tau`` the miss was 1/7 to 1/5 of the input start's, on the
+    hand-tuned gains as on the tuned ones (a 1.6-3.2 N m step with c4 = 915)."""
+    _, _, lagged = restart_steps(restart_s, "lagged", config_name)
+    _, _, at_input = restart_steps(restart_s, "input", config_name)
+    assert lagged < at_input / 40
+
+
+@pytest.mark.parametrize("tau", [0.0011, 0.002, 0.015])
+def test_filter_lag_is_the_sampled_filters_lag_behind_a_ramp(tau):
+    """Stepped every h with its input held (advance_filters), the filter tracking a ramp
+    input settles at Fi = Fib - L Fib' with L = filter_lag(tau, h), to rounding."""
+    h, rate = 1e-3, 0.7
+    F, Fb = [0.0], [0.0]
+    for k in range(1, round(40 * tau / h) + 50):
+        F, Fb = advance_filters(F, Fb, [tau], h), [rate * k * h]
+    np.testing.assert_allclose(F[0], Fb[0] - filter_lag([tau], h)[0] * rate, rtol=0, atol=1e-12)
+    assert filter_lag([tau], h)[0] > tau + 0.49 * h  # the continuous tau is short by ~h/2
 
 
 @pytest.mark.parametrize("tau", [0.001, 0.0005])

@@ -460,6 +460,7 @@ class DscController(_Law):
             gains.robust,
             gains.boundary_width,
             gains.filter_start == "lagged",
+            self.dt,
         )
 
     @property

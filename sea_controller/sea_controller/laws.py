@@ -116,63 +116,87 @@ def dsc_step(terms: LinkTerms, K, J, g: dict, kind, width, x, ref, F, Fb=None, h
     return u + list(F) + [v for row in inputs for v in row]
 
 
-def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, x, ref) -> list:
+def filter_lag(tau: list, h) -> list:
+    """``Li = h / (1 - exp(-h / tau_i))`` (s): how far the sampled filter lags a ramp input.
+
+    The filter of :func:`advance_filters`, stepped every ``h`` s with its input held, tracks
+    an input rising at ``Fib'`` with ``Fi = Fib - Li Fib'`` (``Fi[k+1] = a Fi[k] + (1 - a)
+    Fib[k]``, ``a = exp(-h / tau_i)``: the steady state of a ramp). ``Li`` tends to ``tau_i``
+    (the continuous filter's lag) as ``h`` -> 0 and to ``tau_i + h / 2`` for ``h << tau_i``;
+    at ``h = tau_i`` it is 1.58 ``tau_i``. The chain's ``Fi' = (Fib - Fi) / tau_i`` is then
+    ``(Li / tau_i) Fib'``.
+    """
+    return [h / (1.0 - exp(-h / t)) for t in tau]
+
+
+def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, h, x, ref) -> list:
     """Filter outputs ``F1, F2, F3`` (rad/s, rad, rad/s) to start DSC-BC with, 3N scalars.
 
-    ``ref`` holds the reference rows position to snap (5N). ``lagged`` False (``"input"``):
-    each filter at its input for the measured state ``x``, ``Fi(0) = Fib(0)`` (eq. 11, 21,
-    31), so every ``Fi' = 0`` at the start: right for an arm at rest, but a controller started
-    mid-motion drops the feedforward ``Fi'`` (a torque step). ``lagged`` True: one lag behind
-    its input, ``Fi = Fib - tau_i Fib'`` (the first-order steady state of
-    ``tau_i Fi' + Fi = Fib``), so that ``(Fib - Fi) / tau_i = Fib'`` at once and a restarted
-    controller commands what a running one would. ``F1b' = x1d'' + c1 (x1d' - q')`` is exact.
-    ``F2b'``, ``F2b''`` are taken along the reference motion, where ``e1 = e2 = 0`` and
-    ``F2b = x1d + K^-1 (D x1d'' + C x1d' + G)`` (nominal model; exact derivatives from the
-    reference up to its 4th derivative), and ``F3b' = F2b'' + c3 (F2b' - theta')``. Not along
-    the motion the nominal model predicts from ``x``, as BC does: with a model error that
-    prediction is far off (a 98.5 N m peak torque in the paper's +20 % run, against 16 N m).
+    ``ref`` holds the reference rows position to snap (5N), ``h`` the control period (s).
+    ``lagged`` False (``"input"``): each filter at its input for the measured state ``x``,
+    ``Fi(0) = Fib(0)`` (eq. 11, 21, 31), so every ``Fi' = 0`` at the start: right for an arm
+    at rest, but a controller started mid-motion drops the feedforward ``Fi'`` (a torque
+    step). ``lagged`` True: where the sampled filter is while it tracks its input,
+    ``Fi = Fib - Li Fib'`` with the discrete lag ``Li`` of :func:`filter_lag` (the continuous
+    filter's ``tau_i`` falls short by about ``h / 2``, which the chain's ``1 / tau_i`` and
+    ``c4`` amplify into a torque step), so that a restarted controller commands what a running
+    one would. Each ``Fib`` is the chain's input at ``x`` with the filters below it started
+    (as :func:`dsc_chain` computes it), and each rate is the one a running chain sees, along
+    the motion that goes on from the measured ``q``, ``q'`` with the reference's acceleration
+    and jerk (``e1``, ``e1'`` as measured): ``F1b' = x1d'' + c1 (x1d' - q')``; ``F2b'``,
+    ``F2b''`` of ``F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))`` with a lagging
+    ``F1``: ``F1' = (L1 / tau1) F1b'``, ``e2 = F1b - L1 F1b' - q'`` (nominal model, Taylor
+    mode); and ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' - theta')``. Not along the motion the
+    nominal model predicts from ``x``, as BC does: with a model error that prediction is far
+    off (a 98.5 N m peak torque in the paper's +20 % run, against 16 N m).
     """
     q, qd, th, thd = split(list(x))
     n = len(q)
     rows = [ref[k * n : (k + 1) * n] for k in range(5)]
-    zero = [0.0] * n
-    dFb1 = dFb2 = ddFb2 = dFb3 = zero
+    tau1, tau2, tau3 = g["tau1"], g["tau2"], g["tau3"]
+    lag1 = lag2 = lag3 = dFb1 = dFb2 = dFb3 = [0.0] * n
     if lagged:
-        dFb1 = [a + k * (v - w) for a, k, v, w in zip(rows[2], g["c1"], rows[1], qd, strict=True)]
-        pos = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
-        vel = [p.derivative() for p in pos]
-        desired = virtual_motor_angle(
+        lag1, lag2, lag3 = (filter_lag(t, h) for t in (tau1, tau2, tau3))
+        ref_jet = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
+        q_jet = [Series.from_derivatives([q[i], qd[i], rows[2][i], rows[3][i]]) for i in range(n)]
+        qd_jet = [s.derivative() for s in q_jet]  # order 2
+        F1b = virtual_link_velocity(
+            [r.truncated(3) for r in ref_jet], [r.derivative() for r in ref_jet], q_jet, g["c1"]
+        )
+        rate1 = [f.derivative() for f in F1b]  # F1b', order 2
+        e2 = [
+            f.truncated(2) - L * r - v for f, L, r, v in zip(F1b, lag1, rate1, qd_jet, strict=True)
+        ]
+        F2b = virtual_motor_angle(
             terms,
             K,
-            [p.truncated(2) for p in pos],
-            [v.truncated(2) for v in vel],
-            [v.derivative() for v in vel],
-            [v.truncated(2) * 0.0 for v in vel],
+            [s.truncated(2) for s in q_jet],
+            qd_jet,
+            [r * (L / t) for r, L, t in zip(rate1, lag1, tau1, strict=True)],
+            e2,
             g["c2"],
             g["delta_q"],
             kind,
             width,
         )
-        dFb2, ddFb2 = ([d.derivatives()[k] for d in desired] for k in (1, 2))
-    F1 = [
-        f - t * d
-        for f, t, d in zip(
-            virtual_link_velocity(rows[0], rows[1], q, g["c1"]), g["tau1"], dFb1, strict=True
-        )
-    ]
+        dFb1 = [r.c[0] for r in rate1]
+        dFb2, ddFb2 = ([d.derivatives()[k] for d in F2b] for k in (1, 2))
+        ddF2 = [d * (L / t) for d, L, t in zip(ddFb2, lag2, tau2, strict=True)]
+        dFb3 = virtual_motor_velocity(ddF2, dFb2, thd, g["c3"])
+    Fb1 = virtual_link_velocity(rows[0], rows[1], q, g["c1"])
+    F1 = _lagging(Fb1, lag1, dFb1)
+    dF1 = filter_rate(Fb1, F1, tau1)
     Fb2 = virtual_motor_angle(
-        terms, K, q, qd, dFb1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
+        terms, K, q, qd, dF1, _minus(F1, qd), g["c2"], g["delta_q"], kind, width
     )
-    F2 = [f - t * d for f, t, d in zip(Fb2, g["tau2"], dFb2, strict=True)]
-    if lagged:
-        dFb3 = virtual_motor_velocity(ddFb2, dFb2, thd, g["c3"])
-    F3 = [
-        f - t * d
-        for f, t, d in zip(
-            virtual_motor_velocity(dFb2, F2, th, g["c3"]), g["tau3"], dFb3, strict=True
-        )
-    ]
+    F2 = _lagging(Fb2, lag2, dFb2)
+    F3 = _lagging(virtual_motor_velocity(filter_rate(Fb2, F2, tau2), F2, th, g["c3"]), lag3, dFb3)
     return F1 + F2 + F3
+
+
+def _lagging(Fb: list, lag: list, rate: list) -> list:
+    """``Fi = Fib - Li Fib'``: a filter output lagging its input ``Fb`` that rises at ``rate``."""
+    return [f - L * r for f, L, r in zip(Fb, lag, rate, strict=True)]
 
 
 def motor_angle_series(c: ModelConstants, g: dict, kind: str, width: float, x, ref) -> list:
