@@ -18,12 +18,14 @@ from sea_bringup_scripts.config import (
     split_controller_params,
 )
 from sea_bringup_scripts.sampled_loop import linearise, spectral_radius
+from sea_bringup_scripts.sim import run_case
 from sea_bringup_scripts.simulation import closed_loop_sample
 from sea_bringup_scripts.study import run_study
 from sea_controller import NODE_NAMES, make_controller
 from sea_controller.controller_node import parameter_decls
 from sea_plant import SeaModel
 from sea_plant.param_table import section_values
+from sea_plant.validation import ParameterError
 
 #: Short runs and few models keep each evaluation well under a second.
 DURATION = 0.3
@@ -142,6 +144,31 @@ def test_a_failed_constraint_counts_the_failing_models(config):
     assert out["objective"] == tune.FAILED + 1.0
 
 
+def test_targets_are_the_single_runs_of_sea_sim_and_a_missed_one_counts(config):
+    """A target's errors are those of the param-error run (sea sim); a feasible candidate's
+    J stays the random models' mean; one missed of two adds half of 1/2 (OBJECTIVE)."""
+    plain = tune.evaluate(_spec(config), {})
+    wide = ((0.2, (1.0,)), (-0.3, (1.0, 1.0)))
+    out = tune.evaluate(_spec(config, targets=wide), {})
+    for (error, _), errors in zip(wide, out["target_errors_rad"], strict=True):
+        metrics = run_case(config, "dsc", "param-error", error, DURATION)[2]
+        np.testing.assert_allclose(errors, metrics["max_abs_error"], rtol=1e-12)
+    assert out["feasible"] and out["targets_met"] == 2
+    assert out["objective"] == plain["objective"] and out["stable"] == plain["stable"]
+    tight = ((0.2, (1.0,)), (-0.3, (1.0, 1e-9)))  # joint 2's bound no run meets
+    out = tune.evaluate(_spec(config, targets=tight), {})
+    assert not out["feasible"] and out["targets_met"] == 1
+    assert out["objective"] == tune.FAILED + (0.0 + 1 / 2) / 2
+
+
+@pytest.mark.parametrize(
+    "target", [(0.2, (1.0, 1.0, 1.0)), (1.0, (1.0,)), (0.2, (0.0,)), (-1.0, (1.0,))]
+)
+def test_bad_target_is_refused(config, target):
+    with pytest.raises(ParameterError, match="target"):
+        _spec(config, targets=(target,))
+
+
 def test_pareto_front():
     points = [(1.0, 5.0), (2.0, 2.0), (3.0, 3.0), (4.0, 1.0), (2.0, 2.5)]
     assert tune.pareto_front(points) == [0, 1, 3]
@@ -231,6 +258,9 @@ def test_sea_tune_writes_a_config_the_other_commands_take(tmp_path, capsys):
         (["--sampler", "grid"], "'sampler': 'grid'"),
         (["--config", "BROKEN"], "broken.yaml: not a YAML file"),
         (["--scheduler", "UNREACHABLE"], "'scheduler'"),
+        (["--target", "0.2"], "'target': '0.2'"),
+        (["--target", "0.2:x"], "'target': '0.2:x'"),
+        (["--target=-0.5:0.05,0.05,0.05"], "'target': [0.05, 0.05, 0.05]"),
     ],
 )
 def test_bad_input_is_one_line(option, message, tmp_path, capsys):

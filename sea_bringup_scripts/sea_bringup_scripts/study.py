@@ -118,14 +118,17 @@ def _chunks(samples: int) -> int:
     return -(-samples // CHUNK)
 
 
-def run_members(exp, kind: str, nominal: list[SeaParams], progress=None) -> tuple:
+def run_members(
+    exp, kind: str, nominal: list[SeaParams], progress=None, joints: bool = False
+) -> tuple:
     """Max tracking error (rad), max |torque| and max torque variation (N m) of each model.
 
     Each an array of shape (M,), the maximum over the joints (the variation is the total
     variation ``sum_k |u[k+1] - u[k]|`` of each joint's torque over the run), inf if the run
-    diverged. All members in one :func:`simulate_batch` per :data:`CHUNK`; a member whose
-    state or torque leaves the finite numbers is marked with infinite maxima (numpy carries
-    its NaN/inf on without touching the others).
+    diverged; with ``joints`` the error per joint, shape (M, N). All members in one
+    :func:`simulate_batch` per :data:`CHUNK`; a member whose state or torque leaves the
+    finite numbers is marked with infinite maxima (numpy carries its NaN/inf on without
+    touching the others).
     """
     err, torque, variation = [], [], []
     for i in range(0, len(nominal), CHUNK):
@@ -145,7 +148,8 @@ def run_members(exp, kind: str, nominal: list[SeaParams], progress=None) -> tupl
             )
             m = batch_metrics(run)
             finite = np.isfinite(run.x).all(axis=(0, 2)) & np.isfinite(run.u).all(axis=(0, 2))
-            err += np.where(finite, m["max_abs_error"].max(axis=1), np.inf).tolist()
+            e = m["max_abs_error"] if joints else m["max_abs_error"].max(axis=1)
+            err += np.where(finite[:, None] if joints else finite, e, np.inf).tolist()
             torque += np.where(finite, m["max_abs_torque"].max(axis=1), np.inf).tolist()
             tv = m["torque_total_variation"].max(axis=1)
             variation += np.where(finite, tv, np.inf).tolist()

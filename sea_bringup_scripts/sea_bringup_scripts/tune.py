@@ -55,7 +55,10 @@ OBJECTIVE = (
     "linearised sampled loop (the Jacobian of one control period, held at the start, middle "
     "and goal pose of the reference) has a spectral radius rho >= --max-radius for the exact "
     "nominal model or the one scaled by 1 +- E is rejected before any simulation: "
-    "J = 2 + min(rho, 10). J is minimised."
+    "J = 2 + min(rho, 10). With targets (--target E_T:B, T of them), the run with every "
+    "nominal parameter scaled by 1 + E_T must also keep each joint's max |e| below its bound "
+    "B (rad); a candidate that misses one has J = 1 + (models failing / M + targets missed / "
+    "T) / 2, and a feasible one J = the mean above (the random models'). J is minimised."
 )
 
 
@@ -123,6 +126,10 @@ class TuneSpec:
         Candidates whose sampled-loop spectral radius reaches this are rejected.
     duration : float or None
         Run length (s); None: the configuration's.
+    targets : tuple of (float, tuple of float)
+        Single runs the candidate must pass as well: ``(E_T, bounds)``, the run with every
+        nominal parameter scaled by ``1 + E_T`` (``sea sim --case param-error``) with each
+        joint's max |e| below its bound (rad; one bound: every joint). Empty: none.
     """
 
     config: dict
@@ -135,6 +142,7 @@ class TuneSpec:
     max_variation: float = DEFAULT_MAX_VARIATION_NM
     max_radius: float = DEFAULT_MAX_RADIUS
     duration: float | None = None
+    targets: tuple[tuple[float, tuple[float, ...]], ...] = ()
 
     def settings(self) -> dict:
         """The settings a stored study must share to take more trials (JSON-able).
@@ -144,6 +152,8 @@ class TuneSpec:
         gains, which are only the search's first trial).
         """
         d = {k: v for k, v in asdict(self).items() if k != "config"}
+        if not self.targets:  # the settings of a study stored before targets existed
+            del d["targets"]
         section = self.config[NODE_NAMES[self.controller]]
         tuned = set(base_gains(self))
         parts = {
@@ -184,8 +194,36 @@ def make_spec(config: dict, controller: str, error: float, samples: int, seed: i
     check_scalar("max_radius", spec.max_radius, 0.0, None, lo_open=True)
     if spec.torque_limit is not None:
         check_scalar("torque_limit", spec.torque_limit, 0.0, None, lo_open=True)
-    build_experiment(config, controller, None, spec.duration)  # the config builds a run
+    exp = build_experiment(config, controller, None, spec.duration)  # the config builds a run
+    for error_t, bounds in spec.targets:
+        check_scalar("target", error_t, -1.0, 1.0, lo_open=True, hi_open=True)
+        if len(bounds) not in (1, exp.plant.n):
+            raise ParameterError("target", list(bounds), f"1 or {exp.plant.n} bounds (rad)")
+        for bound in bounds:
+            check_scalar("target", bound, 0.0, None, lo_open=True)
     return spec
+
+
+def target_errors(exp, spec: TuneSpec, nominal: list) -> tuple:
+    """Per-model max |e| (rad, (M,)) of ``nominal`` and per-joint ones of the targets' runs.
+
+    One batch: the M random models, then one model per target (every parameter scaled by
+    ``1 + E_T``); returns the M maxima, the max |torque| and variation of all of them
+    (M + T), and the targets' per-joint errors, shape (T, N).
+    """
+    true = physics_params(spec.config["plant_node"])
+    models = nominal + [true.scaled(e) for e, _ in spec.targets]
+    err, torque, variation = run_members(exp, spec.controller, models, joints=True)
+    return err[: len(nominal)].max(axis=1), torque, variation, err[len(nominal) :]
+
+
+def parse_target(text: str) -> tuple[float, tuple[float, ...]]:
+    """``"E:B"`` or ``"E:B1,B2,..."`` (``--target``) as ``(E, (B, ...))``; ParameterError else."""
+    try:
+        error, bounds = text.split(":")
+        return float(error), tuple(float(b) for b in bounds.split(","))
+    except ValueError:
+        raise ParameterError("target", text, "E:B or E:B1,B2,... (numbers)") from None
 
 
 def base_gains(spec: TuneSpec) -> dict:
@@ -242,8 +280,10 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
         ``stable`` and ``passing`` (counts of the M models: stable, meeting every
         constraint), ``samples``, ``median_error_rad``, ``mean_error_rad``,
         ``worst_error_rad``, ``max_torque_Nm``, ``max_variation_Nm`` (over the models, inf
-        if one diverged; None when rejected), ``worker`` (address of the worker
-        that ran it) and ``seconds`` (its wall time).
+        if one diverged; None when rejected), ``targets_met`` (how many of ``spec.targets``)
+        and ``target_errors_rad`` (their runs' max |e| per joint, (T, N); None when
+        rejected), ``worker`` (address of the worker that ran it) and ``seconds`` (its wall
+        time).
     """
     start = time.perf_counter()
     gains = {**base_gains(spec), **params}
@@ -258,6 +298,8 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
             objective=REJECTED + min(rho, RADIUS_CAP),
             stable=None,
             passing=0,
+            targets_met=0,
+            target_errors_rad=None,
             median_error_rad=None,
             mean_error_rad=None,
             worst_error_rad=None,
@@ -269,16 +311,26 @@ def evaluate(spec: TuneSpec, params: dict) -> dict:
         rng = np.random.default_rng(spec.seed)
         true = physics_params(spec.config["plant_node"])
         nominal = [perturbed_params(true, spec.error, rng)[0] for _ in range(spec.samples)]
-        err, torque, variation = run_members(exp, spec.controller, nominal)
+        err, torque, variation, at_targets = target_errors(exp, spec, nominal)
+        torque, variation = torque[: spec.samples], variation[: spec.samples]
         stable = np.isfinite(torque) & (err < spec.max_error)
         ok = stable & (variation <= spec.max_variation)
         if spec.torque_limit is not None:
             ok &= torque <= spec.torque_limit
-        feasible = bool(ok.all())
+        met = [
+            bool((e < np.asarray(b)).all())
+            for e, (_, b) in zip(at_targets, spec.targets, strict=True)
+        ]
+        feasible = bool(ok.all()) and all(met)
+        failing = float((~ok).mean())
+        if spec.targets:
+            failing = (failing + met.count(False) / len(met)) / 2.0
         out.update(
             rejected=False,
             feasible=feasible,
-            objective=float(err.mean()) if feasible else FAILED + float((~ok).mean()),
+            objective=float(err.mean()) if feasible else FAILED + failing,
+            targets_met=sum(met),
+            target_errors_rad=at_targets.tolist(),
             stable=int(stable.sum()),
             passing=int(ok.sum()),
             median_error_rad=float(np.median(err)),

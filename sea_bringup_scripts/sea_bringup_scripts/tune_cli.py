@@ -95,6 +95,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="reject a candidate whose sampled loop has a spectral radius at or above this "
         f"(default {tune.DEFAULT_MAX_RADIUS:g})",
     )
+    parser.add_argument(
+        "--target",
+        action="append",
+        default=[],
+        metavar="E:B[,B...]",
+        help="a single run the gains must pass too (repeatable): every nominal parameter "
+        "scaled by 1 + E, each joint's max |e| below B rad (one B: every joint; a negative E "
+        "as --target=-0.5:0.05)",
+    )
     parser.add_argument("--duration", type=float, help="run length in s (default: config)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -119,6 +128,7 @@ def main(args: argparse.Namespace) -> int:
         "max_variation": args.max_variation,
         "max_radius": args.max_radius,
         "duration": args.duration,
+        "targets": tuple(tune.parse_target(t) for t in args.target),
     }
     try:
         spec = tune.make_spec(
