@@ -19,8 +19,9 @@ from sea_plant.codegen import cos, sin, tanh
 from sea_plant.model import solve_spd
 from sea_trajectory import make_profile
 
-#: The configurations whose DSC-BC gains a restart is checked on.
-RESTART_CONFIGS = ["paper.yaml", "paper_tuned.yaml"]
+#: The DSC-BC gains a restart is checked on: paper.yaml's (sea tune's, c4 = 914.9) and the
+#: earlier hand-tuned ones (the defaults of DscGains, c4 = 215).
+RESTART_GAINS = {"paper": {}, "hand-tuned": DscGains(filter_start="input").to_dict()}
 
 
 def central_derivatives(f, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -131,13 +132,15 @@ def test_dsc_filters_start_at_their_inputs_and_decay_exactly():
 
 
 def restart_steps(
-    restart_s: float, filter_start: str, config_name: str = "paper.yaml"
+    restart_s: float, filter_start: str, gains: dict | None = None
 ) -> tuple[float, float, float]:
-    """The paper's DSC-BC run (``config_name``, no model error): the largest torque step of the
-    run after its first 10 ms, the step when a new controller with ``filter_start`` takes
-    over at ``restart_s``, and how far the new controller's first torque is from the one the
-    running controller commands at that instant (N m, largest over the joints)."""
-    config = load_config(config_dir() / config_name)
+    """The paper's DSC-BC run (paper.yaml with ``gains`` changed, no model error): the largest
+    torque step of the run after its first 10 ms, the step when a new controller with
+    ``filter_start`` takes over at ``restart_s``, and how far the new controller's first
+    torque is from the one the running controller commands at that instant (N m, largest
+    over the joints)."""
+    config = load_config(config_dir() / "paper.yaml")
+    config["dsc_node"].update(gains or {})
     exp = build_experiment(config, "dsc")
     config["dsc_node"]["filter_start"] = filter_start
     new = build_experiment(config, "dsc").controller
@@ -170,16 +173,16 @@ def test_lagged_filter_start_makes_a_restart_bumpless(restart_s):
 
 
 @pytest.mark.parametrize("restart_s", [0.5, 1.0, 2.5, 4.5])
-@pytest.mark.parametrize("config_name", RESTART_CONFIGS)
-def test_lagged_restart_commands_what_the_running_controller_does(config_name, restart_s):
+@pytest.mark.parametrize("gains", RESTART_GAINS.values(), ids=RESTART_GAINS.keys())
+def test_lagged_restart_commands_what_the_running_controller_does(gains, restart_s):
     """A controller started mid-motion with filter_start "lagged" commands at once the torque
     of the controller that ran from the start, within 1/40 of the miss of the paper's start
     ("input"), in acceleration, cruise and deceleration: its filters start where the sampled
     filters are, one discrete lag ``h / (1 - exp(-h / tau))`` behind their inputs. With the
     continuous filter's lag ``tau`` the miss was 1/7 to 1/5 of the input start's, on the
     hand-tuned gains as on the tuned ones (a 1.6-3.2 N m step with c4 = 915)."""
-    _, _, lagged = restart_steps(restart_s, "lagged", config_name)
-    _, _, at_input = restart_steps(restart_s, "input", config_name)
+    _, _, lagged = restart_steps(restart_s, "lagged", gains)
+    _, _, at_input = restart_steps(restart_s, "input", gains)
     assert lagged < at_input / 40
 
 
