@@ -453,10 +453,9 @@ def start_filters(
       ``Fi = Fib - Li Fib'`` with ``Li = dt / (1 - exp(-dt / tau_i))``, the lag of
       ``Fi[k+1] = a Fi[k] + (1 - a) Fib[k]`` (``a = exp(-dt / tau_i)``) behind a ramp, so
       that the chain's ``(Fib - Fi) / tau_i = (Li / tau_i) Fib'`` is what a running chain
-      computes. The rates follow the motion that goes on from the measured ``q``, ``q'``
-      with the reference's acceleration and jerk: ``F1b' = x1d'' + c1 (x1d' - q')``;
-      ``F2b'``, ``F2b''`` of ``F2b`` with a lagging ``F1`` (``F1' = (L1 / tau1) F1b'``,
-      ``e2 = F1b - L1 F1b' - q'``, nominal model); ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' -
+      computes. ``F1b' = x1d'' + c1 (x1d' - q')``; ``F2b'``, ``F2b''`` along the reference
+      motion (``e1 = 0``) with the lagging ``F1`` of a running chain (``F1' = (L1 / tau1)
+      x1d''``, ``e2 = -L1 x1d''``, nominal model); ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' -
       theta')``. Each ``Fib`` is the chain's input at ``x`` with the filters below started.
 
     ``g`` holds the per-joint gains with ``tau1..tau3``.
@@ -469,24 +468,21 @@ def start_filters(
     lag, dFb1, dFb2, dFb3 = np.zeros_like(tau), zero, zero, zero
     if gains.filter_start == "lagged":
         lag = dt / -np.expm1(-dt / tau)
-        ref_jet = Jet.from_derivatives(ref)  # order 4
-        q_jet = Jet.from_derivatives(np.broadcast_arrays(q, qd, ref[2], ref[3]))  # order 3
-        qd_jet = q_jet.derivative()
-        F1b = virtual_link_velocity(_truncate(ref_jet, 3), ref_jet.derivative(), q_jet, g["c1"])
-        rate = F1b.derivative()
+        pos = Jet.from_derivatives(ref)  # order 4
+        vel, acc = pos.derivative(), pos.derivative().derivative()
         F2b = virtual_motor_angle(
             m,
-            _truncate(q_jet, 2),
-            qd_jet,
-            rate * (lag[0] / tau[0]),
-            _truncate(F1b, 2) - rate * lag[0] - qd_jet,
+            _truncate(pos, 2),
+            _truncate(vel, 2),
+            acc * (lag[0] / tau[0]),
+            acc * -lag[0],
             g["c2"],
             g["delta_q"],
             kind,
             width,
         )
         _, dFb2, ddFb2 = F2b.derivatives()
-        dFb1 = rate.c[0]
+        dFb1 = ref[2] + g["c1"] * (ref[1] - qd)
         dFb3 = ddFb2 * (lag[1] / tau[1]) + g["c3"] * (dFb2 - thd)
     F = np.zeros((3,) + q.shape)
     Fb1 = virtual_link_velocity(ref[0], ref[1], q, g["c1"])

@@ -141,14 +141,16 @@ def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, h, x,
     filter's ``tau_i`` falls short by about ``h / 2``, which the chain's ``1 / tau_i`` and
     ``c4`` amplify into a torque step), so that a restarted controller commands what a running
     one would. Each ``Fib`` is the chain's input at ``x`` with the filters below it started
-    (as :func:`dsc_chain` computes it), and each rate is the one a running chain sees, along
-    the motion that goes on from the measured ``q``, ``q'`` with the reference's acceleration
-    and jerk (``e1``, ``e1'`` as measured): ``F1b' = x1d'' + c1 (x1d' - q')``; ``F2b'``,
-    ``F2b''`` of ``F2b = q + K^-1 (D (F1' + c2 e2) + C q' + G + dq s(e2))`` with a lagging
-    ``F1``: ``F1' = (L1 / tau1) F1b'``, ``e2 = F1b - L1 F1b' - q'`` (nominal model, Taylor
-    mode); and ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' - theta')``. Not along the motion the
-    nominal model predicts from ``x``, as BC does: with a model error that prediction is far
-    off (a 98.5 N m peak torque in the paper's +20 % run, against 16 N m).
+    (as :func:`dsc_chain` computes it), and each rate the one a chain that tracks the
+    reference sees: ``F1b' = x1d'' + c1 (x1d' - q')``, exact; ``F2b'``, ``F2b''`` along the
+    reference motion, where ``e1 = 0`` and ``F2b = x1d + K^-1 (D (F1' + c2 e2) + C x1d' + G +
+    dq s(e2))`` with the lagging ``F1`` of a running chain, ``F1' = (L1 / tau1) x1d''`` and
+    ``e2 = -L1 x1d''`` (nominal model; exact derivatives from the reference up to its 4th
+    derivative); ``F3b' = (L2 / tau2) F2b'' + c3 (F2b' - theta')``. Not along the motion the
+    nominal model predicts from ``x``, as BC does, nor along the measured ``q'`` going on with
+    the reference's acceleration: with a model error, or in a transient the arm does not
+    track, those are far off (a 98.5 N m peak torque in the paper's +20 % run against 16 N m;
+    a restart 2.3 x farther from the running controller in a fast motion).
     """
     q, qd, th, thd = split(list(x))
     n = len(q)
@@ -157,29 +159,22 @@ def start_filters(terms: LinkTerms, K, g: dict, kind, width, lagged: bool, h, x,
     lag1 = lag2 = lag3 = dFb1 = dFb2 = dFb3 = [0.0] * n
     if lagged:
         lag1, lag2, lag3 = (filter_lag(t, h) for t in (tau1, tau2, tau3))
-        ref_jet = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
-        q_jet = [Series.from_derivatives([q[i], qd[i], rows[2][i], rows[3][i]]) for i in range(n)]
-        qd_jet = [s.derivative() for s in q_jet]  # order 2
-        F1b = virtual_link_velocity(
-            [r.truncated(3) for r in ref_jet], [r.derivative() for r in ref_jet], q_jet, g["c1"]
-        )
-        rate1 = [f.derivative() for f in F1b]  # F1b', order 2
-        e2 = [
-            f.truncated(2) - L * r - v for f, L, r, v in zip(F1b, lag1, rate1, qd_jet, strict=True)
-        ]
+        dFb1 = [a + k * (v - w) for a, k, v, w in zip(rows[2], g["c1"], rows[1], qd, strict=True)]
+        pos = [Series.from_derivatives(rows[k][i] for k in range(5)) for i in range(n)]
+        vel = [p.derivative() for p in pos]
+        acc = [v.derivative() for v in vel]  # F1b' along the motion (e1 = 0), order 2
         F2b = virtual_motor_angle(
             terms,
             K,
-            [s.truncated(2) for s in q_jet],
-            qd_jet,
-            [r * (L / t) for r, L, t in zip(rate1, lag1, tau1, strict=True)],
-            e2,
+            [p.truncated(2) for p in pos],
+            [v.truncated(2) for v in vel],
+            [a * (L / t) for a, L, t in zip(acc, lag1, tau1, strict=True)],
+            [a * -L for a, L in zip(acc, lag1, strict=True)],
             g["c2"],
             g["delta_q"],
             kind,
             width,
         )
-        dFb1 = [r.c[0] for r in rate1]
         dFb2, ddFb2 = ([d.derivatives()[k] for d in F2b] for k in (1, 2))
         ddF2 = [d * (L / t) for d, L, t in zip(ddFb2, lag2, tau2, strict=True)]
         dFb3 = virtual_motor_velocity(ddF2, dFb2, thd, g["c3"])
