@@ -21,9 +21,11 @@ import yaml
 
 from sea_bringup_scripts.errors import InputError, one_line
 from sea_controller import NODE_NAMES, make_controller
-from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
-from sea_plant.param_table import section_values
-from sea_plant.validation import ParameterError
+from sea_controller.node_params import SETTING_NAMES, SETTINGS_DECLS
+from sea_plant import PHYSICS_DECLS, SeaModel, SeaParams
+from sea_plant.node_params import sim_decls
+from sea_plant.param_table import section_values, without_names
+from sea_plant.validation import ParameterError, check_vector
 from sea_trajectory import Profile
 from sea_trajectory.schedule import ReferenceSchedule, schedule_from_values, trajectory_decls
 
@@ -188,42 +190,24 @@ def namespaced_config(path: str | Path, out: Path) -> Path:
 
 def physics_params(params: dict, prefix: str = "") -> SeaParams:
     """The :class:`SeaParams` fields found (optionally under ``prefix``) in a parameter dict."""
-    return SeaParams(**{k: params[prefix + k] for k in SEA_PARAM_SPECS if prefix + k in params})
-
-
-#: Parameters of a controller node that are neither its nominal model nor gains of the
-#: control law (node settings: ROS timing, limits, watchdog, lifecycle); ``sea sim`` leaves
-#: them out.
-#: ``tests/test_controller_node.py`` checks this list against the node's declarations.
-CONTROLLER_NODE_SETTINGS = (
-    "control_period",
-    "wait_for_reference",
-    "max_extrapolation",
-    "diagnostics_period",
-    "torque_limit",
-    "torque_rate_limit",
-    "state_timeout",
-    "joint_position_min",
-    "joint_position_max",
-    "autostart",
-    "joint_names",
-    "motor_names",
-    "use_sim_time",
-)
+    return SeaParams(**{k: params[prefix + k] for k in PHYSICS_DECLS if prefix + k in params})
 
 
 def split_controller_params(params: dict) -> tuple[SeaParams, dict, float]:
     """Nominal model, gains and control period (s) from a controller node's parameters.
 
-    Every other key is a gain: an unknown one (a typo) is rejected when the gains are built.
+    Read through the controller nodes' table (:mod:`sea_controller.node_params`): the keys
+    under ``nominal.`` are the nominal model, those of
+    :data:`~sea_controller.node_params.SETTING_NAMES` the node settings
+    (validated as the node validates them, the node's defaults for those left out), every
+    other key a gain: an unknown one (a typo) is rejected when the gains are built.
     """
+    settings = section_values(without_names(SETTINGS_DECLS), params)
     nominal = physics_params(params, "nominal.")
     gains = {
-        k: v
-        for k, v in params.items()
-        if not k.startswith("nominal.") and k not in CONTROLLER_NODE_SETTINGS
+        k: v for k, v in params.items() if not k.startswith("nominal.") and k not in SETTING_NAMES
     }
-    return nominal, gains, float(params.get("control_period", 1e-3))
+    return nominal, gains, settings["control_period"]
 
 
 @dataclass
@@ -259,6 +243,11 @@ def build_experiment(
 ) -> Experiment:
     """Plant, controller (nominal model + gains), reference and initial state of a run.
 
+    Each section is read through its node's table, as the node reads it: the plant's
+    ``initial_position`` and ``substeps`` (:func:`sea_plant.node_params.sim_decls`), the
+    controller's (:func:`split_controller_params`), the trajectory's
+    (:func:`reference_from_params`).
+
     ``error`` (relative, either sign) replaces the controller's nominal model by the plant's
     parameters scaled by ``1 + error`` (:meth:`SeaParams.scaled`); ``None`` keeps the file's.
     """
@@ -272,7 +261,9 @@ def build_experiment(
     reference = reference_from_params(config.get("trajectory_node", {}))
     profile = reference.forward
     plant = SeaModel(true)
-    q0 = np.asarray(plant_cfg.get("initial_position", profile.q0), dtype=float)
+    # The plant node's table: its defaults (zeros) and checks, not the reference's start.
+    sim = section_values(sim_decls(plant.n), plant_cfg)
+    q0 = check_vector("initial_position", sim["initial_position"], plant.n)
     if duration is None:
         duration = float(config["trajectory_node"].get("run_duration", profile.t_end + 1.0))
     return Experiment(
@@ -283,6 +274,6 @@ def build_experiment(
         reference=reference,
         x0=plant.held_state(q0),
         dt=dt,
-        substeps=int(plant_cfg.get("substeps", 1)),
+        substeps=sim["substeps"],
         duration=duration,
     )

@@ -30,15 +30,12 @@ import argparse
 import sys
 import time
 from array import array
-from dataclasses import fields
 from typing import NamedTuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
@@ -46,9 +43,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
-from sea_controller import CONTROLLERS, NODE_NAMES, make_controller
+from sea_controller import NODE_NAMES, make_controller
 from sea_controller.adaptive import AdaptiveDscController
-from sea_controller.backstepping import CHOICE_GAINS
 from sea_controller.loop_stats import (
     KEY_ARRIVAL,
     KEY_BEYOND_LIMITS,
@@ -76,23 +72,17 @@ from sea_controller.loop_stats import (
     StampMonitor,
     summarize,
 )
-from sea_plant import SEA_PARAM_SPECS, SeaModel, SeaParams
-from sea_plant.actuator_node import FINALIZED_LINGER_S, actuator_decls
+from sea_controller.node_params import gain_names, parameter_decls
+from sea_plant import SeaModel
+from sea_plant.actuator_node import FINALIZED_LINGER_S
 from sea_plant.cdr import JointStateView, decode_joint_state
-from sea_plant.param_table import (
-    ParamDecl,
-    help_text,
-    joint_range_decls,
-    name_decls,
-    physics_decls,
-    validate_value,
-    without_names,
-)
-from sea_plant.params import joint_count
+from sea_plant.param_table import help_text, without_names
+from sea_plant.params import params_from_values
 from sea_plant.ros_common import (
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
+    ThrottledLogger,
     diagnostic_status,
     lifecycle_state,
     make_executor,
@@ -104,12 +94,11 @@ from sea_plant.ros_params import (
     check_known_parameters,
     declare_all,
     declare_names,
+    on_parameter_change,
     strip_ros_args,
 )
 from sea_plant.safety import (
     DEFAULT_JOINT_POSITION_MARGIN,
-    DEFAULT_TORQUE_LIMIT,
-    DEFAULT_TORQUE_RATE_LIMIT,
     TRIPPED,
     JointLimits,
     JointRange,
@@ -118,9 +107,8 @@ from sea_plant.safety import (
     validate_command,
     validate_state,
 )
-from sea_plant.validation import ParameterError, check_vector
+from sea_plant.validation import ParameterError
 from sea_trajectory.window import (
-    DEFAULT_MAX_EXTRAPOLATION_S,
     EXTRAPOLATED,
     INTERPOLATED,
     STAMP_TOLERANCE_NS,
@@ -149,120 +137,8 @@ REFERENCE_CAPACITY = 256
 STATS_CAPACITY = 8192
 
 
-#: The lifecycle's start parameter, the one of plant_node (docs/driver_interface.md).
-AUTOSTART_DECL = next(d for d in actuator_decls() if d.name == "autostart")
-
-
 class InputError(ValueError):
     """A joint_states or reference message the controller cannot use."""
-
-
-def parameter_decls(kind: str) -> list[ParamDecl]:
-    """Every parameter of the ``kind`` ("dsc", "bc", "adaptive") controller node, with defaults.
-
-    Generated from :data:`sea_plant.SEA_PARAM_SPECS` (the nominal model ``nominal.<field>``,
-    read-only, defaults of :class:`~sea_plant.SeaParams`) and the ``specs`` of the kind's gains
-    class (:data:`sea_controller.backstepping.GAIN_SPECS`, plus
-    :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS` for "adaptive"; the fields with their
-    defaults; changeable while running). A gain is one value for every joint. Then the loop's
-    and the limits' parameters (issue 5, ``docs/safety.md``).
-    """
-    if kind not in CONTROLLERS:
-        raise ParameterError("controller", kind, f"one of {sorted(CONTROLLERS)}")
-    decls = physics_decls("nominal.", what="nominal model: ")
-    gains_cls = CONTROLLERS[kind][1]
-    for f in fields(gains_cls):
-        spec = gains_cls.specs.get(f.name)
-        if spec is None:  # a gain that is one of a few words
-            choices, description = CHOICE_GAINS[f.name]
-            decls.append(
-                ParamDecl(
-                    f.name, f.default, f"gain: {description}", choices=choices, read_only=False
-                )
-            )
-        else:
-            decls.append(
-                ParamDecl(
-                    f.name,
-                    float(f.default),
-                    f"gain: {spec.description}, {spec.unit}",
-                    spec.lo,
-                    spec.hi,
-                    spec.lo_open,
-                    read_only=False,
-                )
-            )
-    decls += [
-        ParamDecl(
-            "control_period",
-            1e-3,
-            "control period, s: step of the DSC filters, each tau_i must exceed it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "wait_for_reference",
-            False,
-            "true (lockstep): a state waits for the reference sample with its stamp (the run "
-            "equals sea sim); false (realtime): a state is answered from the held samples at "
-            "its stamp, interpolated between them, or past the last one extrapolated up to "
-            "max_extrapolation",
-        ),
-        ParamDecl(
-            "max_extrapolation",
-            DEFAULT_MAX_EXTRAPOLATION_S,
-            "realtime: how far past the last held reference sample a state may be answered "
-            "from the constant-acceleration continuation of that sample (the last resort "
-            "when the trajectory node is more than a window late; beyond it, no command), s",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "diagnostics_period",
-            1.0,
-            "period of the diagnostics messages, s of wall-clock time",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "torque_limit",
-            DEFAULT_TORQUE_LIMIT,
-            "largest torque magnitude sent to each motor, N m: commands are clipped to it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "torque_rate_limit",
-            DEFAULT_TORQUE_RATE_LIMIT,
-            "largest change of each motor's torque command, N m/s (over the time between "
-            "the states' stamps): commands are clipped to it",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "state_timeout",
-            0.02,
-            "state watchdog, s of the node clock (sim time in lockstep): a state older on "
-            "arrival is ignored; none for this long reports ERROR",
-            0.0,
-            None,
-            True,
-        ),
-        *joint_range_decls(),
-        AUTOSTART_DECL,
-        *name_decls(),
-    ]
-    return decls
-
-
-def gain_names(kind: str) -> list[str]:
-    """Names of the gains of a controller kind (the fields of its gains class)."""
-    return [f.name for f in fields(CONTROLLERS[kind][1])]
 
 
 def carry_over_state(old: object, new: object) -> None:
@@ -385,50 +261,43 @@ class ControllerNode(LifecycleNode):
       ``~/get_state``, ``~/change_state``, ``~/get_available_states``,
       ``~/get_available_transitions`` (lifecycle_msgs/srv/*), from rclpy's LifecycleNode.
 
-    Parameters (generated by :func:`parameter_decls`; ``--help`` prints them with ranges)
-    ---------------------------------------------------------------------------------------
-    nominal.<field> : read-only, defaults of :class:`~sea_plant.SeaParams` (the paper's Table 1)
-        The controller's own model: ``link_mass`` (kg), ``link_length``, ``link_com`` (m),
-        ``link_inertia``, ``motor_inertia`` (kg m^2), ``spring_stiffness`` (N m/rad), lists of
-        N; ``gravity`` (m/s^2).
-    c1, c2, c3, c4 : float, 1/s, in (0, inf); delta_q, delta_theta : float, N m, in [0, inf)
-        Gains of eq. (9)-(40), one value for every joint; defaults of the gains class.
-    robust : string, ``sign`` or ``tanh``; boundary_width : float, rad/s, in (0, inf)
-        Robust switching term.
-    tau1, tau2, tau3 : float, s, in (control_period, inf); ``dsc_node``, ``adaptive_dsc_node``
-        DSC filter time constants.
-    filter_start : string, ``input`` or ``lagged`` (default); ``dsc_node``, ``adaptive_dsc_node``
-        How the DSC filters start at each (re)start: ``Fi(0) = Fib(0)`` (the paper's) or one
-        lag behind their inputs (bumpless mid-motion, ``docs/safety.md``).
-    adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound : ``adaptive_dsc_node``
-        Adaptation gains and projection bound, :data:`sea_controller.adaptive.ADAPTIVE_GAIN_SPECS`.
-    control_period : float, s, read-only, default 0.001
+    Parameters: the table :func:`~sea_controller.node_params.parameter_decls`
+    ----------------------------------------------------------------------------
+    Types, units, defaults and ranges are the table's (``--help`` and the README print it).
+
+    nominal.<field> : read-only
+        The controller's own model (:data:`~sea_plant.params.PHYSICS_DECLS`): link masses,
+        lengths, centres of mass and inertias, spring stiffnesses, motor inertias (lists of
+        N), gravity.
+    c1..c4, delta_q, delta_theta, robust, boundary_width; tau1..tau3, filter_start (DSC-BC);
+    adapt_gain, adapt_gain_motor, ident_gain, ident_bandwidth, adapt_bound (adaptive)
+        Gains of eq. (9)-(40), one value for every joint
+        (:data:`~sea_controller.backstepping.GAIN_DECLS`,
+        :data:`~sea_controller.adaptive.ADAPTIVE_GAIN_DECLS`), changeable while running.
+    control_period : read-only
         Nominal period of the states: each tau_i must exceed it, and a step between stamps
         of more than 1.5 periods counts as missed states. (The DSC filters advance over the
         time between the stamps themselves.)
-    wait_for_reference : bool, read-only, default false (true in lockstep)
-        See the notes.
-    max_extrapolation : float, s, read-only, default 0.01
-        See the notes.
-    diagnostics_period : float, s of wall time, read-only, default 1.0
-    torque_limit : float, N m, read-only, default 20.0; torque_rate_limit : float, N m/s,
-    read-only, default 5000.0
+    wait_for_reference, max_extrapolation : read-only
+        See the notes (true in lockstep).
+    diagnostics_period : read-only
+    torque_limit, torque_rate_limit : read-only
         Limits of every motor's command (:class:`~sea_plant.safety.TorqueLimiter`); the rate
         limit applies over the time between the stamps of two commanded states; the first
         command is limited in magnitude only.
-    joint_position_min, joint_position_max : float lists, rad, read-only, default [-pi], [pi]
+    joint_position_min, joint_position_max : read-only
         Joint range, one value for every joint or one per joint
         (:class:`~sea_plant.safety.JointRange`): a reference with a position
         outside it is rejected like a malformed one (logged, counted, no command from it).
-    state_timeout : float, s, read-only, default 0.02
+    state_timeout : read-only
         State watchdog (:class:`~sea_plant.safety.StateWatchdog`) on the node clock: sim time
         with ``use_sim_time`` (lockstep), the ROS (system) clock otherwise, the clock the plant
         stamps with. A state whose stamp is older than this on arrival is ignored; with no
         accepted state for this long the diagnostics report ERROR (checked at each report).
-    autostart : bool, read-only, default true
+    autostart : read-only
         Configure and activate at start; false: stay ``unconfigured`` until a manager
         drives the transitions.
-    joint_names, motor_names : string lists, read-only, default joint1..N, motor1..N
+    joint_names, motor_names : read-only
         The names looked up in ``joint_states`` and ``reference``: N each, unique, non-empty.
 
     Lifecycle
@@ -480,26 +349,22 @@ class ControllerNode(LifecycleNode):
         if kind not in NODE_NAMES:
             raise ParameterError("controller", kind, f"one of {sorted(NODE_NAMES)}")
         super().__init__(NODE_NAMES[kind], **kwargs)
+        #: Log lines of bad input, at most one a second per kind.
+        self.throttled = ThrottledLogger(self.get_logger())
         self.kind = kind
         self._decls = {d.name: d for d in parameter_decls(kind)}
         values = declare_all(self, without_names(self._decls.values()))
-        nominal = {name: values[f"nominal.{name}"] for name in SEA_PARAM_SPECS}
-        n = joint_count(nominal)  # as the plant: the one list of another length is reported
-        for name, spec in SEA_PARAM_SPECS.items():
-            if spec.per_joint:
-                check_vector(f"nominal.{name}", nominal[name], n)
-        try:
-            self._nominal = SeaParams(**nominal)
-        except ParameterError as exc:  # a cross-field check (e.g. link_com <= link_length)
-            raise ParameterError(f"nominal.{exc.name}", exc.value, exc.allowed) from None
+        # As the plant builds its model: the one list of another length is reported.
+        self._nominal = params_from_values(values, "nominal.")
+        n = self._nominal.n_joints
         self._period = values["control_period"]
         self._gains = {name: values[name] for name in gain_names(kind)}
         self._warm_x = SeaModel(self._nominal).held_state(np.zeros(n))
         self._warm_reference = np.zeros((5, n))
         self.controller = self._make_controller(self._gains)
-        self._staged: tuple[dict, object] | None = None
-        self.add_on_set_parameters_callback(self._validate_gains)
-        self.add_post_set_parameters_callback(self._apply_gains)
+        on_parameter_change(
+            self, [self._decls[name] for name in self._gains], self._apply_gains, self._stage_gains
+        )
 
         self.n = n
         self._wait = bool(values["wait_for_reference"])
@@ -664,32 +529,18 @@ class ControllerNode(LifecycleNode):
         return warmed_up(controller, self._warm_x, self._warm_reference)
 
     # -- parameters ------------------------------------------------------------------------------
-    def _validate_gains(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Accept a change of gains only if a controller can be built with the new full set."""
-        gains = dict(self._gains)
-        changed = [p for p in parameters if p.name in gains]
-        self._staged = None
-        if not changed:
-            return SetParametersResult(successful=True)
-        try:
-            for p in changed:
-                gains[p.name] = validate_value(self._decls[p.name], p.value)
-            controller = self._make_controller(gains)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self._staged = (gains, controller)
-        return SetParametersResult(successful=True)
+    def _stage_gains(self, changes: dict[str, object]) -> tuple[dict, object]:
+        """The changed gains and a controller built with the new full set (or ParameterError)."""
+        return changes, self._make_controller({**self._gains, **changes})
 
-    def _apply_gains(self, parameters: list[Parameter]) -> None:
-        """Swap in the controller validated by :meth:`_validate_gains` (after rclpy set them)."""
-        if self._staged is None:
-            return
-        gains, controller = self._staged
-        self._staged = None
+    def _apply_gains(self, staged: tuple[dict, object]) -> None:
+        """Swap in the controller of :meth:`_stage_gains` (after rclpy set the gains)."""
+        changes, controller = staged
         carry_over_state(self.controller, controller)
-        self.controller, self._gains = controller, gains
-        changes = ", ".join(f"{p.name}={gains[p.name]!r}" for p in parameters if p.name in gains)
-        self.get_logger().info(f"gains changed: {changes}")
+        self.controller, self._gains = controller, {**self._gains, **changes}
+        self.get_logger().info(
+            f"gains changed: {', '.join(f'{k}={v!r}' for k, v in changes.items())}"
+        )
 
     # -- the loop --------------------------------------------------------------------------------
     def state_from_msg(self, msg: JointState | JointStateView) -> np.ndarray:
@@ -749,7 +600,7 @@ class ControllerNode(LifecycleNode):
             msg = decode_joint_state(data)
         except ValueError as exc:
             self.rejected += 1
-            self.get_logger().warning(f"undecodable joint_states: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("undecodable state", f"undecodable joint_states: {exc}")
             return
         stamp = msg.stamp_ns
         # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
@@ -765,9 +616,8 @@ class ControllerNode(LifecycleNode):
         try:
             x = self.state_from_msg(msg)
         except InputError as exc:
-            # One log call per topic: rclpy throttles per call site.
             self.rejected += 1
-            self.get_logger().warning(f"rejected joint_states: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("rejected state", f"rejected joint_states: {exc}")
             self.unanswered += 1
             return
         # Only a valid state moves the watchdog and the stamp statistics.
@@ -787,10 +637,10 @@ class ControllerNode(LifecycleNode):
         else:
             self.unanswered += 1
             self.no_reference += 1
-            self.get_logger().warning(
+            self.throttled.warning(
+                "no reference",
                 "no reference sample for the state's stamp (none held, or past the last held "
                 "by more than max_extrapolation): no command",
-                throttle_duration_sec=1.0,
             )
 
     def _on_reference(self, data: bytes) -> None:
@@ -798,7 +648,7 @@ class ControllerNode(LifecycleNode):
             times, samples = self.reference_from_msg(data)
         except InputError as exc:
             self.rejected += 1
-            self.get_logger().warning(f"rejected reference: {exc}", throttle_duration_sec=1.0)
+            self.throttled.warning("rejected reference", f"rejected reference: {exc}")
             return
         self.references += 1
         self._references.add(times, samples)
@@ -821,9 +671,8 @@ class ControllerNode(LifecycleNode):
         reason = validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
-            self.get_logger().error(
-                f"bad torque ({reason}) for state {x.tolist()}: no command",
-                throttle_duration_sec=1.0,
+            self.throttled.error(
+                "bad torque", f"bad torque ({reason}) for state {x.tolist()}: no command"
             )
             return
         previous, self._limited_stamp = self._limited_stamp, stamp

@@ -1,7 +1,8 @@
 """The ROS side that ``plant_node`` and ``driver_node`` share: a managed (lifecycle) SEA node.
 
 Both nodes stand for the same arm on the same topics, so everything but the device lives here
-once: the parameters of the loop and of the torque path (:func:`actuator_decls`), the lifecycle
+once: the parameters of the loop and of the torque path
+(:func:`~sea_plant.node_params.actuator_decls`), the lifecycle
 transitions and ``autostart``, the ``torque_command`` subscription and its path to the motors
 (:class:`~sea_plant.safety.TorqueGate`: checks, brake, watchdog, limits), the ``joint_states``
 message, the diagnostics, and the real-time loop on absolute wall-clock deadlines with its
@@ -40,26 +41,20 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import Executor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from sea_plant.histogram import LogHistogram
-from sea_plant.param_table import (
-    ParamDecl,
-    frame_id_decl,
-    joint_range_decls,
-    name_decls,
-    validate_value,
-)
+from sea_plant.node_params import actuator_decls, joint_limit_decls
 from sea_plant.ros_common import (
     DIAGNOSTICS_PERIOD_S,
     DIAGNOSTICS_QOS,
     DIAGNOSTICS_TOPIC,
     LOOP_PUBLISHER_QOS,
     StopRequest,
+    ThrottledLogger,
     diagnostic_status,
     lifecycle_state,
     period_ns,
@@ -68,10 +63,6 @@ from sea_plant.ros_common import (
 )
 from sea_plant.ros_params import declare_all, on_parameter_change
 from sea_plant.safety import (
-    DEFAULT_COMMAND_TIMEOUT_S,
-    DEFAULT_JOINT_POSITION_MARGIN,
-    DEFAULT_TORQUE_LIMIT,
-    DEFAULT_TORQUE_RATE_LIMIT,
     NOT_ACTIVE,
     TRIPPED,
     CommanderCheck,
@@ -95,7 +86,9 @@ COMMAND_QOS = reliable_qos(10)
 #: Real-time loop: the executor is serviced until this long before a deadline (s), then the
 #: loop spin-waits, because a blocking wait can overshoot by the OS timer slack (set to 1 us,
 #: :func:`reduce_timer_slack`) and the wake-up latency. 200 us of spinning per 1 ms period
-#: took a fifth of a core from the other nodes of the loop on this 2-core machine.
+#: took a fifth of a core from the other nodes of the loop on this 2-core machine. While the
+#: command answering the last state has not come, the spin-wait polls the executor, so that a
+#: command that comes in these 100 us is applied in its period, not one period late.
 SPIN_MARGIN_S = 100e-6
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
@@ -125,119 +118,6 @@ def reduce_timer_slack() -> None:
 def _seconds(ns: int) -> str:
     """A time in ns as exact decimal seconds, e.g. ``12.345000000``."""
     return f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
-
-
-def joint_limit_decls() -> list[ParamDecl]:
-    """The joint trip range (:class:`~sea_plant.safety.JointLimits`), narrowed at run time only.
-
-    ``joint_position_min`` / ``joint_position_max`` have the names and defaults of the
-    controller's and the trajectory node's (:func:`~sea_plant.ros_params.joint_range_decls`),
-    so that one file sets the range for all.
-    """
-    trip = (
-        "; a link beyond it by more than joint_position_margin trips the node (brake, ERROR) "
-        "until re-activated; settable at run time within the range set at start"
-    )
-    return [
-        *(
-            d._replace(description=d.description.split("; a reference")[0] + trip, read_only=False)
-            for d in joint_range_decls()
-        ),
-        ParamDecl(
-            "joint_position_margin",
-            DEFAULT_JOINT_POSITION_MARGIN,
-            "how far a link may go beyond joint_position_min/max before the node trips, rad "
-            "(settable at run time within the value set at start)",
-            0.0,
-            None,
-            read_only=False,
-        ),
-    ]
-
-
-def actuator_decls(n_joints: int = 2) -> list[ParamDecl]:
-    """The parameters of the loop and of the torque path, shared by plant_node and driver_node.
-
-    With the names of the joints and motors (:func:`~sea_plant.param_table.name_decls`) and the
-    ``frame_id`` of ``joint_states``.
-    """
-    return [
-        *name_decls(n_joints),
-        frame_id_decl("joint_states"),
-        ParamDecl(
-            "sample_period",
-            1e-3,
-            "dt, time between two states, over which each applied torque is held, s (a whole "
-            "number of ns)",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "min_subscribers",
-            0,
-            "hold the first state (lockstep) or the start of the clock (realtime) until "
-            "joint_states has this many matched subscriptions (a recorder, a controller, ...); "
-            "0: start at once (realtime) or after a short settling wait (lockstep)",
-            0,
-            1000,
-        ),
-        ParamDecl(
-            "stats_output",
-            "",
-            "realtime: JSON file written at the stop with the loop statistics measured at the "
-            "node (state-to-command latency, missed cycles, stalls); empty: none",
-        ),
-        ParamDecl(
-            "torque_limit",
-            DEFAULT_TORQUE_LIMIT,
-            "largest torque magnitude applied to each motor, N m (a driver does not trust its "
-            "commander: a command beyond it is clipped and counted)",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "torque_rate_limit",
-            DEFAULT_TORQUE_RATE_LIMIT,
-            "largest change of each motor's applied torque, N m/s (per sample: this times "
-            "sample_period)",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "command_timeout",
-            DEFAULT_COMMAND_TIMEOUT_S,
-            "realtime: without a valid torque_command for longer than this (s, time of the "
-            "joint_states stamps) the node applies safe_torque until commands return",
-            0.0,
-            None,
-            True,
-        ),
-        ParamDecl(
-            "safe_torque",
-            [0.0] * n_joints,
-            "torque applied to each motor while the command watchdog is tripped, N m, one per "
-            "motor (default zeros), each within torque_limit",
-        ),
-        ParamDecl(
-            "allow_multiple_commanders",
-            False,
-            "false: while more than one publisher is matched on torque_command the node "
-            "applies safe_torque, refuses every command and reports ERROR, until one remains; "
-            "true (settable at run time, for a deliberate hand-over between two controllers): "
-            "commands from all are applied, reported as WARN",
-            read_only=False,
-        ),
-        *joint_limit_decls(),
-        ParamDecl(
-            "autostart",
-            True,
-            "true: configure and activate at start; false: wait in the lifecycle state "
-            "unconfigured for a manager (sea run, sea check-driver) to drive the transitions",
-        ),
-    ]
 
 
 class ActuatorNode(LifecycleNode):
@@ -285,12 +165,14 @@ class ActuatorNode(LifecycleNode):
 
     def __init__(self, node_name: str, **kwargs: object) -> None:
         super().__init__(node_name, **kwargs)
+        #: Log lines of bad input, at most one a second per kind.
+        self.throttled = ThrottledLogger(self.get_logger())
         self._configure_error: Exception | None = None
         #: What the node is, logged by :meth:`_log_start` (set by the subclass).
         self._summary = node_name
 
     def _declare_actuator(self, n: int, mode: str) -> None:
-        """Declare and validate :func:`actuator_decls` for ``n`` joints; build the torque path.
+        """Declare and validate ``actuator_decls`` for ``n`` joints; build the torque path.
 
         Raises
         ------
@@ -324,8 +206,12 @@ class ActuatorNode(LifecycleNode):
         )
         self._limits = self._start_limits
         self._limit_trips = 0
-        self.add_on_set_parameters_callback(self._check_limit_change)
-        self.add_post_set_parameters_callback(self._apply_limit_change)
+        on_parameter_change(
+            self,
+            joint_limit_decls(),
+            self._set_limits,
+            lambda values: self._start_limits.narrowed(values, self._limits),
+        )
         #: ``joint_states`` names: the joints', then the motors' (parameters joint_names,
         #: motor_names).
         self.names = settings["joint_names"] + settings["motor_names"]
@@ -501,7 +387,8 @@ class ActuatorNode(LifecycleNode):
             while (remaining := deadline - time.monotonic()) > SPIN_MARGIN_S:
                 executor.spin_once(timeout_sec=remaining - SPIN_MARGIN_S)
             while (now := time.monotonic()) < deadline:
-                pass
+                if self._published_ns is not None:  # the answer to the last state is due
+                    executor.spin_once(timeout_sec=0.0)
             if self._clock_start is None:  # cleaned up (or shut down) while waiting
                 continue
             late = now - deadline
@@ -597,29 +484,11 @@ class ActuatorNode(LifecycleNode):
         )
         self._publish_diagnostics(periodic=False)
 
-    def _limit_changes(self, parameters: list) -> dict[str, object]:
-        """The validated new values of the joint limit parameters among ``parameters``."""
-        decls = {d.name: d for d in joint_limit_decls()}
-        ours = [p for p in parameters if p.name in decls]
-        return {p.name: validate_value(decls[p.name], p.value) for p in ours}
-
-    def _check_limit_change(self, parameters: list) -> SetParametersResult:
-        try:
-            values = self._limit_changes(parameters)
-            if values:
-                self._start_limits.narrowed(values, self._limits)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
-
-    def _apply_limit_change(self, parameters: list) -> None:
-        values = self._limit_changes(parameters)
-        if values:
-            self._limits = self._start_limits.narrowed(values, self._limits)
-            limits = self._limits
-            self.get_logger().info(
-                f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
-            )
+    def _set_limits(self, limits: JointLimits) -> None:
+        self._limits = limits
+        self.get_logger().info(
+            f"joint trip range now [{limits.lower.tolist()}, {limits.upper.tolist()}] rad"
+        )
 
     def _check_joint_limits(self, q: np.ndarray) -> None:
         """Trip (brake, ERROR) when a link is beyond its trip range while active."""
@@ -683,21 +552,20 @@ class ActuatorNode(LifecycleNode):
         self._check_commanders()
         reason = gate.receive(msg.data, self._now_ns())
         if reason == NOT_ACTIVE:
-            self.get_logger().info(
+            self.throttled.info(
+                "ignored",
                 f"ignored torque_command: {reason}, the node is {self.lifecycle_state} "
                 f"({gate.ignored} ignored)",
-                throttle_duration_sec=1.0,
             )
         elif reason is not None and gate.interlock() is not None:
-            self.get_logger().warn(
-                f"refused torque_command: {reason} ({gate.interlocked} refused)",
-                throttle_duration_sec=1.0,
+            self.throttled.warning(
+                "refused", f"refused torque_command: {reason} ({gate.interlocked} refused)"
             )
         elif reason is not None:
-            self.get_logger().warn(
+            self.throttled.warning(
+                "rejected",
                 f"rejected torque_command {list(msg.data)}: {reason} (N m); keeping "
                 f"{gate.command.tolist()} ({gate.rejected} rejected)",
-                throttle_duration_sec=1.0,
             )
 
     def _applied_torque(self) -> np.ndarray:

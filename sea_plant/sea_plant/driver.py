@@ -14,7 +14,7 @@ brake, command watchdog and safe torque, limits), diagnostics. The device I/O si
     from sea_plant.param_table import ParamDecl
 
     DEVICE_DECLS = [
-        ParamDecl("spring_stiffness", [40.0, 30.0], "K_i, N m/rad", 0.0, None, True),
+        ParamDecl("spring_stiffness", [40.0, 30.0], "K_i", unit="N m/rad", lo=0.0, lo_open=True),
         ParamDecl("can_interface", "can0", "SocketCAN interface of the drives"),
     ]
 
@@ -66,11 +66,11 @@ from typing import NamedTuple
 import numpy as np
 from rclpy.executors import Executor
 
-from sea_plant.actuator_node import ActuatorNode, actuator_decls
+from sea_plant.actuator_node import ActuatorNode
 from sea_plant.model import SeaModel
-from sea_plant.param_table import ParamDecl, physics_decls
-from sea_plant.params import params_from_values
-from sea_plant.plant_node import sim_decls
+from sea_plant.node_params import actuator_decls, sim_decls
+from sea_plant.param_table import ParamDecl
+from sea_plant.params import PHYSICS_DECLS, params_from_values
 from sea_plant.ros_common import make_executor, run_node
 from sea_plant.ros_params import declare_all, parse_help
 from sea_plant.safety import array_error
@@ -189,7 +189,7 @@ class LoopbackTransport(Transport):
     @classmethod
     def from_parameters(cls, declare: Declare) -> LoopbackTransport:
         """The plant's parameters: physics, ``initial_position``, ``substeps``."""
-        model = SeaModel(params_from_values(declare(physics_decls())))
+        model = SeaModel(params_from_values(declare(list(PHYSICS_DECLS.values()))))
         sim = declare(sim_decls(model.n))
         q0 = check_vector("initial_position", sim["initial_position"], model.n)
         return cls(model, q0, sim["substeps"])
@@ -240,7 +240,7 @@ class DriverNode(ActuatorNode):
 
     Parameters (ROS, read-only): the transport's (:meth:`Transport.from_parameters`; for
     :class:`LoopbackTransport` the plant's physics, ``initial_position``, ``substeps``), then
-    :func:`~sea_plant.actuator_node.actuator_decls`: ``sample_period``, ``min_subscribers``,
+    :func:`~sea_plant.node_params.actuator_decls`: ``sample_period``, ``min_subscribers``,
     ``stats_output``, ``torque_limit``, ``torque_rate_limit``, ``command_timeout``,
     ``safe_torque``, ``autostart`` (as for plant_node).
 
@@ -305,9 +305,9 @@ class DriverNode(ActuatorNode):
             self._publish_joint_state(x.q, x.qd, x.theta, x.thetad, spring, applied)
         else:
             self.bad_measurements += 1
-            self.get_logger().error(
+            self.throttled.error(
+                "measurement",
                 f"measurement not published: {reason} ({self.bad_measurements} so far)",
-                throttle_duration_sec=1.0,
             )
         torque = self._applied_torque()
         if self._gate.braked:

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from sea_plant.node_params import DEFAULT_SAMPLE_PERIOD_S
 from sea_plant.param_table import ParamDecl, frame_id_decl, joint_range_decls, name_decls
 from sea_plant.safety import JointRange
 from sea_plant.validation import ParameterError
@@ -26,7 +27,11 @@ from sea_trajectory.profiles import (
     TrapezoidalProfile,
     make_profile,
 )
-from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, MAX_WINDOW_SAMPLES
+from sea_trajectory.window import (
+    DEFAULT_WINDOW_SAMPLES,
+    DEFAULT_WINDOW_STRIDE,
+    MAX_WINDOW_SAMPLES,
+)
 
 START_ON = ("first_state", "first_command", "trigger")
 #: Profile kinds timed by t_accel, t_cruise, t_decel; the others (polynomials) by duration.
@@ -55,7 +60,9 @@ def trajectory_decls() -> list[ParamDecl]:
         ParamDecl("t_cruise", lspb["t_cruise"].default, "lspb: constant-velocity part, s, >= 0"),
         ParamDecl("t_decel", lspb["t_decel"].default, "lspb: constant-deceleration blend, s, > 0"),
         ParamDecl("duration", DEFAULT_DURATION_S, "quintic, septic, nonic: motion time, s, > 0"),
-        ParamDecl("t_start", 0.0, "start of the motion after the trajectory origin, s", 0.0),
+        ParamDecl(
+            "t_start", 0.0, "start of the motion after the trajectory origin", unit="s", lo=0.0
+        ),
         ParamDecl(
             "start_on",
             "first_state",
@@ -67,25 +74,36 @@ def trajectory_decls() -> list[ParamDecl]:
         ParamDecl(
             "repeat", False, "go back and forth between start and goal, hold_time at each end"
         ),
-        ParamDecl("hold_time", 1.0, "repeat: time at rest at each end of a motion, s", 0.0),
+        ParamDecl(
+            "hold_time", 1.0, "repeat: time at rest at each end of a motion", unit="s", lo=0.0
+        ),
         ParamDecl(
             "sample_period",
-            1e-3,
+            DEFAULT_SAMPLE_PERIOD_S,
             "spacing of the samples of a window, s (the plant's sample period): on a state "
             "stamped t the samples for t, t + this, ..., t + window_samples times this",
-            0.0,
-            None,
-            True,
+            lo=0.0,
+            lo_open=True,
         ),
         ParamDecl(
             "window_samples",
             DEFAULT_WINDOW_SAMPLES,
             "samples of each reference message after the state's own: the controller has the "
             "sample of every state up to this many periods after the newest message it got "
-            "(a late message costs nothing), 1",
-            1,
-            MAX_WINDOW_SAMPLES,
-            True,
+            "(a late message costs nothing)",
+            unit="1",
+            lo=1,
+            hi=MAX_WINDOW_SAMPLES,
+        ),
+        ParamDecl(
+            "window_stride",
+            DEFAULT_WINDOW_STRIDE,
+            "states between two windows: a window is published on a state when the samples "
+            "published so far reach at most window_samples - window_stride periods past it "
+            "(and on the first state, and on a re-sent one); at most window_samples",
+            unit="1",
+            lo=1,
+            hi=MAX_WINDOW_SAMPLES,
         ),
         *joint_range_decls(),
         *name_decls(motors=False),
