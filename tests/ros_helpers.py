@@ -375,3 +375,29 @@ def assert_exits_naming_parameter(process: NodeProcess, name: str, timeout: floa
     output = process.output()
     assert f"invalid parameter '{name}'" in output
     assert output.count("invalid parameter") == 1
+
+
+#: Bound on one ``sea run`` of a test (s), not a timing requirement.
+SEA_RUN_TIMEOUT_S = 300.0
+
+
+def sea_run_lockstep(config: Path, duration: float, bag: Path) -> None:
+    """``sea run --mode lockstep`` of ``config`` with DSC-BC for ``duration`` s into ``bag``.
+
+    In a ROS domain of its own, from ``bag``'s folder; asserts that it exits 0.
+    """
+    from domain_coordinator import domain_id
+
+    with domain_id() as domain:
+        proc = subprocess.run(
+            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller", "dsc"]
+            + ["--mode", "lockstep", "--duration", str(duration), "--config", str(config)]
+            + ["--bag", str(bag), "--domain-id", str(domain)],
+            env=ros_environment(domain),
+            cwd=bag.parent,
+            capture_output=True,
+            text=True,
+            timeout=SEA_RUN_TIMEOUT_S,
+            check=False,
+        )
+    assert proc.returncode == 0, proc.stdout + proc.stderr

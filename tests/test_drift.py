@@ -65,8 +65,6 @@ SHORT_TRAJECTORY_OPTIONS = {**TRAJECTORY_OPTIONS, "t_start": 0.1, "duration": 0.
 LOCKSTEP_OPTIONS_S = 1.0
 #: Length of the lockstep run of each shipped config, s (its first motion).
 LOCKSTEP_CONFIG_S = 0.5
-#: Bound on a hung run, not a timing threshold.
-RUN_TIMEOUT_S = 300.0
 #: The shipped configs, and the one with every trajectory option.
 EVERY_OPTION = "every_trajectory_option"
 LOCKSTEP_CASES = [*sorted(p.name for p in config_dir().glob("*.yaml")), EVERY_OPTION]
@@ -142,25 +140,12 @@ def test_sea_sim_runs_the_repeated_reference(tmp_path):
 def lockstep_analysis(config: Path, duration: float, tmp_path: Path):
     """``sea run --mode lockstep`` of ``config`` with DSC-BC in a domain of its own; its bag's
     analysis."""
-    from domain_coordinator import domain_id
-    from ros_helpers import ros_environment
+    from ros_helpers import sea_run_lockstep
 
     from sea_bringup_scripts.analyze import analyze_bag
 
     bag = tmp_path / "run.mcap"
-    with domain_id() as domain:
-        proc = subprocess.run(
-            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller", "dsc"]
-            + ["--mode", "lockstep", "--duration", str(duration), "--config", str(config)]
-            + ["--bag", str(bag), "--domain-id", str(domain)],
-            env=ros_environment(domain),
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=RUN_TIMEOUT_S,
-            check=False,
-        )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    sea_run_lockstep(config, duration, bag)
     return analyze_bag(bag, duration, "dsc")
 
 

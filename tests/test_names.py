@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 import yaml
-from domain_coordinator import domain_id
-from ros_helpers import ros_environment
+from ros_helpers import sea_run_lockstep
 from rosbags.highlevel import AnyReader
 
 from sea_bringup_scripts.analyze import analyze_bag
@@ -32,8 +28,6 @@ from sea_trajectory.schedule import trajectory_decls
 
 JOINTS = ["shoulder_joint", "elbow_joint"]
 MOTORS = ["shoulder_motor", "elbow_motor"]
-# Bound on a hang, not a timing threshold.
-RUN_TIMEOUT_S = 300.0
 
 
 def random_names(rng: np.random.Generator, n: int) -> list[str]:
@@ -125,19 +119,7 @@ def test_a_lockstep_run_with_the_drivers_names_is_the_offline_run(tmp_path):
     path.write_text(yaml.safe_dump(config))
     bag = tmp_path / "named.mcap"
     duration = 0.3
-    with domain_id() as domain:
-        result = subprocess.run(
-            [sys.executable, "-m", "sea_bringup_scripts.cli", "run", "--controller", "dsc"]
-            + ["--mode", "lockstep", "--duration", str(duration), "--config", str(path)]
-            + ["--bag", str(bag), "--domain-id", str(domain)],
-            env=ros_environment(domain),
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=RUN_TIMEOUT_S,
-            check=False,
-        )
-    assert result.returncode == 0, result.stdout + result.stderr
+    sea_run_lockstep(path, duration, bag)
     exp = build_experiment(load_config(path), "dsc", None, duration)
     sim = simulate(exp.plant, exp.controller, exp.profile, exp.duration, exp.x0, exp.dt)
     # The bag carries the driver's names: analysed by them (sea run passes the config's).
