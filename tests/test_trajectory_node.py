@@ -355,3 +355,18 @@ def test_schedule_with_repeat_is_continuous_and_2_periodic(rng, kind):
         before, after = schedule.sample(i * period - eps, 2), schedule.sample(i * period, 2)
         np.testing.assert_allclose(after, before, rtol=0, atol=1e-6)
         np.testing.assert_allclose(after[0], q0 if i % 2 == 0 else qf, rtol=0, atol=1e-12)
+
+
+def test_one_sample_window_on_every_state(node_processes):
+    """window_samples 1 (the state's sample and the next one), window_stride 1: the smallest
+    window the offline fault model takes too (the node refused 1 when its range was written
+    positionally)."""
+    params = {"profile": "quintic", "duration": 0.01, "window_samples": 1, "window_stride": 1}
+    process = start_node(node_processes, params)
+    with rclpy_context() as context:
+        plant = FakePlant(context, process, 1, 1)
+        for k in range(4):
+            plant.feed(k * DT_NS)
+        plant.close()
+    assert [stamp_ns(r.header.stamp) for r in plant.references] == [k * DT_NS for k in range(4)]
+    assert sorted(samples(plant.references, 1)) == [k * DT_NS for k in range(5)]
