@@ -90,6 +90,9 @@ COMMAND_QOS = reliable_qos(10)
 #: command answering the last state has not come, the spin-wait polls the executor, so that a
 #: command that comes in these 100 us is applied in its period, not one period late.
 SPIN_MARGIN_S = 100e-6
+#: Largest forward step of the system clock (s) the real-time loop catches up step by step
+#: when the process itself is on time; beyond, it is a stall (brake, periods skipped).
+CLOCK_JUMP_MAX_S = 1.0
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
 HOLD_POLL_PERIOD_S = 0.01
@@ -381,10 +384,14 @@ class ActuatorNode(LifecycleNode):
         every node judges a stamp's age by, so that the stamps stay the present: on a
         monotonic clock they drifted from it as fast as the system clock is slewed (measured
         on this VM: 5 ms a second, so after 4 s the controller found every state older than
-        its ``state_timeout`` and stopped commanding). A clock that steps forward is a late
-        tick (caught up, or a stall past ``command_timeout``); one that steps back makes the
-        loop wait for its next deadline, the simulated time standing still meanwhile (logged),
-        so that a stamp never goes back and never runs ahead of the clock.
+        its ``state_timeout`` and stopped commanding). A stall (the brake, the missed periods
+        skipped) is the process itself more than ``command_timeout`` late, measured on the
+        monotonic clock since its previous tick; a system clock that steps forward while the
+        process is on time (up to :data:`CLOCK_JUMP_MAX_S`) is caught up step by step, each
+        step integrated, as a late tick is (logged; a stall had stopped a real-time CI run at
+        a 22 ms step of this VM's clock). One that steps back makes the loop wait for its next
+        deadline, the simulated time standing still meanwhile (logged), so that a stamp never
+        goes back and never runs ahead of the clock.
         """
         stop = StopRequest()
         reduce_timer_slack()
@@ -410,11 +417,23 @@ class ActuatorNode(LifecycleNode):
             if late > self.dt:
                 self.late_ticks += 1
             self.lateness_max_s = max(self.lateness_max_s, late)
-            skipped = stall_periods(now - deadline, self._dt_ns, self._gate.watchdog.timeout_ns)
+            timeout_ns = self._gate.watchdog.timeout_ns
+            behind_ns = time.monotonic_ns() - self._tick_mono_ns - self._dt_ns  # the process's
+            if now - deadline > timeout_ns >= behind_ns and late <= CLOCK_JUMP_MAX_S:
+                self.throttled.warning(
+                    "clock jump",
+                    f"the system clock jumped {late * 1e3:.0f} ms forward: catching up step by "
+                    "step (the process is on time: no stall)",
+                )
+                behind_ns = 0
+            else:
+                behind_ns = now - deadline
+            skipped = stall_periods(behind_ns, self._dt_ns, timeout_ns)
             if skipped:
                 self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
+            self._tick_mono_ns = time.monotonic_ns()
             self._tick()
             self._wall_s = (time.time_ns() - self._clock_start_ns) * 1e-9
         if self.stats_output:
@@ -452,6 +471,7 @@ class ActuatorNode(LifecycleNode):
         if self._state_pub.get_subscription_count() < self.min_subscribers:
             return
         self._clock_start_ns = self._stamp0_ns = time.time_ns()
+        self._tick_mono_ns = time.monotonic_ns()
         if not self._gate.braked:  # a command came before the clock started: fed at t_0
             self._gate.watchdog.feed(self._now_ns())
         self._start_tick()
