@@ -82,7 +82,9 @@ def _complete(storage: str) -> list:
 
 
 def test_a_worker_killed_mid_tune_loses_no_trial(tmp_path):
-    trials = 6
+    # Enough trials that the tune cannot end between two polls: a candidate the sampled-loop
+    # check rejects takes no time, and 6 trials once all ended within one 0.1 s poll (CI).
+    trials = 16
     storage = f"sqlite:///{tmp_path / 'k.db'}"
     with spawned_cluster(2) as cluster:
         env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
@@ -95,7 +97,7 @@ def test_a_worker_killed_mid_tune_loses_no_trial(tmp_path):
         tune_run = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 120
-            while len(_complete(storage)) < 2 and time.monotonic() < deadline:
+            while len(_complete(storage)) < 1 and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert len(_complete(storage)) < trials, "the tune ended before the kill"
             cluster.kill_worker(0)  # both workers are busy: the batch holds two evaluations
