@@ -48,6 +48,7 @@ from sea_plant.safety import (
     JointLimits,
     TorqueGate,
     TorqueLimiter,
+    clock_jump_left,
     stall_periods,
 )
 from sea_plant.validation import ParameterError
@@ -323,6 +324,48 @@ def test_stall_periods_skip_only_beyond_the_timeout(rng):
     for late in rng.integers(timeout + 1, 10**10, 50):
         skipped = stall_periods(int(late), dt, timeout)
         assert skipped * dt <= late < (skipped + 1) * dt  # the next deadline: the latest due
+
+
+def simulated_loop(ticks: list[tuple[int, int]], dt: int, timeout: int, jump_max: int):
+    """The real-time loop's accounting of its lateness, on made-up clocks: per tick, how long
+    the tick takes (ns, both clocks) and the step of the ROS clock after it (ns). Returns the
+    ticks at which it stalled and the lateness at each tick (ns)."""
+    ros = mono = steps = left = 0
+    offset = 0
+    stalls, lateness = [], []
+    for k, (cost, step) in enumerate(ticks):
+        deadline = (steps + 1) * dt
+        if ros < deadline:  # waits for its deadline
+            mono, ros = mono + deadline - ros, deadline
+        late = ros - deadline
+        left = clock_jump_left(left, (ros - mono) - offset, late, jump_max)
+        offset = ros - mono
+        skipped = stall_periods(late - left, dt, timeout)
+        if skipped:
+            stalls.append(k)
+            steps += skipped
+        steps += 1
+        lateness.append(late)
+        mono, ros = mono + cost, ros + cost + step
+    return stalls, lateness
+
+
+def test_a_forward_clock_step_is_caught_up_and_a_late_process_still_stalls():
+    dt, timeout, jump_max = 1_000_000, 20_000_000, 1_000_000_000
+    on_time = [(dt // 10, 0)] * 200
+    # A 22 ms step of the system clock (the VM's, seen in CI): caught up, no stall.
+    step = on_time[:50] + [(dt // 10, 22_000_000)] + on_time[51:]
+    stalls, lateness = simulated_loop(step, dt, timeout, jump_max)
+    assert stalls == [] and max(lateness) > timeout and lateness[-1] < dt
+    # A slewed clock (5 us more per period): no stall either.
+    assert simulated_loop([(dt // 10, 5_000)] * 2000, dt, timeout, jump_max)[0] == []
+    # A process that falls behind by itself (ticks of 1.5 periods) stalls, clock step or not.
+    slow = [(3 * dt // 2, 0)] * 200
+    assert simulated_loop(slow, dt, timeout, jump_max)[0][0] == 41
+    assert simulated_loop(step[:60] + slow, dt, timeout, jump_max)[0] != []
+    # A step beyond the largest caught up is a stall.
+    huge = on_time[:50] + [(dt // 10, 2 * jump_max)] + on_time[51:]
+    assert simulated_loop(huge, dt, timeout, jump_max)[0] == [51]
 
 
 def test_stall_warning_names_the_stalls(tmp_path):

@@ -70,6 +70,7 @@ from sea_plant.safety import (
     JointLimits,
     TorqueGate,
     TorqueLimiter,
+    clock_jump_left,
     stall_periods,
 )
 from sea_plant.validation import ParameterError, check_vector
@@ -90,9 +91,9 @@ COMMAND_QOS = reliable_qos(10)
 #: command answering the last state has not come, the spin-wait polls the executor, so that a
 #: command that comes in these 100 us is applied in its period, not one period late.
 SPIN_MARGIN_S = 100e-6
-#: Largest forward step of the system clock (s) the real-time loop catches up step by step
+#: Largest forward step of the system clock (ns) the real-time loop catches up step by step
 #: when the process itself is on time; beyond, it is a stall (brake, periods skipped).
-CLOCK_JUMP_MAX_S = 1.0
+CLOCK_JUMP_MAX_NS = 1_000_000_000
 #: Poll period (wall s) of the executor while the clock waits to start (activation, matched
 #: subscriptions), and of the lockstep plant's hold of ``t_0``.
 HOLD_POLL_PERIOD_S = 0.01
@@ -385,13 +386,14 @@ class ActuatorNode(LifecycleNode):
         monotonic clock they drifted from it as fast as the system clock is slewed (measured
         on this VM: 5 ms a second, so after 4 s the controller found every state older than
         its ``state_timeout`` and stopped commanding). A stall (the brake, the missed periods
-        skipped) is the process itself more than ``command_timeout`` late, measured on the
-        monotonic clock since its previous tick; a system clock that steps forward while the
-        process is on time (up to :data:`CLOCK_JUMP_MAX_S`) is caught up step by step, each
-        step integrated, as a late tick is (logged; a stall had stopped a real-time CI run at
-        a 22 ms step of this VM's clock). One that steps back makes the loop wait for its next
-        deadline, the simulated time standing still meanwhile (logged), so that a stamp never
-        goes back and never runs ahead of the clock.
+        skipped) is the process itself more than ``command_timeout`` behind: the lateness on
+        the ROS clock less what forward steps of that clock still account for
+        (:func:`~sea_plant.safety.clock_jump_left`, from the change of its offset from the
+        monotonic clock, up to :data:`CLOCK_JUMP_MAX_NS`); those are caught up step by step,
+        each step integrated, as a late tick is (logged; a stall had stopped a real-time CI
+        run at a 22 ms step of this VM's clock). A clock that steps back makes the loop wait
+        for its next deadline, the simulated time standing still meanwhile (logged), so that
+        a stamp never goes back and never runs ahead of the clock.
         """
         stop = StopRequest()
         reduce_timer_slack()
@@ -418,22 +420,25 @@ class ActuatorNode(LifecycleNode):
                 self.late_ticks += 1
             self.lateness_max_s = max(self.lateness_max_s, late)
             timeout_ns = self._gate.watchdog.timeout_ns
-            behind_ns = time.monotonic_ns() - self._tick_mono_ns - self._dt_ns  # the process's
-            if now - deadline > timeout_ns >= behind_ns and late <= CLOCK_JUMP_MAX_S:
+            offset = now - time.monotonic_ns()  # the ROS clock's offset from the monotonic one
+            jumped_ns = self._clock_jump_ns = clock_jump_left(
+                self._clock_jump_ns,
+                offset - self._clock_offset_ns,
+                now - deadline,
+                CLOCK_JUMP_MAX_NS,
+            )
+            self._clock_offset_ns = offset
+            if jumped_ns > timeout_ns:
                 self.throttled.warning(
                     "clock jump",
-                    f"the system clock jumped {late * 1e3:.0f} ms forward: catching up step by "
+                    f"the system clock jumped forward: {late * 1e3:.0f} ms to catch up step by "
                     "step (the process is on time: no stall)",
                 )
-                behind_ns = 0
-            else:
-                behind_ns = now - deadline
-            skipped = stall_periods(behind_ns, self._dt_ns, timeout_ns)
+            skipped = stall_periods(now - deadline - jumped_ns, self._dt_ns, timeout_ns)
             if skipped:
                 self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
-            self._tick_mono_ns = time.monotonic_ns()
             self._tick()
             self._wall_s = (time.time_ns() - self._clock_start_ns) * 1e-9
         if self.stats_output:
@@ -471,7 +476,8 @@ class ActuatorNode(LifecycleNode):
         if self._state_pub.get_subscription_count() < self.min_subscribers:
             return
         self._clock_start_ns = self._stamp0_ns = time.time_ns()
-        self._tick_mono_ns = time.monotonic_ns()
+        self._clock_offset_ns = self._clock_start_ns - time.monotonic_ns()
+        self._clock_jump_ns = 0
         if not self._gate.braked:  # a command came before the clock started: fed at t_0
             self._gate.watchdog.feed(self._now_ns())
         self._start_tick()

@@ -522,6 +522,36 @@ def stall_periods(late_ns: int, dt_ns: int, timeout_ns: int) -> int:
     return late_ns // dt_ns
 
 
+def clock_jump_left(left_ns: int, offset_change_ns: int, late_ns: int, max_ns: int) -> int:
+    """How much of a real-time loop's lateness forward steps of its clock account for, ns.
+
+    The loop runs on the ROS (system) clock; a step of that clock makes it late without the
+    process being late, and :func:`stall_periods` should see only the process's own lateness:
+    ``late_ns`` minus the returned value.
+
+    Parameters
+    ----------
+    left_ns : int
+        The value returned at the previous tick (0 at the start).
+    offset_change_ns : int
+        Change of the clock's offset from the monotonic clock since the previous tick (a
+        forward step or slew: > 0; a backward one: < 0).
+    late_ns : int
+        The loop's lateness at this tick, on the clock.
+    max_ns : int
+        Largest step caught up: beyond, 0 (the loop then stalls as when it fell behind).
+
+    Returns
+    -------
+    int
+        The steps added up, never below 0 nor above the lateness left, so the account
+        empties as the loop catches up (and a process that falls behind by itself is not
+        excused by it).
+    """
+    left = min(max(left_ns + offset_change_ns, 0), max(late_ns, 0))
+    return 0 if left > max_ns else left
+
+
 #: Reason :meth:`TorqueGate.receive` gives for a command that came while not active.
 NOT_ACTIVE = "torque is applied only in the active state"
 
