@@ -31,16 +31,16 @@ from sea_bringup_scripts.metrics import run_metrics
 from sea_plant import SeaModel
 from sea_plant.codegen import Tape, compile_tape
 from sea_plant.model import traced_rk4_step
-from sea_plant.validation import ParameterError, check_scalar
+from sea_plant.validation import check_scalar
 from sea_trajectory.window import (
     DEFAULT_MAX_EXTRAPOLATION_S,
     DEFAULT_WINDOW_SAMPLES,
     DEFAULT_WINDOW_STRIDE,
     EXTRAPOLATED,
     INTERPOLATED,
-    MAX_WINDOW_SAMPLES,
     ReferenceTrack,
     window_due,
+    window_margin_ns,
 )
 
 #: Samples between two calls of a ``progress`` callback.
@@ -169,14 +169,7 @@ class LoopFaults:
     def __post_init__(self) -> None:
         for name in ("drop_states", "late_commands", "late_references"):
             check_scalar(name, getattr(self, name), 0.0, 1.0)
-        if not 1 <= self.window_samples <= MAX_WINDOW_SAMPLES:
-            raise ParameterError(
-                "window_samples", self.window_samples, f"[1, {MAX_WINDOW_SAMPLES}]"
-            )
-        if not 1 <= self.window_stride <= self.window_samples:
-            raise ParameterError(
-                "window_stride", self.window_stride, f"[1, window_samples = {self.window_samples}]"
-            )
+        window_margin_ns(self.window_samples, self.window_stride, 1)  # checks both
         check_scalar("max_extrapolation", self.max_extrapolation, 0.0)
 
     def events(self, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -325,7 +318,7 @@ def _run_faulted(
 
     published = np.zeros(n_steps, dtype=bool)
     end = None
-    margin_ns = (faults.window_samples - faults.window_stride) * period_ns
+    margin_ns = window_margin_ns(faults.window_samples, faults.window_stride, period_ns)
     for m in range(n_steps):
         if window_due(int(stamps[m]), int(stamps[m - 1]) if m else None, end, margin_ns):
             published[m], end = True, int(stamps[m]) + faults.window_samples * period_ns

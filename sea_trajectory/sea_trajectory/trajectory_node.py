@@ -41,9 +41,8 @@ from sea_plant.ros_params import (
     declare_names,
     parse_help,
 )
-from sea_plant.validation import ParameterError
 from sea_trajectory.schedule import schedule_from_values, trajectory_decls
-from sea_trajectory.window import window_due
+from sea_trajectory.window import window_due, window_margin_ns
 from sea_trajectory.window_cdr import WindowEncoder
 
 NODE_NAME = "trajectory_node"
@@ -149,11 +148,8 @@ class TrajectoryNode(Node):
         self.throttled = ThrottledLogger(self.get_logger())
         self._reported = (time.monotonic(), 0, 0)  # (wall s, states, ignored) at the report
         self._window = values["window_samples"]
-        stride = values["window_stride"]
-        if stride > self._window:
-            raise ParameterError("window_stride", stride, f"[1, window_samples = {self._window}]")
         #: The lead of :func:`window_due`, ns; the time of the last sample published.
-        self._margin_ns = (self._window - stride) * self._period_ns
+        self._margin_ns = window_margin_ns(self._window, values["window_stride"], self._period_ns)
         self._published_end_ns: int | None = None
         # Point k is for header.stamp + k dt. The bytes are written by a WindowEncoder (a
         # twentieth of rclpy's serialization of the message at 21 points).

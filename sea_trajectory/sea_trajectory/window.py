@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sea_plant.validation import check_scalar
+from sea_plant.validation import ParameterError, check_scalar
 
 #: A held sample is for a time when they differ by at most this (ns): exact for
 #: integer-nanosecond stamps, tolerant to a publisher that rounds a float time to the ns.
@@ -86,6 +86,24 @@ def hermite_quintic(p0, v0, a0, p1, v1, a1, h: float, s: float) -> np.ndarray:
     velocity = v0 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))
     acceleration = 2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))
     return np.stack([position, velocity, acceleration])
+
+
+def window_margin_ns(window_samples: int, window_stride: int, period_ns: int) -> int:
+    """The lead ``margin_ns`` of :func:`window_due`: ``(window_samples - window_stride)`` periods.
+
+    Raises
+    ------
+    ParameterError
+        ``window_samples`` outside ``[1, MAX_WINDOW_SAMPLES]`` or ``window_stride`` outside
+        ``[1, window_samples]``.
+    """
+    if not 1 <= window_samples <= MAX_WINDOW_SAMPLES:
+        raise ParameterError("window_samples", window_samples, f"[1, {MAX_WINDOW_SAMPLES}]")
+    if not 1 <= window_stride <= window_samples:
+        raise ParameterError(
+            "window_stride", window_stride, f"[1, window_samples = {window_samples}]"
+        )
+    return (window_samples - window_stride) * period_ns
 
 
 def window_due(
