@@ -38,8 +38,9 @@ def test_ring_buffer_rejects_a_bad_capacity(capacity):
         RingBuffer(capacity)
 
 
-def test_summary_is_ordered_scaled_and_matches_numpy(rng):
-    values = rng.exponential(size=500)
+@pytest.mark.parametrize("size", [1, 2, 3, 101, 500])
+def test_summary_is_ordered_scaled_and_matches_numpy(rng, size):
+    values = rng.exponential(size=size)
     s = summarize(values, scale=1e-3)
     assert s.count == values.size
     assert s.p50 <= s.p99 <= s.max

@@ -111,13 +111,23 @@ class Summary:
 def summarize(values: np.ndarray, scale: float = 1.0) -> Summary:
     """Summary of ``values`` multiplied by ``scale`` (e.g. 1e-6 for ns -> ms).
 
-    Percentiles interpolate linearly between order statistics (numpy's default).
+    Percentiles interpolate linearly between order statistics (numpy's default method),
+    computed on one sort: ``np.percentile`` costs about 60 us a call here, and 15 ms on its
+    first call in a process (its lazy imports), which the controller's first report at 1 kHz
+    made a 12 ms gap in its commands (measured).
     """
-    v = np.asarray(values, dtype=float) * scale
+    v = np.sort(np.asarray(values, dtype=float)) * scale
     if v.size == 0:
         return Summary(0, float("nan"), float("nan"), float("nan"))
-    p50, p99 = np.percentile(v, [50.0, 99.0])
-    return Summary(int(v.size), float(p50), float(p99), float(v.max()))
+    return Summary(int(v.size), _order_statistic(v, 0.5), _order_statistic(v, 0.99), float(v[-1]))
+
+
+def _order_statistic(ordered: np.ndarray, q: float) -> float:
+    """Quantile ``q`` in [0, 1] of the sorted ``ordered``, linear between order statistics."""
+    position = q * (ordered.size - 1)
+    below = int(position)
+    above = min(below + 1, ordered.size - 1)
+    return float(ordered[below] + (ordered[above] - ordered[below]) * (position - below))
 
 
 class StampMonitor:
