@@ -316,6 +316,21 @@ def test_joint_range_rejects_exactly_the_positions_outside(rng: np.random.Genera
             joints.check("goal_position", q)  # the bounds themselves are inside
 
 
+def test_joint_range_checks_rows_at_once_and_names_the_first_row_outside(
+    rng: np.random.Generator,
+) -> None:
+    """Rows of positions (a reference window's points): the reason of the first row outside."""
+    for _ in range(100):
+        n, rows = int(rng.integers(1, 4)), int(rng.integers(1, 25))
+        q_min = rng.uniform(-3.0, 0.0, n)
+        q_max = q_min + rng.uniform(1e-3, 4.0, n)
+        joints = JointRange(q_min, q_max, n)
+        q = rng.uniform(q_min - 0.2, q_max + 0.2, size=(rows, n))
+        reasons = [joints.error(row) for row in q]
+        first = next((r for r in reasons if r is not None), None)
+        assert joints.error(q) == first
+
+
 def test_joint_range_one_value_is_every_joints_and_bad_ranges_raise() -> None:
     joints = JointRange([-1.0], [2.0], 3)
     np.testing.assert_array_equal(joints.q_min, [-1.0] * 3)

@@ -135,6 +135,9 @@ ESTIMATES_QOS = COMMAND_QOS
 REFERENCE_CAPACITY = 256
 #: Samples kept per timing statistic: 8 s at 1 kHz, more than one diagnostics window.
 STATS_CAPACITY = 8192
+#: Of a reference point's positions, velocities, accelerations: the ones it must carry (the
+#: accelerations may be left empty).
+_REQUIRED_ROWS = np.array([True, True, False])
 
 
 class InputError(ValueError):
@@ -576,20 +579,21 @@ class ControllerNode(LifecycleNode):
         first = (
             0 if held is None else int(np.searchsorted(times, held + STAMP_TOLERANCE_NS, "right"))
         )
+        # Each check is one array operation over all the new points (a window comes every
+        # window_stride states, in the loop's slack).
         sizes = header.sizes[first:]
         size = len(header.joint_names)
-        for row, what in enumerate(("positions", "velocities", "accelerations")):
-            wrong = (sizes[:, row] != size) & ((sizes[:, row] != 0) | (row < 2))
-            if np.any(wrong):
-                count = int(sizes[np.argmax(wrong), row])
-                raise InputError(f"{what} has {count} values for {size} names")
+        wrong = (sizes != size) & ((sizes != 0) | _REQUIRED_ROWS)
+        if wrong.any():
+            point, row = np.argwhere(wrong)[0]
+            what = ("positions", "velocities", "accelerations")[row]
+            raise InputError(f"{what} has {int(sizes[point, row])} values for {size} names")
         samples = header.samples[first:][:, :, index]
-        if not np.all(np.isfinite(samples)):
+        if not np.isfinite(samples).all():
             raise InputError("non-finite reference values")
-        for position in samples[:, 0]:
-            reason = self._range.error(position, "reference position")
-            if reason is not None:
-                raise InputError(reason)
+        reason = self._range.error(samples[:, 0], "reference position")
+        if reason is not None:
+            raise InputError(reason)
         return times[first:], samples
 
     def _on_state(self, data: bytes) -> None:

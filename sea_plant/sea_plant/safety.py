@@ -135,11 +135,19 @@ class JointRange:
             check_scalar(f"joint_position_max[{i}]", self.q_max[i], self.q_min[i], lo_open=True)
 
     def error(self, q: Sequence[float] | np.ndarray, what: str = "position") -> str | None:
-        """Why positions ``q`` (rad, finite, one per joint) are outside the range, or None."""
+        """Why positions ``q`` (rad, finite) are outside the range, or None.
+
+        ``q`` is one position per joint, or rows of them (shape (W, N), e.g. the points of a
+        reference window, checked in one call): the reason names the first row outside.
+        """
         q = np.asarray(q, dtype=float)
-        outside = np.flatnonzero((q < self.q_min) | (q > self.q_max))
-        if outside.size == 0:
+        beyond = (q < self.q_min) | (q > self.q_max)
+        if not beyond.any():
             return None
+        if beyond.ndim == 2:
+            row = int(np.argmax(beyond.any(axis=1)))
+            q, beyond = q[row], beyond[row]
+        outside = np.flatnonzero(beyond)
         return "; ".join(
             f"{what} {q[i]:g} rad of joint{i + 1} outside [{self.q_min[i]:g}, "
             f"{self.q_max[i]:g}] (joint_position_min/max)"
