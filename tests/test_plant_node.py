@@ -564,7 +564,9 @@ def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, 
     assert stats["commands"] == sent and stats["rejected"] == 0
     assert stats["steps"] >= len(client.states) - 1
     # Each command answers the state before it, at most once: none is paired twice.
-    assert 1 <= stats["latencies"] <= sent
+    assert 1 <= stats["answered"] <= sent
+    # A latency for each state answered and for each cycle missed (its lower bound).
+    assert stats["latencies"] == stats["answered"] + stats["missed"]
     assert 0.0 <= stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
     assert 0.0 <= stats["missed_fraction"] <= 1.0
     assert 500.0 < stats["rate_hz"] < 1500.0  # sanity only: about 1 kHz

@@ -235,6 +235,9 @@ class ActuatorNode(LifecycleNode):
         #: Realtime: cycles whose command did not arrive before the next state was due
         #: (counted while a command is applied).
         self.missed = 0
+        #: Realtime: states answered by a command before the next state was due (a late
+        #: command of a missed cycle included, see :meth:`loop_statistics`).
+        self.answered = 0
         #: Realtime: ticks that started more than a period after their deadline (caught up
         #: at once), and the longest lateness of a tick, s.
         self.late_ticks = 0
@@ -439,6 +442,9 @@ class ActuatorNode(LifecycleNode):
                 self._re_anchor(skipped, late)
             if self._published_ns is not None and not self._gate.braked:
                 self.missed += 1
+                # Its latency is at least the wait until now, more than a period: counted, so
+                # that the percentiles include the cycles missed (a lower bound of theirs).
+                self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
             self._tick()
             self._wall_s = (time.time_ns() - self._clock_start_ns) * 1e-9
         if self.stats_output:
@@ -491,12 +497,16 @@ class ActuatorNode(LifecycleNode):
         on whose command came after the next state was due), ``missed_fraction`` (of the steps
         since the first command), ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_max``
         (state published -> command received, ms, to 0.5 %: :class:`LogHistogram`; NaN without
-        a command), ``latencies`` (their number), ``late_ticks`` (ticks more than a period
+        a command; a missed cycle counts its wait until the next deadline, a lower bound of
+        its latency, and its late command then counts as the answer to the next state, since
+        a command carries no stamp), ``latencies`` (their number: one per cycle answered or
+        missed), ``answered`` (states paired with the first command after them),
+        ``late_ticks`` (ticks more than a period
         late), ``lateness_ms_max`` and ``rate_hz`` (steps per wall second of the loop).
         """
         lat = self.latencies
         p50, p99, top = (lat.percentile(q) * 1e3 for q in (50, 99, 100))
-        cycles = self.missed + lat.count
+        cycles = self.missed + self.answered
         return {
             "steps": self.steps,
             "commands": self._gate.commands,
@@ -510,6 +520,7 @@ class ActuatorNode(LifecycleNode):
             "latency_ms_p99": float(p99),
             "latency_ms_max": float(top),
             "latencies": lat.count,
+            "answered": self.answered,
             "late_ticks": self.late_ticks,
             "lateness_ms_max": self.lateness_max_s * 1e3,
             "rate_hz": self.steps / self._wall_s if self._wall_s > 0 else 0.0,
@@ -587,6 +598,7 @@ class ActuatorNode(LifecycleNode):
         """Pair the command with the state it answers (latency), pass it to the gate, log."""
         if self._published_ns is not None:  # the first command after a state answers it
             self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
+            self.answered += 1
             self._published_ns = None
         gate = self._gate
         self._check_commanders()
