@@ -44,7 +44,15 @@ from sea_bringup_scripts.config import (
     load_config,
 )
 from sea_bringup_scripts.metrics import run_metrics
-from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, RECORDER, NodeSpec, run_nodes
+from sea_bringup_scripts.nodes import (
+    CONTROLLER_SPECS,
+    DEFAULT_RT_PRIORITY,
+    PLANT,
+    RECORDER,
+    WATCHER,
+    NodeSpec,
+    run_nodes,
+)
 from sea_bringup_scripts.plan import logs_dir, plan_run, ros_args
 from sea_bringup_scripts.processes import NodeProcess, stop_processes
 from sea_bringup_scripts.recording import METADATA_NAME
@@ -717,6 +725,27 @@ def test_process_cpu_seconds_reads_this_process():
     # Clock ticks (1/100 s) against the exact process time: a tick apart at most.
     assert abs(processes.process_cpu_seconds(os.getpid()) - time.process_time()) < 0.5
     assert processes.process_cpu_seconds(2**22 + 12345) == 0.0  # no such process
+
+
+def test_fifo_priorities_keep_sea_runs_order_and_stay_valid():
+    """The plant first, then the controller, trajectory, recorder, watcher; 0: none at all."""
+    for controller in CONTROLLER_SPECS:
+        specs = [*run_nodes(controller)[::-1], WATCHER]  # plant, trajectory, controller, ...
+        ranked = sorted(specs, key=lambda s: s.fifo_priority(DEFAULT_RT_PRIORITY), reverse=True)
+        assert [s.name for s in ranked] == [
+            PLANT.name,
+            CONTROLLER_SPECS[controller].name,
+            "trajectory_node",
+            RECORDER.name,
+            WATCHER.name,
+        ]
+        assert ranked[0].fifo_priority(DEFAULT_RT_PRIORITY) == DEFAULT_RT_PRIORITY
+        for spec in specs:
+            assert spec.fifo_priority(0) == 0
+            assert spec.fifo_priority(1) == 1  # SCHED_FIFO's lowest, never 0 or below
+    for command in ("run", "bench"):
+        args = cli.build_parser(command).parse_args([command])
+        assert args.rt_priority == DEFAULT_RT_PRIORITY, command
 
 
 def test_realtime_priority_set_and_undone_on_a_child():

@@ -24,12 +24,12 @@ from pathlib import Path
 import pytest
 from domain_coordinator import domain_id
 
-from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, TRAJECTORY, run_nodes
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, PLANT, RECORDER, TRAJECTORY, run_nodes
 from sea_bringup_scripts.plan import plan_run
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "sea_bringup_scripts" / "launch" / "sim.launch.py"
-ARGUMENTS = {"controller", "config", "mode", "robot_state_publisher"}
+ARGUMENTS = {"controller", "config", "mode", "rt_priority", "robot_state_publisher"}
 # Where the launches made while collecting the tests put their (empty) bag folders.
 _SCRATCH = Path(tempfile.mkdtemp(prefix="sea_launch_"))
 # A bound on a hang, not a timing threshold.
@@ -339,3 +339,27 @@ def test_robot_state_publisher_option_starts_it_with_the_arms_urdf(mode, namespa
     assert node["remappings"] == launched.nodes[PLANT.name]["remappings"]
     # The loop's nodes are those without the option.
     assert set(launched.nodes) - {"robot_state_publisher"} == set(launch(**values).nodes)
+
+
+@pytest.mark.parametrize("controller", sorted(CONTROLLER_SPECS))
+def test_rt_priority_puts_each_node_at_sea_runs_fifo_priority(controller, tmp_path):
+    """rt_priority:=N (realtime): chrt at the priority sea run --rt-priority N gives it."""
+    bag = str(tmp_path / "b.mcap")
+    started = {spec.name: spec for spec in run_nodes(controller)}
+    for values in ({"mode": "realtime"}, {"mode": "lockstep", "rt_priority": "50"}):
+        for node in launch(controller=controller, bag=bag, **values).nodes.values():
+            assert "prefix" not in node, (values, node["name"])
+    launched = launch(controller=controller, bag=bag, mode="realtime", rt_priority="50")
+    assert set(launched.nodes) == set(started)
+    priorities = {name: int(node["prefix"].split()[-1]) for name, node in launched.nodes.items()}
+    assert priorities == {name: spec.fifo_priority(50) for name, spec in started.items()}
+    for node in launched.nodes.values():
+        assert node["prefix"].split()[:2] == ["chrt", "--fifo"]
+    # The order of sea run: plant, controller, trajectory, recorder.
+    ranked = sorted(priorities, key=priorities.get, reverse=True)
+    assert ranked == [
+        PLANT.name,
+        CONTROLLER_SPECS[controller].name,
+        TRAJECTORY.name,
+        RECORDER.name,
+    ]

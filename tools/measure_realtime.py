@@ -7,11 +7,13 @@ Markdown table row each: the floor, the loop's latency, missed cycles and CPU, a
 clipped commands and max |e| beside the lockstep run's (``sea sim`` of the same experiment).
 
 Run from the repository root in the venv, on a quiet machine: ``python
-tools/measure_realtime.py [RUNS] [DURATION_S]`` (default 3 runs of 20 s).
+tools/measure_realtime.py [RUNS] [DURATION_S] [--rt-priority N] [--config FILE]`` (default 3
+runs of 20 s, ``sea bench``'s priority, ``paper.yaml``).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -37,9 +39,20 @@ def pair(values: list[float], digits: str = ".3g") -> str:
 
 
 def main() -> None:
-    """Print the table (the options: runs, seconds per run)."""
-    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 3
-    duration = sys.argv[2] if len(sys.argv) > 2 else "20"
+    """Print the table (the options: ``--help``)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", type=int, nargs="?", default=3, help="repetitions (default 3)")
+    parser.add_argument("duration", nargs="?", default="20", help="s per run (default 20)")
+    parser.add_argument("--rt-priority", help="sea bench --rt-priority (default: its own)")
+    parser.add_argument("--config", help="sea bench --config (default: paper.yaml)")
+    args = parser.parse_args()
+    options = [
+        option
+        for flag, value in (("--rt-priority", args.rt_priority), ("--config", args.config))
+        if value is not None
+        for option in (flag, value)
+    ]
+    runs, duration = args.runs, args.duration
     print(
         "| run | timer: late ticks, lateness p99 / max ms | loop latency p50 / p99 / max ms |"
         " missed | cores | max abs u N m (x lockstep) | clipped | max abs e rad (x lockstep) |"
@@ -47,9 +60,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for k in range(runs):
         for composed in (False, True):
-            timer = bench(["--only", "timer"])
-            options = ["--only", "loop", "--loop-duration", duration]
-            loop = bench(options + (["--composed"] if composed else []))
+            timer = bench(["--only", "timer", *options])
+            loop_options = ["--only", "loop", "--loop-duration", duration, *options]
+            loop = bench(loop_options + (["--composed"] if composed else []))
             label = f"{k + 1}, {'composed' if composed else 'four processes'}"
             ratio_u = max(loop["max_torque_nm_ratio"])
             ratio_e = max(loop["max_error_rad_ratio"])

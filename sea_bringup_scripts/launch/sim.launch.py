@@ -1,7 +1,8 @@
 """The SEA closed loop on a full ROS 2 install: plant, trajectory, controller and recorder.
 
 ``ros2 launch sea_bringup_scripts sim.launch.py [controller:=dsc|bc|adaptive] [config:=FILE]
-[mode:=lockstep|realtime] [bag:=FILE] [namespace:=NS] [robot_state_publisher:=true]`` starts
+[mode:=lockstep|realtime] [bag:=FILE] [namespace:=NS] [rt_priority:=N]
+[robot_state_publisher:=true]`` starts
 the nodes of ``sea run``
 (which needs no launch and also stops the run and prints its metrics), built by the same
 function, :func:`sea_bringup_scripts.plan.plan_run`: the same parameters on top of
@@ -49,6 +50,9 @@ def launch_nodes(context: object) -> list[Node]:
     if plan.namespace:  # plain sections apply in the namespace, as in sea run
         config = str(namespaced_config(config, logs / "config.yaml"))
     env = dds_environment(os.environ)
+    # Real time under SCHED_FIFO: each node at sea run's priority for it (chrt fails, and so
+    # does the node's start, where the launching user may not set it: hence opt-in).
+    rt_priority = int(LaunchConfiguration("rt_priority").perform(context))
     nodes = [
         Node(
             package=node.spec.package,
@@ -59,12 +63,18 @@ def launch_nodes(context: object) -> list[Node]:
             remappings=list(node.remappings),
             additional_env=env,
             output="screen",
+            **fifo_prefix(node.spec.fifo_priority(rt_priority) if mode == "realtime" else 0),
         )
         for node in plan.nodes.values()
     ]
     if description is not None:
         nodes.append(robot_state_publisher_node(plan, description, mode == "lockstep", env))
     return nodes
+
+
+def fifo_prefix(priority: int) -> dict[str, str]:
+    """The ``prefix`` of a node under SCHED_FIFO ``priority`` (none for 0)."""
+    return {"prefix": f"chrt --fifo {priority}"} if priority else {}
 
 
 # -- robot_state_publisher:=true --------------------------------------------------------------
@@ -94,7 +104,7 @@ def robot_state_publisher_node(
 def generate_launch_description() -> LaunchDescription:
     """The launch arguments and the function that makes the nodes of their values.
 
-    Arguments: ``controller``, ``config``, ``mode``, ``bag``, ``namespace``,
+    Arguments: ``controller``, ``config``, ``mode``, ``bag``, ``namespace``, ``rt_priority``,
     ``robot_state_publisher``.
     """
     share = Path(get_package_share_directory("sea_bringup_scripts"))
@@ -133,6 +143,13 @@ def generate_launch_description() -> LaunchDescription:
                 default_value="",
                 description="ROS namespace of every node, e.g. /arm1 (lockstep: its own "
                 "<namespace>/clock); default: none",
+            ),
+            DeclareLaunchArgument(
+                "rt_priority",
+                default_value="0",
+                description="mode realtime: SCHED_FIFO priority of the plant, the other nodes "
+                "below it as in sea run --rt-priority (chrt; needs CAP_SYS_NICE, e.g. an "
+                "rtprio limit); 0: normal scheduling",
             ),
             DeclareLaunchArgument(
                 "robot_state_publisher",

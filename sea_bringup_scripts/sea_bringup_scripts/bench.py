@@ -39,6 +39,7 @@ from sea_bringup_scripts.config import (
     physics_params,
     resolve_config,
 )
+from sea_bringup_scripts.nodes import DEFAULT_RT_PRIORITY
 from sea_bringup_scripts.plan import plant_stats_path, run_stats_path
 from sea_bringup_scripts.processes import set_realtime_priority
 from sea_bringup_scripts.sim import run_case
@@ -482,9 +483,9 @@ def _add_loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
-        help="loop, record: SCHED_FIFO priority of the plant (sea run --rt-priority; 0: none, "
-        "the default, as sea run's); timer: of the timer loop",
+        default=DEFAULT_RT_PRIORITY,
+        help="loop, record: SCHED_FIFO priority of the plant (sea run --rt-priority; 0: none; "
+        f"default {DEFAULT_RT_PRIORITY}, as sea run's); timer: of the timer loop",
     )
 
 

@@ -57,7 +57,7 @@ from sea_bringup_scripts.config import (
     namespaced_config,
     resolve_config,
 )
-from sea_bringup_scripts.nodes import CONTROLLER_SPECS, WATCHER
+from sea_bringup_scripts.nodes import CONTROLLER_SPECS, DEFAULT_RT_PRIORITY, WATCHER
 from sea_bringup_scripts.plan import (
     MODES,
     check_namespace,
@@ -107,12 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
+        default=DEFAULT_RT_PRIORITY,
         help="realtime mode: SCHED_FIFO priority of the plant (controller one less, trajectory "
-        "two less) if permitted; 0: normal scheduling (default 0: under the kernel's default "
-        "RT throttling, sched_rt_runtime_us 950000, a loop under SCHED_FIFO that takes more "
-        "than 95 %% of a CPU is frozen for 50 ms every second, measured; give a priority on a "
-        "machine whose RT budget is set for it, README Performance)",
+        "two less, recorder three less) where permitted (CAP_SYS_NICE: root, or an rtprio "
+        "limit), else normal scheduling, said in each 'started' line; 0: normal scheduling "
+        f"(default {DEFAULT_RT_PRIORITY}, as ros2_control's controller_manager; README "
+        "Performance)",
     )
     parser.add_argument(
         "--stall-timeout",
@@ -155,7 +155,7 @@ def main(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, supervisor.on_signal) for s in handled}
     failure: RunError | None = None
     if supervisor.rt_priority:  # the watcher's threads (Fast DDS's), until the analysis
-        set_realtime_priority(os.getpid(), supervisor.rt_priority + WATCHER.rt_priority_offset)
+        set_realtime_priority(os.getpid(), WATCHER.fifo_priority(supervisor.rt_priority))
     try:
         supervisor.run(duration, args.startup_timeout, args.stall_timeout)
     except RunError as exc:

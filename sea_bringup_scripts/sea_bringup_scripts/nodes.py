@@ -13,6 +13,11 @@ from dataclasses import dataclass
 from sea_controller import NODE_NAMES
 from sea_plant.validation import ParameterError
 
+#: ``sea run --rt-priority``'s default, the plant's SCHED_FIFO priority: ros2_control's
+#: controller_manager default (``thread_priority`` 50). Measured on this project's 2-vCPU VM
+#: (README, Performance): missed cycles 0.07-0.18 % under it, 5.8-9.3 % without.
+DEFAULT_RT_PRIORITY = 50
+
 
 @dataclass(frozen=True)
 class NodeSpec:
@@ -52,6 +57,14 @@ class NodeSpec:
     def nodes(self) -> tuple[NodeSpec, ...]:
         """The nodes the process runs: its ``parts``, or itself."""
         return self.parts or (self,)
+
+    def fifo_priority(self, rt_priority: int) -> int:
+        """Its SCHED_FIFO priority in a run at ``rt_priority`` (the plant's); 0: normal.
+
+        The offset on top of ``rt_priority``, never below 1 (SCHED_FIFO's lowest): ``sea
+        run`` and the launch file (``rt_priority:=N``) both take it from here.
+        """
+        return max(1, rt_priority + self.rt_priority_offset) if rt_priority > 0 else 0
 
 
 # Real time: the plant's clock first, then the controller, then the trajectory node, which

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -224,6 +225,8 @@ class Supervisor:
         #: SCHED_FIFO priority of the plant (0: normal scheduling); each process gets its
         #: spec's ``rt_priority_offset`` on top.
         self.rt_priority = 0
+        #: Whether setting a SCHED_FIFO priority failed (warned once).
+        self.fifo_refused = False
         self.node_cpu_cores: dict[str, float] = {}
         self.loop_wall_s: float | None = None
 
@@ -237,12 +240,22 @@ class Supervisor:
             spec, self.commands[spec.name], self.log_dir / f"{spec.name}.log", self.env
         )
         self.processes[spec.name] = process
-        note = ""
+        note, error = "", None
         if self.rt_priority:
-            priority = self.rt_priority + spec.rt_priority_offset
+            priority = spec.fifo_priority(self.rt_priority)
             error = set_realtime_priority(process.pid, priority)
             note = f", SCHED_FIFO {priority}" if error is None else f", normal priority ({error})"
         print(f"started {spec.name} (pid {process.pid}){note}, log {process.log_path}", flush=True)
+        if error is not None and not self.fifo_refused:
+            self.fifo_refused = True
+            print(
+                f"sea run: WARNING: SCHED_FIFO refused ({error}): the loop runs under normal "
+                "scheduling, where on a busy machine it misses cycles in bursts and its torque "
+                "chatters or runs away (README, Performance); give the user an rtprio limit, "
+                "or --rt-priority 0 to choose normal scheduling",
+                file=sys.stderr,
+                flush=True,
+            )
         return process
 
     def cpu_seconds(self) -> dict[str, float]:
