@@ -13,7 +13,9 @@ Two parts, each printing one Markdown table row per case:
   the plant's delay and drops, ``RUN_S`` of wall time each;
 - ``realtime``: real time's ordinary faults offline (``sea sim --drop-states ...``, issue 10):
   each kind alone and all three at 0.1, 1 and 5 %, BC and DSC-BC, the paper's run (the
-  figures of docs/robustness.md, "Real-time faults offline").
+  figures of docs/robustness.md, "Real-time faults offline");
+- ``bursts``: N consecutive dropped states or late commands (N = 2-40) at three times of
+  the paper's run, offline, DSC-BC (docs/robustness.md, "Bursts").
 
 Run from the repository root, in the venv, e.g.
 ``python tools/measure_faults.py lockstep netns``.
@@ -198,7 +200,58 @@ def realtime() -> None:
                 )
 
 
+def bursts() -> None:
+    """N consecutive states dropped, or commands late, from sample ``start`` on, offline (DSC-BC).
+
+    What a stalled process does to the loop: the plant holds its torque (late commands: the
+    controller still sees every state), or the controller sees no state for N periods and
+    then steps over them at once (dropped states).
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from sea_bringup_scripts.config import load_config
+    from sea_bringup_scripts.sim import run_case
+    from sea_bringup_scripts.simulation import LoopFaults
+
+    @dataclasses.dataclass(frozen=True)
+    class Burst(LoopFaults):
+        kind: int = 0  # 0: dropped states, 1: late commands
+        start: int = 0
+        length: int = 0
+
+        def events(self, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            events = [np.zeros(n_steps, dtype=bool) for _ in range(3)]
+            events[self.kind][self.start : self.start + self.length] = True
+            return events[0], events[1], events[2]
+
+    config = load_config(REPO / "sea_bringup_scripts" / "config" / "paper.yaml")
+    _, _, clean = run_case(config, "dsc", "nominal", 0.0, None)
+    e0, u0 = np.asarray(clean["max_abs_error"]), np.asarray(clean["max_abs_torque"])
+    lengths = (2, 5, 10, 20, 40)
+    header = " | ".join(f"N = {n}: u, e (x clean)" for n in lengths)
+    print(f"| fault | from sample | {header} |")
+    print("|---|---|" + "---|" * len(lengths))
+    for kind, label in ((0, "dropped states"), (1, "late commands")):
+        for start in (700, 2480, 4000):
+            cells = []
+            for length in lengths:
+                faults = Burst(kind=kind, start=start, length=length)
+                _, _, m = run_case(config, "dsc", "nominal", 0.0, None, faults)
+                u = (np.asarray(m["max_abs_torque"]) / u0).max()
+                e = (np.asarray(m["max_abs_error"]) / e0).max()
+                cells.append(f"{u:.2f}, {e:.1f}")
+            print(f"| {label} | {start} | " + " | ".join(cells) + " |", flush=True)
+
+
 if __name__ == "__main__":
-    parts = {"lockstep": lockstep, "restart": restart, "netns": netns, "realtime": realtime}
+    parts = {
+        "lockstep": lockstep,
+        "restart": restart,
+        "netns": netns,
+        "realtime": realtime,
+        "bursts": bursts,
+    }
     for part in sys.argv[1:] or list(parts):
         parts[part]()
