@@ -19,6 +19,7 @@ import numpy as np
 
 from sea_controller.adaptive import AdaptiveDscGains
 from sea_controller.backstepping import BacksteppingGains, DscGains
+from sea_controller.laws import TREND_HORIZON_S
 from sea_plant.params import SeaParams, as_arrays
 from sea_plant.validation import ParameterError, check_scalar
 
@@ -579,11 +580,12 @@ class OracleDsc:
     Notes
     -----
     The filters are discretised exactly for an input held over the sample (matched
-    exponential, ``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``), advanced at each step over the
-    measured time ``h`` since the previous step. Unlike forward Euler (unstable for
-    ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``) it is stable and free of
-    ringing for every ``tau > 0``, and it is exact for the zero-order-hold signals of a sampled
-    loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's own derivative at the sample instant.
+    exponential, ``Fi <- Fib + (Fi - Fib) exp(-dt / tau_i)``), advanced at each step over the
+    measured time ``h`` since the previous step, at their rate over a gap of several
+    periods. Unlike forward Euler (unstable for ``h > 2 tau``) or Tustin (oscillating pole
+    for ``h > 2 tau``) it is stable and free of ringing for every ``tau > 0``, and it is
+    exact for the zero-order-hold signals of a sampled loop. ``Fi' = (Fib - Fi) / tau_i`` is
+    the filter's own derivative at the sample instant.
     """
 
     name = "dsc"
@@ -623,9 +625,12 @@ class OracleDsc:
             self._start_filters(x, reference)
         ref = reference_rows(reference, 2, self.model.n)
         if self._t is not None and t > self._t:
+            # Each filter output goes on at its rate (Fb - F) / L, L the sampled filter's lag
+            # behind a ramp: one period is the matched exponential of a held input, a gap the
+            # steps of inputs that keep their trend (up to TREND_HORIZON_S).
             tau = self._tau.reshape((3,) + (1,) * (self._F.ndim - 2) + (self.model.n,))
-            decay = np.exp(-(t - self._t) / tau)
-            self._F = self._Fb + (self._F - self._Fb) * decay
+            lag = self.dt / -np.expm1(-self.dt / tau)
+            self._F = self._F + (self._Fb - self._F) * (min(t - self._t, TREND_HORIZON_S) / lag)
         self._t = t if self._t is None else max(t, self._t)
         return self._chain(x, ref)
 

@@ -196,7 +196,7 @@ def test_filter_lag_is_the_sampled_filters_lag_behind_a_ramp(tau):
     h, rate = 1e-3, 0.7
     F, Fb = [0.0], [0.0]
     for k in range(1, round(40 * tau / h) + 50):
-        F, Fb = advance_filters(F, Fb, [tau], h), [rate * k * h]
+        F, Fb = advance_filters(F, Fb, [tau], h, h), [rate * k * h]
     np.testing.assert_allclose(F[0], Fb[0] - filter_lag([tau], h)[0] * rate, rtol=0, atol=1e-12)
     assert filter_lag([tau], h)[0] > tau + 0.49 * h  # the continuous tau is short by ~h/2
 

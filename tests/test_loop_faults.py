@@ -20,6 +20,7 @@ from sea_bringup_scripts.config import build_experiment, load_config, resolve_co
 from sea_bringup_scripts.metrics import run_metrics
 from sea_bringup_scripts.simulation import LoopFaults, simulate, simulate_batch
 from sea_controller import make_controller
+from sea_controller.laws import TREND_HORIZON_S
 from sea_plant import SeaParams
 from sea_plant.safety import TorqueLimiter
 from sea_trajectory.window import DEFAULT_WINDOW_STRIDE
@@ -157,10 +158,15 @@ def test_a_batch_with_faults_equals_each_member_run_alone():
 @pytest.mark.parametrize("kind", ["dsc", "adaptive"])
 @pytest.mark.parametrize("periods", [1, 2, 5])
 def test_dsc_filters_advance_exactly_over_any_number_of_periods(kind, periods, rng):
-    """F1 of eq. (11) over h = 1, 2, 5 periods: the exact solution for its input held.
+    """F1 of eq. (11) over h = 1, 2, 5 periods: exactly that many held-input steps of its
+    input's trend.
 
-    With the state and reference fixed, F1b = x1d' + c1 (x1d - q) is constant, so over h
-    ``F1(h) = F1b + (F1(0) - F1b) exp(-h / tau1)``; ``lagged`` starts it off its input.
+    With the state and reference fixed, F1b = x1d' + c1 (x1d - q) is constant; ``lagged``
+    starts F1 off it. One period is the exact solution for the input held, ``F1b + (F1(0) -
+    F1b) exp(-h / tau1)``. A longer step stands for states the controller did not see: the
+    input is taken to go on at the rate ``r = (F1b - F1(0)) / L`` the filter's lag ``L``
+    shows, held over each period (``F1b + r dt j`` over period j), and the filter stepped
+    exactly over each: restated here as that recursion, period by period.
     """
     controller = make_controller(kind, SeaParams(), {"filter_start": "lagged"}, DT)
     x = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 4)])
@@ -173,8 +179,28 @@ def test_dsc_filters_advance_exactly_over_any_number_of_periods(kind, periods, r
     F1b = reference[1] + c1 * (reference[0] - x[:2])
     assert np.all(np.abs(F0 - F1b) > 1e-6)  # started off its input
     controller.step(periods * DT, x, reference)
-    expected = F1b + (F0 - F1b) * np.exp(-periods * DT / tau1)
+    decay = np.exp(-DT / tau1)
+    rate = (F1b - F0) * (1.0 - decay) / DT
+    expected = F0
+    for j in range(periods):
+        expected = F1b + rate * DT * j + (expected - F1b - rate * DT * j) * decay
     np.testing.assert_allclose(controller.filter_states[0], expected, rtol=1e-12, atol=1e-12)
+    if periods == 1:
+        np.testing.assert_allclose(expected, F1b + (F0 - F1b) * decay, rtol=1e-12, atol=1e-12)
+
+
+def test_dsc_filters_go_on_at_most_the_trend_horizon(rng):
+    """A gap longer than TREND_HORIZON_S advances the filters as one of that length."""
+    x = np.concatenate([rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 4)])
+    reference = np.zeros((5, 2))
+    reference[:3] = rng.uniform(-1, 1, (3, 2))
+    states = []
+    for gap in (TREND_HORIZON_S, 0.5):
+        controller = make_controller("dsc", SeaParams(), {"filter_start": "lagged"}, DT)
+        controller.step(0.0, x, reference)
+        controller.step(gap, x, reference)
+        states.append(controller.filter_states)
+    np.testing.assert_allclose(states[1], states[0], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("periods", [1, 2, 5])

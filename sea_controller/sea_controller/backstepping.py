@@ -435,11 +435,13 @@ class DscController(_Law):
     Notes
     -----
     The state is a :class:`FilterState`. The filters are discretised exactly for an input
-    held over the sample (matched exponential, ``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``),
-    advanced at each step over the measured time ``h`` since the previous step. Unlike
-    forward Euler (unstable for ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``)
-    it is stable and free of ringing for every ``tau > 0``, and it is exact for the
-    zero-order-hold signals of a sampled loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's
+    held over the sample (matched exponential, ``Fi <- Fib + (Fi - Fib) exp(-dt / tau_i)``),
+    advanced at each step over the measured time ``h`` since the previous step: over a gap of
+    several periods each goes on at its rate, exactly as steps on inputs that keep their
+    trend (:func:`~sea_controller.laws.advance_filters`). Unlike forward Euler (unstable for
+    ``h > 2 tau``) or Tustin (oscillating pole for ``h > 2 tau``) the period's step is stable
+    and free of ringing for every ``tau > 0``, and it is exact for the zero-order-hold signals
+    of a sampled loop. ``Fi' = (Fib - Fi) / tau_i`` is the filter's
     own derivative at the sample instant. The step (:func:`dsc_step`) runs compiled: plain
     float code for one arm, the same code on numpy arrays for a batch.
     """
@@ -458,7 +460,9 @@ class DscController(_Law):
                     name, gains.to_dict()[name], f"({self.dt:g}, inf) s: > control period"
                 )
         n, c = model.n, model.constants
-        self._step = partial(dsc_step, g=self._gl, kind=gains.robust, width=gains.boundary_width)
+        self._step = partial(
+            dsc_step, g=self._gl, kind=gains.robust, width=gains.boundary_width, period=self.dt
+        )
 
         def hold(c, x, r, F):
             return self._step(partial(link_terms, c), c.K, c.J, x=x, ref=r, F=F)

@@ -75,9 +75,32 @@ def filter_rate(Fb: list, F: list, tau: list) -> list:
     return [(b - f) / t for b, f, t in zip(Fb, F, tau, strict=True)]
 
 
-def advance_filters(F: list, Fb: list, tau: list, h) -> list:
-    """``Fi <- Fib + (Fi - Fib) exp(-h / tau_i)``: exact over ``h`` s for an input held."""
-    return [b + (f - b) * exp(-h / t) for f, b, t in zip(F, Fb, tau, strict=True)]
+#: Longest step over which the DSC filters go on at their rate, s: a longer gap between two
+#: states (the controller saw none, e.g. a stalled process) advances them this far only.
+TREND_HORIZON_S = 0.05
+
+
+def advance_filters(F: list, Fb: list, tau: list, h, period: float) -> list:
+    """``Fi <- Fi + ri min(h, H)``, ``ri = (Fib - Fi) / Li``: the filters over a step of ``h`` s.
+
+    ``Li`` is the sampled filter's lag of ``period`` (:func:`filter_lag`), ``H``
+    :data:`TREND_HORIZON_S`. Over one period this is the filter's exact step for its input
+    held, ``Fi <- Fib + (Fi - Fib) exp(-period / tau_i)`` (``period / Li = 1 - exp(-period /
+    tau_i)``). Over ``m`` periods it is exactly ``m`` such steps on inputs that go on along
+    their trend, ``Fib + ri period j`` over period ``j``: the rate ``ri`` is the one the
+    filter's lag shows (a filter that tracks a ramp input sits at ``Fi = Fib - Li Fib'``), and
+    on such a ramp the filter goes on at the ramp's rate. Holding the inputs instead over
+    several missed states, as the matched exponential of one period would, brings each
+    ``Fi`` to its old input, and the chain's ``Fi' = (Fib - Fi) / tau_i`` at the next state
+    then carries the whole change of the gap divided by ``tau_i``: a torque spike that grows
+    with the gap (offline, 10 missed states cost 3-7 x the clean run's max |u|, 40 cost
+    10-35 x; with this step 1.00 x up to 20 and 1.0-4.8 x at 40: ``docs/robustness.md``,
+    Bursts). Between two stamps closer than a period (a jittery driver) the step is linear
+    in ``h``, from ``Fi`` at ``h = 0``.
+    """
+    step = 0.5 * (h + TREND_HORIZON_S - (h - TREND_HORIZON_S) * sign(h - TREND_HORIZON_S))
+    lags = filter_lag(tau, period)
+    return [f + (b - f) * (step / lag) for f, b, lag in zip(F, Fb, lags, strict=True)]
 
 
 def dsc_chain(terms: LinkTerms, K, J, g: dict, kind: str, width: float, x, ref, F):
@@ -100,16 +123,19 @@ def dsc_chain(terms: LinkTerms, K, J, g: dict, kind: str, width: float, x, ref, 
     return u, [Fb1, Fb2, Fb3]
 
 
-def dsc_step(terms: LinkTerms, K, J, g: dict, kind, width, x, ref, F, Fb=None, h=None) -> list:
+def dsc_step(
+    terms: LinkTerms, K, J, g: dict, kind, width, x, ref, F, Fb=None, h=None, period=None
+) -> list:
     """One DSC-BC step: the filters advanced over ``h`` s (if given), then :func:`dsc_chain`.
 
-    ``F``, ``Fb`` are the 3N filter outputs and inputs (``F1, F2, F3`` joint by joint).
-    Returns ``u + F + Fb`` (N + 3N + 3N): the torque and the filter state after the step.
+    ``F``, ``Fb`` are the 3N filter outputs and inputs (``F1, F2, F3`` joint by joint);
+    ``period`` is the control period (s, :func:`advance_filters`). Returns ``u + F + Fb``
+    (N + 3N + 3N): the torque and the filter state after the step.
     """
     n = len(K)
     if h is not None:
         taus = g["tau1"] + g["tau2"] + g["tau3"]
-        F = advance_filters(list(F), list(Fb), taus, h)
+        F = advance_filters(list(F), list(Fb), taus, h, period)
     u, inputs = dsc_chain(
         terms, K, J, g, kind, width, x, ref, [F[i * n : (i + 1) * n] for i in range(3)]
     )
