@@ -250,9 +250,9 @@ class Supervisor:
             self.fifo_refused = True
             print(
                 f"sea run: WARNING: SCHED_FIFO refused ({error}): the loop runs under normal "
-                "scheduling, where on a busy machine it misses cycles in bursts and its torque "
-                "chatters or runs away (README, Performance); give the user an rtprio limit, "
-                "or --rt-priority 0 to choose normal scheduling",
+                "scheduling, where on a busy machine it misses cycles in bursts (README, "
+                "Performance); give the user an rtprio limit, or --rt-priority 0 to choose "
+                "normal scheduling",
                 file=sys.stderr,
                 flush=True,
             )
