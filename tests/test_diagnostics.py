@@ -52,6 +52,7 @@ def test_every_node_reports_on_the_absolute_diagnostics_topic(ros_env, node_proc
         node_processes.start("sea_controller.controller_node", ros, name="dsc"),
     ]
     seen: dict[str, object] = {}
+    reports: dict[str, int] = {}
     with rclpy_context() as context:
         node = Node("diagnostics_listener", context=context)
         executor = SingleThreadedExecutor(context=context)
@@ -60,6 +61,7 @@ def test_every_node_reports_on_the_absolute_diagnostics_topic(ros_env, node_proc
         def on_array(msg: DiagnosticArray) -> None:
             for status in msg.status:
                 seen[status.name] = status
+                reports[status.name] = reports.get(status.name, 0) + 1
 
         node.create_subscription(DiagnosticArray, "/diagnostics", on_array, DIAGNOSTICS_QOS)
         # Named by the namespace-qualified node: every arm reports on the one /diagnostics.
@@ -70,9 +72,19 @@ def test_every_node_reports_on_the_absolute_diagnostics_topic(ros_env, node_proc
             return status is not None and status.message == "running"
 
         done = spin_until(executor, lambda: wanted <= set(seen) and trajectory_running(), WAIT_S)
+        # The recorder's subscription matches each node's publisher on its own, not when this
+        # listener's does: in a loaded CI run it had matched the trajectory node's only after
+        # the listener had its reports, and the bag lacked them. Two more reports of every
+        # node (a second apart) before the recorder stops.
+        loops = [f"{PREFIX}{n}: loop" for n in NODES]
+        target = {name: reports.get(name, 0) + 2 for name in loops}
+        more = spin_until(
+            executor, lambda: all(reports.get(n, 0) >= target[n] for n in loops), WAIT_S
+        )
         node.destroy_node()
     output = "".join(p.output() for p in processes)
     assert done, f"{sorted(seen)}\n{output}"
+    assert more, f"{reports}\n{output}"
     for name in wanted:
         status = seen[name]
         assert status.hardware_id == "sea_arm", name
