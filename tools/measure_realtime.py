@@ -46,12 +46,11 @@ def main() -> None:
     parser.add_argument("--rt-priority", help="sea bench --rt-priority (default: its own)")
     parser.add_argument("--config", help="sea bench --config (default: paper.yaml)")
     args = parser.parse_args()
-    options = [
-        option
-        for flag, value in (("--rt-priority", args.rt_priority), ("--config", args.config))
-        if value is not None
-        for option in (flag, value)
-    ]
+    options = []  # passed on to every sea bench call, where given
+    if args.rt_priority is not None:
+        options += ["--rt-priority", args.rt_priority]
+    if args.config is not None:
+        options += ["--config", args.config]
     runs, duration = args.runs, args.duration
     print(
         "| run | timer: late ticks, lateness p99 / max ms | loop latency p50 / p99 / max ms |"

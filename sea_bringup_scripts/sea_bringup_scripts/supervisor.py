@@ -223,7 +223,7 @@ class Supervisor:
         self.shut_down: set[str] = set()
         self.lifecycle = None  # LifecycleClient, made at the first transition (imports rclpy)
         #: SCHED_FIFO priority of the plant (0: normal scheduling); each process gets its
-        #: spec's ``rt_priority_offset`` on top.
+        #: spec's :meth:`~sea_bringup_scripts.nodes.NodeSpec.fifo_priority` of it.
         self.rt_priority = 0
         #: Whether setting a SCHED_FIFO priority failed (warned once).
         self.fifo_refused = False

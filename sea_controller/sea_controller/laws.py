@@ -98,6 +98,7 @@ def advance_filters(F: list, Fb: list, tau: list, h, period: float) -> list:
     Bursts). Between two stamps closer than a period (a jittery driver) the step is linear
     in ``h``, from ``Fi`` at ``h = 0``.
     """
+    # min(h, H) with the operations the compiled code has (sea_plant.codegen: no min).
     step = 0.5 * (h + TREND_HORIZON_S - (h - TREND_HORIZON_S) * sign(h - TREND_HORIZON_S))
     lags = filter_lag(tau, period)
     return [f + (b - f) * (step / lag) for f, b, lag in zip(F, Fb, lags, strict=True)]
