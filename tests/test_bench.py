@@ -118,6 +118,21 @@ def test_tiny_realtime_loop_and_record_report_their_keys(
     assert record["messages_per_s"] > 0 and record["read_messages_per_s"] > 0
 
 
+def test_path_times_every_piece_and_a_real_nodes_callback(tmp_path, monkeypatch):
+    """The in-process path (a real dsc_node among it, in its own domain): every state answered."""
+    with domain_id() as domain:
+        for name, value in ros_environment(domain).items():
+            monkeypatch.setenv(name, value)
+        (result,) = run_bench(
+            ["--only", "path", "--iterations", "20", "--domain-id", str(domain)], tmp_path
+        )
+    for key in bench.BENCHMARKS["path"].keys:
+        assert math.isfinite(result[key]) and result[key] > 0, key
+    assert result["controller_callback_us_p50"] <= result["controller_callback_us_p99"]
+    # Each state of the 3 s run but the last window's gets its command (else it raises).
+    assert result["controller_callbacks"] > 2900
+
+
 def test_several_benchmarks_in_one_json(tmp_path):
     results = run_bench(["--only", "batch,step", *TINY["step"], *TINY["batch"]], tmp_path)
     assert [r["benchmark"] for r in results] == ["step", "batch"]  # registry order

@@ -840,7 +840,9 @@ def test_state_watchdog_reports_error_without_states_and_recovers(start_controll
     output = driver.process.output()
     (line,) = [line for line in output.splitlines() if "no state for" in line]
     silence = float(re.search(r"no state for ([0-9.]+) s", line).group(1))
-    assert silence > timeout  # reported only after state_timeout without a state
+    # Reported only after state_timeout without a state (the code's test is strict, > 0.2 s;
+    # the line rounds to 1 ms, so a silence of 0.2004 s reads 0.200: >= is the same claim).
+    assert silence >= timeout
     # States return: commands again, the level leaves ERROR, one info line.
     feed(5)
     back_from = len(driver.levels)

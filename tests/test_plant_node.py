@@ -18,7 +18,6 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.serialization import serialize_message
 from ros_helpers import (
     NodeProcess,
     assert_exits_naming_parameter,
@@ -34,7 +33,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from sea_plant import SeaModel, SeaParams, ZohIntegrator
-from sea_plant.cdr import decode_joint_state, joint_state_stamp_ns
 from sea_plant.faults import CommandFaults
 from sea_plant.plant_node import LOOP_QOS, plant_decls
 from sea_plant.ros_common import stamp_ns
@@ -570,41 +568,6 @@ def test_realtime_stats_output_counts_the_loop(node_processes, realtime_module, 
     assert 0.0 <= stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
     assert 0.0 <= stats["missed_fraction"] <= 1.0
     assert 500.0 < stats["rate_hz"] < 1500.0  # sanity only: about 1 kHz
-
-
-def random_joint_state(rng) -> JointState:
-    n = int(rng.integers(0, 6))
-    msg = JointState(name=[f"{'j' * int(rng.integers(0, 8))}{i}" for i in range(n)])
-    msg.header.stamp.sec = int(rng.integers(0, 2**31))
-    msg.header.stamp.nanosec = int(rng.integers(0, 10**9))
-    msg.header.frame_id = "f" * int(rng.integers(0, 9))
-    msg.position = rng.normal(size=int(rng.choice([0, n]))).tolist()
-    msg.velocity = rng.normal(size=int(rng.integers(0, n + 2))).tolist()
-    msg.effort = rng.normal(size=int(rng.integers(0, 5))).tolist()
-    return msg
-
-
-def test_decode_joint_state_equals_rclpy_deserialization(rng):
-    for _ in range(200):
-        msg = random_joint_state(rng)
-        data = serialize_message(msg)
-        view = decode_joint_state(data)
-        assert view.stamp_ns == stamp_ns(msg.header.stamp) == joint_state_stamp_ns(data)
-        assert list(view.name) == list(msg.name)
-        for field in ("position", "velocity", "effort"):
-            np.testing.assert_array_equal(getattr(view, field), getattr(msg, field))
-
-
-def test_decode_joint_state_rejects_what_is_not_one(rng):
-    msg = random_joint_state(rng)
-    msg.effort = [1.0, 2.0]
-    data = serialize_message(msg)
-    with pytest.raises(ValueError):
-        decode_joint_state(data[: len(data) - 16])  # the last array cut short
-    with pytest.raises(ValueError):
-        decode_joint_state(b"\x00\x07" + data[2:])  # not plain CDR
-    with pytest.raises(ValueError):
-        joint_state_stamp_ns(data[:6])
 
 
 # -- fault injection: command delay and seeded drops (sea_plant.faults, docs/safety.md) ----------

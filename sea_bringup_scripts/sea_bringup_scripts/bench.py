@@ -126,23 +126,31 @@ def bench_path(args: argparse.Namespace) -> dict:
     """What each step of one control period costs, in-process (us, median), DSC-BC, N = 2.
 
     The pieces of the path state -> controller -> command -> plant -> state, each timed on
-    its own with the objects the nodes use: rclpy's serialization stands for the share of a
-    publish that converts the message (the transport and the executor's wake-ups are what
-    the ``loop`` benchmark's latency adds on top).
+    its own (hot: the same call over and over) with the objects the nodes use, the CDR
+    codecs of :mod:`sea_plant.cdr` included (rclpy's own serialization, the path not taken,
+    beside them); then the controller node's whole state callback in the loop's rhythm
+    (:func:`time_controller_callback`: cold, as in a run, about twice the sum of its hot
+    pieces). The transport and the executor's wake-ups are what the ``loop`` benchmark's
+    latency adds on top.
     """
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from sea_plant.cdr import decode_joint_state
+    from sea_plant.cdr import (
+        Float64ArrayDecoder,
+        Float64ArrayEncoder,
+        JointStateDecoder,
+        JointStateEncoder,
+    )
     from sea_plant.safety import TorqueLimiter
     from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, ReferenceTrack
     from sea_trajectory.window_cdr import WindowDecoder, WindowEncoder
 
     config = load_config(args.config)
     exp = build_experiment(config, "dsc")
-    run = simulate(exp.plant, exp.controller, exp.reference, 1.0, exp.x0, exp.dt)
+    run = simulate(exp.plant, exp.controller, exp.reference, 3.0, exp.x0, exp.dt)
     count, n, period = args.iterations, exp.plant.n, round(exp.dt * 1e9)
     states, rows = run.x, run.reference[:, :3]
     names = [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
@@ -150,7 +158,11 @@ def bench_path(args: argparse.Namespace) -> dict:
     width = len(offsets)
     state_msg = JointState(name=names, position=[0.0] * 2 * n, velocity=[0.0] * 2 * n)
     state_msg.effort = [0.0] * 2 * n
-    state_bytes = serialize_message(state_msg)
+    state_cdr, decode_state = JointStateEncoder(names), JointStateDecoder()
+    zeros = np.zeros(2 * n)
+    state_bytes = state_cdr.encode(0, zeros, zeros, zeros)
+    command_cdr, decode_command = Float64ArrayEncoder("motors", n), Float64ArrayDecoder()
+    command_bytes = command_cdr.encode(rows[0, 0])
     encoder, decoder = WindowEncoder(names[:n], offsets), WindowDecoder()
     windows = [encoder.encode(k * period, rows[k : k + width]) for k in range(len(rows) - width)]
     window_msg = deserialize_message(windows[0], JointTrajectory)
@@ -158,7 +170,7 @@ def bench_path(args: argparse.Namespace) -> dict:
     controller, limiter = exp.controller, TorqueLimiter(150.0, 1e5, exp.dt, n=n)
     controller.reset(states[0], run.reference[0])
     track = ReferenceTrack(n)
-    command = Float64MultiArray()
+    command = Float64MultiArray(data=rows[0, 0].tolist())
     k_max = len(windows)
 
     def track_window(k: int) -> None:
@@ -176,8 +188,8 @@ def bench_path(args: argparse.Namespace) -> dict:
         "plant_integrate_us": _median_us(
             lambda k: integrator.step(states[k % 1000], rows[0, 0]), count
         ),
-        "state_serialize_us": _median_us(lambda k: serialize_message(state_msg), count),
-        "state_decode_us": _median_us(lambda k: decode_joint_state(state_bytes), count),
+        "state_encode_us": _median_us(lambda k: state_cdr.encode(k, zeros, zeros, zeros), count),
+        "state_decode_us": _median_us(lambda k: decode_state(state_bytes), count),
         "window_decode_and_hold_us": _median_us(track_window, count),
         "reference_sample_us": _median_us(sample, count),
         "controller_step_us": _median_us(
@@ -185,11 +197,14 @@ def bench_path(args: argparse.Namespace) -> dict:
             count,
         ),
         "torque_limit_us": _median_us(lambda k: limiter.apply(rows[0, 0], exp.dt), count),
-        "command_serialize_us": _median_us(lambda k: serialize_message(command), count),
+        "command_encode_us": _median_us(lambda k: command_cdr.encode(rows[0, 0]), count),
+        "command_decode_us": _median_us(lambda k: decode_command(command_bytes), count),
         "window_encode_us": _median_us(
             lambda k: encoder.encode(k * period, rows[k % k_max : k % k_max + width]), count
         ),
-        # The path not taken: rclpy's own (de)serialization of the same window.
+        # The path not taken: rclpy's own (de)serialization of the same messages.
+        "state_rclpy_serialize_us": _median_us(lambda k: serialize_message(state_msg), count),
+        "command_rclpy_serialize_us": _median_us(lambda k: serialize_message(command), count),
         "window_rclpy_deserialize_us": _median_us(
             lambda k: deserialize_message(windows[k % k_max], JointTrajectory), count // 4
         ),
@@ -199,7 +214,68 @@ def bench_path(args: argparse.Namespace) -> dict:
         "window_points": width,
         "iterations": count,
     }
+    # The whole state callback of a real node, over one run of the trajectory (3 s, paced).
+    callback = time_controller_callback(
+        resolve_config(args.config), run.x, run.reference[:, :3], period, args.domain_id
+    )
+    figures["controller_callback_us_p50"] = float(np.percentile(callback, 50) * 1e-3)
+    figures["controller_callback_us_p99"] = float(np.percentile(callback, 99) * 1e-3)
+    figures["controller_callbacks"] = int(callback.size)
     return figures
+
+
+def time_controller_callback(
+    config_path: Path, states: np.ndarray, rows: np.ndarray, period_ns: int, domain: int
+) -> np.ndarray:
+    """Wall time (ns) of a DSC-BC node's state callback, in-process, one per state.
+
+    A real ``dsc_node`` (the config's parameters, realtime: no waiting for references) in
+    its own context, fed the CDR bytes the plant and the trajectory node publish: the state
+    ``states[k]`` stamped ``t_k`` when the system clock reaches ``t_k`` (its watchdog judges
+    the age on that clock), a window of :data:`DEFAULT_WINDOW_SAMPLES` samples of ``rows``
+    every :data:`DEFAULT_WINDOW_STRIDE` states. What the figure leaves out is what the loop
+    benchmark adds: the transport and the wake-ups.
+    """
+    import rclpy
+    from rclpy.context import Context
+
+    from sea_controller.controller_node import ControllerNode
+    from sea_plant.cdr import JointStateEncoder
+    from sea_trajectory.window import DEFAULT_WINDOW_SAMPLES, DEFAULT_WINDOW_STRIDE
+    from sea_trajectory.window_cdr import WindowEncoder
+
+    n = rows.shape[-1]
+    joints, motors = [f"joint{i + 1}" for i in range(n)], [f"motor{i + 1}" for i in range(n)]
+    width = DEFAULT_WINDOW_SAMPLES + 1
+    state_cdr = JointStateEncoder(joints + motors)
+    window_cdr = WindowEncoder(joints, [k * period_ns for k in range(width)])
+    context = Context()
+    ros_args = ["--ros-args", "--params-file", str(config_path), "-p", "wait_for_reference:=false"]
+    ros_args += ["--log-level", "warn"]
+    rclpy.init(args=ros_args, context=context, domain_id=domain)
+    node = ControllerNode("dsc", context=context)
+    try:
+        count = len(states) - width
+        out = np.empty(count)
+        clock = time.perf_counter_ns
+        start_ns = (time.time_ns() // period_ns + 1) * period_ns
+        for k in range(count):
+            stamp = start_ns + k * period_ns
+            if k % DEFAULT_WINDOW_STRIDE == 0:
+                node.on_reference(window_cdr.encode(stamp, rows[k : k + width]))
+            q, qd, theta, thetad = np.split(states[k], 4)
+            data = state_cdr.encode(stamp, np.r_[q, theta], np.r_[qd, thetad], np.zeros(2 * n))
+            while time.time_ns() < stamp:
+                pass
+            begin = clock()
+            node.on_state(data)
+            out[k] = clock() - begin
+        if node.commands != count:
+            raise RuntimeError(f"{node.commands} commands for {count} states: not timed")
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    return out
 
 
 def simulate_solve_ivp(
@@ -559,7 +635,8 @@ BENCHMARKS: dict[str, Benchmark] = {
         Benchmark(
             "path",
             "what each step of one control period costs in-process, us (median): plant, "
-            "state message, window, reference sample, controller, limits, command",
+            "state message, window, reference sample, controller, limits, command; the "
+            "controller node's whole state callback (p50, p99)",
             (
                 "plant_integrate_us",
                 "state_decode_us",
@@ -567,6 +644,8 @@ BENCHMARKS: dict[str, Benchmark] = {
                 "controller_step_us",
                 "window_encode_us",
                 "window_rclpy_deserialize_us",
+                "controller_callback_us_p50",
+                "controller_callback_us_p99",
             ),
             bench_path,
             lambda parser: None,  # --iterations, step's

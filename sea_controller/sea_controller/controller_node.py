@@ -27,9 +27,9 @@ SingleThreadedExecutor (0.5 vs 1.2 ms) and a lower state -> command round trip (
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
-from array import array
 from typing import NamedTuple
 
 import numpy as np
@@ -40,7 +40,7 @@ from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from sea_controller import NODE_NAMES, make_controller
@@ -75,7 +75,7 @@ from sea_controller.loop_stats import (
 from sea_controller.node_params import gain_names, parameter_decls
 from sea_plant import SeaModel
 from sea_plant.actuator_node import FINALIZED_LINGER_S
-from sea_plant.cdr import JointStateView, decode_joint_state
+from sea_plant.cdr import Float64ArrayEncoder, JointStateDecoder, JointStateView
 from sea_plant.param_table import help_text, without_names
 from sea_plant.params import params_from_values
 from sea_plant.ros_common import (
@@ -170,7 +170,7 @@ class NameIndex:
 
     def __init__(self, wanted: list[str]) -> None:
         self.wanted = list(wanted)
-        self._names: list[str] | None = None
+        self._names: tuple[str, ...] | None = None
         self._index: np.ndarray | None = None
         self._error = ""
 
@@ -179,8 +179,9 @@ class NameIndex:
 
         The lookup is rebuilt only when the list differs from the previous one.
         """
+        names = tuple(names)  # a message's list or a decoded tuple: compared as tuples
         if names != self._names:
-            self._names = list(names)
+            self._names = names
             lookup = {name: i for i, name in enumerate(names)}
             missing = [w for w in self.wanted if w not in lookup]
             if len(lookup) != len(names):
@@ -373,6 +374,9 @@ class ControllerNode(LifecycleNode):
         self._wait = bool(values["wait_for_reference"])
         names = declare_names(self, n)
         self._state_index = NameIndex(names["joint_names"] + names["motor_names"])
+        # The index of [q, q', theta, theta'] into position + velocity, for the index it is of.
+        self._state_order: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        self._decode_state = JointStateDecoder()
         self._reference_index = NameIndex(names["joint_names"])
         self._references = ReferenceTrack(n, REFERENCE_CAPACITY, values["max_extrapolation"])
         self._decode_window = WindowDecoder()
@@ -393,8 +397,8 @@ class ControllerNode(LifecycleNode):
             values["torque_limit"], values["torque_rate_limit"], self._period, n=n
         )
         self._limited_stamp: int | None = None  # stamp of the last limited command (ns)
-        self._command = Float64MultiArray()
-        self._command.layout.dim = [MultiArrayDimension(label="motors", size=n, stride=n)]
+        # Published as bytes: rclpy's conversion of a message cost 20 us of the callback.
+        self._command = Float64ArrayEncoder("motors", n)
         self._diagnostics_period = values["diagnostics_period"]
         self._summary = (
             f"{kind} controller for {n} joints, period {self._period:g} s, "
@@ -443,24 +447,21 @@ class ControllerNode(LifecycleNode):
         self._estimates_publisher = None
         if isinstance(self.controller, AdaptiveDscController):
             names = self.controller.estimate_names
-            self._estimates = Float64MultiArray()
-            self._estimates.layout.dim = [
-                MultiArrayDimension(label="parameters", size=len(names), stride=len(names))
-            ]
+            self._estimates = Float64ArrayEncoder("parameters", len(names))
             self._estimates_publisher = self.create_publisher(
                 Float64MultiArray, "estimates", ESTIMATES_QOS
             )
             self._entities.append(self._estimates_publisher)
             self.get_logger().info(f"estimates published in the order {', '.join(names)}")
         self._entities += [
-            # Raw: the state is decoded by decode_joint_state, 3 times cheaper than a message.
+            # Raw: the state is decoded by a JointStateDecoder, a tenth of rclpy's message.
             self.create_subscription(
-                JointState, "joint_states", self._on_state, STATE_QOS, raw=True
+                JointState, "joint_states", self.on_state, STATE_QOS, raw=True
             ),
             # Raw: a window is decoded by a WindowDecoder, a tenth of rclpy's deserialization
             # (and array conversion) at 21 points.
             self.create_subscription(
-                JointTrajectory, "reference", self._on_reference, REFERENCE_QOS, raw=True
+                JointTrajectory, "reference", self.on_reference, REFERENCE_QOS, raw=True
             ),
             # Wall-clock timer: diagnostics keep coming in lockstep even if sim time stalls.
             self.create_timer(
@@ -549,13 +550,23 @@ class ControllerNode(LifecycleNode):
     def state_from_msg(self, msg: JointState | JointStateView) -> np.ndarray:
         """``x = [q, q', theta, theta']`` (rad, rad/s) of a joint_states message, or InputError."""
         index = self._state_index(msg.name)
-        reason = validate_state(msg.position, msg.velocity, len(msg.name))
-        if reason is not None:
-            raise InputError(reason)
-        position = np.asarray(msg.position, dtype=float)[index]
-        velocity = np.asarray(msg.velocity, dtype=float)[index]
-        n = self.n
-        return np.concatenate([position[:n], velocity[:n], position[n:], velocity[n:]])
+        size = len(msg.name)
+        values = None
+        if len(msg.position) == size == len(msg.velocity):
+            values = np.array(msg.position + msg.velocity, dtype=float)
+        # A finite sum means finite values (one call, not one per value); only a state that
+        # fails it is checked value by value, for the reason.
+        if values is None or not math.isfinite(values.sum()):
+            reason = validate_state(msg.position, msg.velocity, size)
+            if reason is not None:
+                raise InputError(reason)
+        if index is not self._state_order[0]:
+            n = self.n
+            self._state_order = (
+                index,
+                np.concatenate([index[:n], index[:n] + size, index[n:], index[n:] + size]),
+            )
+        return values[self._state_order[1]]
 
     def reference_from_msg(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
         """Times (ns, shape (W,)) and rows pos, vel, acc (W, 3, N) of the window's new points.
@@ -596,12 +607,25 @@ class ControllerNode(LifecycleNode):
             raise InputError(reason)
         return times[first:], samples
 
-    def _on_state(self, data: bytes) -> None:
+    def _now_ns(self) -> int:
+        """The node clock's time, ns: sim time when it is on, else the system clock.
+
+        The same as ``get_clock().now().nanoseconds`` (without sim time the ROS clock is the
+        system clock), without building rclpy's Time object: 9 us of the state callback.
+        """
+        clock = self.get_clock()
+        return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
+
+    def on_state(self, data: bytes) -> None:
+        """The ``joint_states`` callback: ``data`` a serialized JointState (raw subscription).
+
+        Public so that ``sea bench --only path`` can time it in-process on a real node.
+        """
         if not self.active:  # torque commands only while active
             return
         arrival = time.perf_counter_ns()
         try:
-            msg = decode_joint_state(data)
+            msg = self._decode_state(data)
         except ValueError as exc:
             self.rejected += 1
             self.throttled.warning("undecodable state", f"undecodable joint_states: {exc}")
@@ -610,7 +634,7 @@ class ControllerNode(LifecycleNode):
         # Each stamp is answered once (not newer than the last: ignored): the lockstep plant
         # re-sends t_0 until the first command, and a second command would advance it a step
         # too far. The age is on the node clock, the stamps' clock (sim time in lockstep).
-        now = self.get_clock().now().nanoseconds
+        now = self._now_ns()
         if not self._watchdog.check(stamp, now):
             return
         self.states += 1
@@ -647,7 +671,8 @@ class ControllerNode(LifecycleNode):
                 "by more than max_extrapolation): no command",
             )
 
-    def _on_reference(self, data: bytes) -> None:
+    def on_reference(self, data: bytes) -> None:
+        """The ``reference`` callback: ``data`` a serialized JointTrajectory window."""
         try:
             times, samples = self.reference_from_msg(data)
         except InputError as exc:
@@ -655,6 +680,10 @@ class ControllerNode(LifecycleNode):
             self.throttled.warning("rejected reference", f"rejected reference: {exc}")
             return
         self.references += 1
+        # Forget the samples no later state can use (here, every window_stride states, not on
+        # each state: the state callback is the loop's critical path).
+        if self._limited_stamp is not None:
+            self._references.drop_before(self._limited_stamp)
         self._references.add(times, samples)
         pending = self._pending
         if pending is not None:
@@ -667,12 +696,13 @@ class ControllerNode(LifecycleNode):
         start = time.perf_counter_ns()
         u = self.controller.step(stamp * 1e-9, x, sample.rows)
         end = time.perf_counter_ns()
-        self._references.drop_before(stamp)
         if sample.how == INTERPOLATED:
             self.interpolated += 1
         elif sample.how == EXTRAPOLATED:
             self.extrapolated += 1
-        reason = validate_command(u, self.n)
+        # Finite sum, finite torques (as in the limiter): the element-wise check only on a fault.
+        finite = u.shape == (self.n,) and math.isfinite(u.sum())
+        reason = None if finite else validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
             self.throttled.error(
@@ -681,13 +711,11 @@ class ControllerNode(LifecycleNode):
             return
         previous, self._limited_stamp = self._limited_stamp, stamp
         u = self._limiter.apply(u, None if previous is None else (stamp - previous) * 1e-9)
-        self._command.data = array("d", u.tobytes())
-        self._publisher.publish(self._command)
+        self._publisher.publish(self._command.encode(u))
         self.commands += 1
         published = time.perf_counter_ns()
         if self._estimates_publisher is not None:
-            self._estimates.data = array("d", self.controller.estimates.tobytes())
-            self._estimates_publisher.publish(self._estimates)
+            self._estimates_publisher.publish(self._estimates.encode(self.controller.estimates))
         self._stamp_latency.append(time.time_ns() - stamp)
         self._compute.append(end - start)
         self._arrival_latency.append(published - arrival)

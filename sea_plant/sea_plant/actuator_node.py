@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import time
-from array import array
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +45,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from sea_plant.cdr import Float64ArrayDecoder, JointStateEncoder
 from sea_plant.histogram import LogHistogram
 from sea_plant.node_params import actuator_decls, joint_limit_decls
 from sea_plant.ros_common import (
@@ -219,8 +219,10 @@ class ActuatorNode(LifecycleNode):
         #: ``joint_states`` names: the joints', then the motors' (parameters joint_names,
         #: motor_names).
         self.names = settings["joint_names"] + settings["motor_names"]
-        self._state_msg = JointState(name=self.names)  # pre-built: the names are set once
-        self._state_msg.header.frame_id = settings["frame_id"]
+        # Published as bytes of a fixed layout (the names are set once): rclpy's conversion of
+        # a message costs more than the step's integration.
+        self._state_cdr = JointStateEncoder(self.names, settings["frame_id"])
+        self._decode_command = Float64ArrayDecoder()
         self._state_pub = self._diag_pub = self._command_sub = self._diag_timer = None
         self._reset_run()
 
@@ -301,7 +303,13 @@ class ActuatorNode(LifecycleNode):
         self._state_pub = self.create_publisher(JointState, "joint_states", LOOP_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._command_sub = self.create_subscription(
-            Float64MultiArray, "torque_command", self._on_command, COMMAND_QOS
+            # Raw: the command's values are read by a Float64ArrayDecoder, without building a
+            # message (the decoding is on the state -> command latency).
+            Float64MultiArray,
+            "torque_command",
+            self._on_command,
+            COMMAND_QOS,
+            raw=True,
         )
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         return super().on_configure(state)
@@ -594,15 +602,23 @@ class ActuatorNode(LifecycleNode):
         """Time of the latest state ``t_k``, ns: the watchdog's clock."""
         return self._stamp0_ns + self.steps * self._dt_ns
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        """Pair the command with the state it answers (latency), pass it to the gate, log."""
+    def _on_command(self, data: bytes) -> None:
+        """Pair the command with the state it answers (latency), pass it to the gate, log.
+
+        ``data`` is the serialized Float64MultiArray (a raw subscription).
+        """
         if self._published_ns is not None:  # the first command after a state answers it
             self.latencies.add((time.perf_counter_ns() - self._published_ns) * 1e-9)
             self.answered += 1
             self._published_ns = None
+        try:
+            u = self._decode_command(data)
+        except ValueError as exc:
+            self.throttled.warning("undecodable", f"undecodable torque_command: {exc}")
+            return
         gate = self._gate
         self._check_commanders()
-        reason = gate.receive(msg.data, self._now_ns())
+        reason = gate.receive(u, self._now_ns())
         if reason == NOT_ACTIVE:
             self.throttled.info(
                 "ignored",
@@ -616,7 +632,7 @@ class ActuatorNode(LifecycleNode):
         elif reason is not None:
             self.throttled.warning(
                 "rejected",
-                f"rejected torque_command {list(msg.data)}: {reason} (N m); keeping "
+                f"rejected torque_command {list(u)}: {reason} (N m); keeping "
                 f"{gate.command.tolist()} ({gate.rejected} rejected)",
             )
 
@@ -653,13 +669,14 @@ class ActuatorNode(LifecycleNode):
         applied: np.ndarray,
     ) -> None:
         """Publish joint_states for ``t_k``: [q, theta] rad, rad/s, [K (theta - q), u] N m."""
-        msg = self._state_msg
-        msg.header.stamp = stamp_msg(self._now_ns())
-        # array('d') fields skip rclpy's per-element checks of a list.
-        msg.position = array("d", np.concatenate([q, theta]).tobytes())
-        msg.velocity = array("d", np.concatenate([qd, thetad]).tobytes())
-        msg.effort = array("d", np.concatenate([spring_torque, applied]).tobytes())
-        self._state_pub.publish(msg)
+        self._state_pub.publish(
+            self._state_cdr.encode(
+                self._now_ns(),
+                np.concatenate([q, theta]),
+                np.concatenate([qd, thetad]),
+                np.concatenate([spring_torque, applied]),
+            )
+        )
         if self.mode == "realtime":
             self._published_ns = time.perf_counter_ns()
         self._check_joint_limits(q)

@@ -19,7 +19,7 @@ import numpy as np
 from rclpy.executors import Executor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 
 from sea_plant.actuator_node import (
     COMMAND_QOS,
@@ -371,8 +371,8 @@ class PlantNode(ActuatorNode):
         self.steps += 1
 
     # -- callbacks -----------------------------------------------------------------------------
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        super()._on_command(msg)
+    def _on_command(self, data: bytes) -> None:
+        super()._on_command(data)
         if self.mode == "lockstep" and self._gate.active:
             self._stop_hold()
             self._advance()

@@ -357,17 +357,21 @@ class TorqueLimiter:
             step = self.rate_limit * h
         else:
             raise ParameterError("h", h, "[0, inf)")
+        # Both limits as one interval: clipping to [-L, L] and then to [u_prev -+ step] is
+        # clipping to their intersection, which is never empty (|u_prev| <= L, step >= 0).
         # np.minimum/np.maximum: the same as np.clip, at a third of its cost on small arrays.
-        out = np.minimum(np.maximum(u, self._neg_limit), self.limit)
-        clipped = out != u
-        if clipped.any():
-            self.clipped_magnitude += clipped
-        if self._previous is not None:
-            limited = np.minimum(np.maximum(out, self._previous - step), self._previous + step)
-            clipped = limited != out
-            if clipped.any():
-                self.clipped_rate += clipped
-            out = limited
+        previous = self._previous
+        if previous is None:
+            low, high = self._neg_limit, self.limit
+        else:
+            low = np.maximum(previous - step, self._neg_limit)
+            high = np.minimum(previous + step, self.limit)
+        out = np.minimum(np.maximum(u, low), high)
+        if (out != u).any():  # a limit acted: count each motor's (the magnitude's first)
+            magnitude = np.minimum(np.maximum(u, self._neg_limit), self.limit)
+            self.clipped_magnitude += magnitude != u
+            if previous is not None:
+                self.clipped_rate += magnitude != out
         self.samples += 1
         self._previous = out
         return out.copy()

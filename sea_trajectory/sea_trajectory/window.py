@@ -60,9 +60,10 @@ EXTRAPOLATED = "extrapolated"
 class Sample(NamedTuple):
     """A reference sample for one instant and how it was obtained."""
 
-    #: Rows position (rad), velocity (rad/s), acceleration (rad/s^2), jerk, snap: (5, N).
-    #: Jerk and snap are zero: the window carries up to the acceleration (exact for the
-    #: paper's piecewise-quadratic 2-1-2 profile away from its switching instants).
+    #: Rows position (rad), velocity (rad/s), acceleration (rad/s^2), jerk, snap: (5, N);
+    #: read-only when it is a held sample (the track's own). Jerk and snap are zero: the
+    #: window carries up to the acceleration (exact for the paper's piecewise-quadratic 2-1-2
+    #: profile away from its switching instants).
     rows: np.ndarray
     #: :data:`EXACT`, :data:`INTERPOLATED` or :data:`EXTRAPOLATED`.
     how: str
@@ -158,7 +159,9 @@ class ReferenceTrack:
             check_scalar("max_extrapolation", max_extrapolation, 0.0) * 1e9
         )
         self._times = np.empty(0, dtype=np.int64)  # ns, increasing
-        self._samples = np.empty((0, 3, n))  # rows pos, vel, acc per time
+        # Rows pos, vel, acc, jerk = 0, snap = 0 per time (read-only): a held sample is the
+        # reference rows as they are, with no copy per state.
+        self._samples = np.empty((0, REFERENCE_ROWS, n))
 
     def __len__(self) -> int:
         """Number of samples held."""
@@ -184,8 +187,11 @@ class ReferenceTrack:
             times_ns, samples = times_ns[new], samples[new]
         if times_ns.size == 0:
             return
+        rows = np.zeros((times_ns.size, REFERENCE_ROWS, self.n))
+        rows[:, :3] = samples
         self._times = np.concatenate([self._times, times_ns])[-self.capacity :]
-        self._samples = np.concatenate([self._samples, samples])[-self.capacity :]
+        self._samples = np.concatenate([self._samples, rows])[-self.capacity :]
+        self._samples.flags.writeable = False
 
     def drop_before(self, time_ns: int) -> None:
         """Forget what no state at or after ``time_ns`` can use (states only move forward).
@@ -213,13 +219,13 @@ class ReferenceTrack:
         i = int(np.searchsorted(times, time_ns))
         for j in (i - 1, i):
             if 0 <= j < times.size and abs(int(times[j]) - time_ns) <= STAMP_TOLERANCE_NS:
-                return Sample(self._rows(self._samples[j]), EXACT)
+                return Sample(self._samples[j], EXACT)
         if i == 0 or exact:
             return None
         if i < times.size:
             h = (int(times[i]) - int(times[i - 1])) * 1e-9
             s = (time_ns - int(times[i - 1])) * 1e-9
-            lo, hi = self._samples[i - 1], self._samples[i]
+            lo, hi = self._samples[i - 1, :3], self._samples[i, :3]
             return Sample(
                 self._rows(hermite_quintic(*lo, *hi, h, s)),
                 INTERPOLATED,
@@ -228,7 +234,7 @@ class ReferenceTrack:
         if beyond > self.max_extrapolation_ns:
             return None
         s = beyond * 1e-9
-        p, v, a = self._samples[-1]
+        p, v, a = self._samples[-1, :3]
         return Sample(self._rows(np.stack([p + s * (v + 0.5 * s * a), v + s * a, a])), EXTRAPOLATED)
 
     def _rows(self, sample: np.ndarray) -> np.ndarray:
