@@ -19,12 +19,9 @@ from sea_plant.codegen import cos, sin, tanh
 from sea_plant.model import solve_spd
 from sea_trajectory import make_profile
 
-#: The DSC-BC gains a restart is checked on: paper.yaml's (hand-tuned, c4 = 215) and
-#: paper_tuned.yaml's (sea tune's, c4 = 914.9).
-RESTART_GAINS = {
-    "paper": {},
-    "tuned": load_config(config_dir() / "paper_tuned.yaml")["dsc_node"],
-}
+#: The DSC-BC gains a restart is checked on: paper.yaml's (sea tune's, c4 = 914.9) and the
+#: earlier hand-tuned ones (the defaults of DscGains, c4 = 215).
+RESTART_GAINS = {"paper": {}, "hand-tuned": DscGains(filter_start="input").to_dict()}
 
 
 def central_derivatives(f, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:

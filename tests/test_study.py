@@ -25,8 +25,9 @@ from sea_controller import make_controller
 KINDS = ["dsc", "bc", "adaptive"]
 SAMPLES = 8
 DURATION = 0.5
-#: At +-60 % error several DSC-BC draws of seed 0 diverge within 0.5 s (the issue's example).
-DIVERGING = {"error": 0.6, "seed": 0}
+#: At +-60 % error 2 of the 8 DSC-BC draws of seed 3 diverge within 0.5 s with paper.yaml's
+#: gains (with the hand-tuned ones several of seed 0 did, the issue's example).
+DIVERGING = {"error": 0.6, "seed": 3}
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

@@ -18,11 +18,11 @@ plant_node:
     sample_period: 0.001
     substeps: 1
     # The plant's own torque limits (docs/safety.md), set above the peaks of every paper run
-    # (BC with +20 % error: 121 N m, 74 000 N m/s) so that `sea sim`, which has none, and a
+    # (BC with +20 % error: 261 N m, 339 000 N m/s) so that `sea sim`, which has none, and a
     # lockstep run stay the same experiment. The node's defaults (20 N m, 5000 N m/s) are for
     # a real motor; they would clip the BC runs.
-    torque_limit: 150.0
-    torque_rate_limit: 100000.0
+    torque_limit: 300.0
+    torque_rate_limit: 400000.0
 
 trajectory_node:
   ros__parameters:
@@ -38,8 +38,8 @@ trajectory_node:
 dsc_node:
   ros__parameters:
     control_period: 0.001
-    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
-    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
+    # Command limits high enough for this controller's paper runs (DSC-BC at +-50 % peaks at
+    # 63 N m, 51 000 N m/s), so that sea run and sea sim stay the same experiment.
     torque_limit: 150.0
     torque_rate_limit: 100000.0
     nominal:
@@ -50,28 +50,32 @@ dsc_node:
       spring_stiffness: [48.0, 36.0]
       motor_inertia: [0.0185, 0.0185]
       gravity: 9.81
-    c1: 180.0
-    c2: 170.0
-    c3: 36.0
-    c4: 215.0
-    tau1: 0.015
-    tau2: 0.003
-    tau3: 0.0017
+    # Gains of `sea tune` (docs/paper_reproduction.md, "How the gains were chosen"): DSC-BC,
+    # 32 random nominal models at +-50 % per parameter, seed 7, 200 trials; trial 175, the
+    # best of those that meet every single-run target of issue 13 (rounded to 4 digits); a
+    # second tune with those targets in its objective (300 trials) found none better.
+    c1: 117.8
+    c2: 139.1
+    c3: 28.05
+    c4: 914.9
+    tau1: 0.01572
+    tau2: 0.002154
+    tau3: 0.001104
     # The paper's start Fi(0) = Fib(0) (eq. 11): its figures are this file's. The nodes'
     # default, lagged, makes a restart mid-motion bumpless (docs/safety.md).
     filter_start: input
-    delta_q: 0.2
-    delta_theta: 0.1
+    delta_q: 0.5068
+    delta_theta: 0.03407
     robust: tanh
-    boundary_width: 0.5
+    boundary_width: 1.126
 
 bc_node:
   ros__parameters:
     control_period: 0.001
-    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
-    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
-    torque_limit: 150.0
-    torque_rate_limit: 100000.0
+    # Command limits high enough for every paper run (BC at +20 % peaks at 261 N m,
+    # 339 000 N m/s), so that sea run and sea sim stay the same experiment.
+    torque_limit: 300.0
+    torque_rate_limit: 400000.0
     nominal:
       link_mass: [2.82, 1.836]
       link_length: [0.3, 0.3]
@@ -80,22 +84,25 @@ bc_node:
       spring_stiffness: [48.0, 36.0]
       motor_inertia: [0.0185, 0.0185]
       gravity: 9.81
-    c1: 180.0
-    c2: 170.0
-    c3: 36.0
-    c4: 215.0
-    delta_q: 0.2
-    delta_theta: 0.1
+    # The DSC-BC chain's c1..c4 and robust terms (the comparison isolates the filters).
+    c1: 117.8
+    c2: 139.1
+    c3: 28.05
+    c4: 914.9
+    delta_q: 0.5068
+    delta_theta: 0.03407
     robust: tanh
-    boundary_width: 0.5
+    boundary_width: 1.126
 
-# The adaptive DSC-BC (docs/adaptive_dsc.md): the DSC-BC part as dsc_node, plus the adaptation
-# (link side on, motor side off; tuning in docs/robustness.md).
+# The adaptive DSC-BC (docs/adaptive_dsc.md): a DSC-BC chain plus the adaptation (link side
+# on, motor side off; tuning in docs/robustness.md). Its chain keeps the earlier hand-tuned
+# gains (c = 180, 170, 36, 215), with which docs/robustness.md measured it; `sea tune
+# --controller adaptive` searches its own.
 adaptive_dsc_node:
   ros__parameters:
     control_period: 0.001
-    # Command limits high enough for every paper run (BC at +20 % peaks at 121 N m,
-    # 74 000 N m/s), so that sea run and sea sim stay the same experiment.
+    # Command limits high enough for this controller's paper runs (peaks of 95 N m at +50 %),
+    # so that sea run and sea sim stay the same experiment.
     torque_limit: 150.0
     torque_rate_limit: 100000.0
     nominal:

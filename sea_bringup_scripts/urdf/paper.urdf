@@ -13,7 +13,7 @@
     <child link="link1" />
     <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0" />
     <axis xyz="0 0 1" />
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="150.0" velocity="100.0" />
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="300.0" velocity="100.0" />
   </joint>
   <link name="link1">
     <inertial>
@@ -27,7 +27,7 @@
     <child link="rotor1" />
     <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0" />
     <axis xyz="0 0 1" />
-    <limit effort="150.0" velocity="100.0" />
+    <limit effort="300.0" velocity="100.0" />
   </joint>
   <link name="rotor1">
     <inertial>
@@ -41,7 +41,7 @@
     <child link="link2" />
     <origin xyz="0.25 0.0 0.0" rpy="0.0 0.0 0.0" />
     <axis xyz="0 0 1" />
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="150.0" velocity="100.0" />
+    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="300.0" velocity="100.0" />
   </joint>
   <link name="link2">
     <inertial>
@@ -55,7 +55,7 @@
     <child link="rotor2" />
     <origin xyz="0.25 0.0 0.0" rpy="0.0 0.0 0.0" />
     <axis xyz="0 0 1" />
-    <limit effort="150.0" velocity="100.0" />
+    <limit effort="300.0" velocity="100.0" />
   </joint>
   <link name="rotor2">
     <inertial>
