@@ -38,16 +38,22 @@ NAME = "composed_loop"
 
 
 class ComposedLoop:
-    """The three nodes of the loop, built in the trajectory, controller, plant order.
+    """The three nodes of the loop, built in the controller, trajectory, plant order.
 
     The subscribers come first so that they exist when the plant publishes its first state.
+    The controller before the trajectory node: the executor then runs the controller's state
+    callback first, and the plant's command callback comes before the window the trajectory
+    node publishes on every ``window_stride``-th state and the controller's reading of it
+    (0.2-0.3 ms in the one thread). Measured on 2026-12-22, six pairs of 15 s real-time
+    composed runs, the other order each time right after: missed cycles 0.04-1.4 % against
+    0.2-7.9 %, latency p99 0.63-0.82 against 0.71-1.15 ms.
     """
 
     def __init__(self, kind: str) -> None:
         self.nodes: list[Node] = []
         try:
-            self.nodes.append(TrajectoryNode())
             self.nodes.append(ControllerNode(kind))
+            self.nodes.append(TrajectoryNode())
             self.plant = PlantNode()
         except BaseException:
             self.destroy_node()

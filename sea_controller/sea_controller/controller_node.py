@@ -553,10 +553,10 @@ class ControllerNode(LifecycleNode):
         size = len(msg.name)
         values = None
         if len(msg.position) == size == len(msg.velocity):
-            values = np.array(msg.position + msg.velocity, dtype=float)
+            values = msg.position + msg.velocity
         # A finite sum means finite values (one call, not one per value); only a state that
         # fails it is checked value by value, for the reason.
-        if values is None or not math.isfinite(values.sum()):
+        if values is None or not math.isfinite(sum(values)):
             reason = validate_state(msg.position, msg.velocity, size)
             if reason is not None:
                 raise InputError(reason)
@@ -566,7 +566,7 @@ class ControllerNode(LifecycleNode):
                 index,
                 np.concatenate([index[:n], index[:n] + size, index[n:], index[n:] + size]),
             )
-        return values[self._state_order[1]]
+        return np.array(values, dtype=float)[self._state_order[1]]
 
     def reference_from_msg(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
         """Times (ns, shape (W,)) and rows pos, vel, acc (W, 3, N) of the window's new points.
@@ -648,15 +648,6 @@ class ControllerNode(LifecycleNode):
             self.throttled.warning("rejected state", f"rejected joint_states: {exc}")
             self.unanswered += 1
             return
-        # Only a valid state moves the watchdog and the stamp statistics.
-        self._watchdog.commit(stamp, now)
-        self._stamps.add(stamp)
-        beyond = self._limits.error(x[: self.n])
-        if beyond is not None:
-            self.beyond_limits += 1
-            if self._beyond is None:
-                self.get_logger().error(f"measured state beyond the joint limits: {beyond}")
-        self._beyond = beyond
         sample = self._references.sample(stamp, exact=self._wait)
         if sample is not None:
             self._step(stamp, x, sample, arrival)
@@ -670,6 +661,16 @@ class ControllerNode(LifecycleNode):
                 "no reference sample for the state's stamp (none held, or past the last held "
                 "by more than max_extrapolation): no command",
             )
+        # After the command, off the state -> command path: only a valid state moves the
+        # watchdog and the stamp statistics, and the joint-limit report.
+        self._watchdog.commit(stamp, now)
+        self._stamps.add(stamp)
+        beyond = self._limits.error(x[: self.n])
+        if beyond is not None:
+            self.beyond_limits += 1
+            if self._beyond is None:
+                self.get_logger().error(f"measured state beyond the joint limits: {beyond}")
+        self._beyond = beyond
 
     def on_reference(self, data: bytes) -> None:
         """The ``reference`` callback: ``data`` a serialized JointTrajectory window."""
@@ -701,7 +702,7 @@ class ControllerNode(LifecycleNode):
         elif sample.how == EXTRAPOLATED:
             self.extrapolated += 1
         # Finite sum, finite torques (as in the limiter): the element-wise check only on a fault.
-        finite = u.shape == (self.n,) and math.isfinite(u.sum())
+        finite = u.shape == (self.n,) and math.isfinite(sum(u.tolist()))
         reason = None if finite else validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1

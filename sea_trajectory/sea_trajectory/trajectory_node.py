@@ -153,11 +153,8 @@ class TrajectoryNode(Node):
         self._published_end_ns: int | None = None
         # Point k is for header.stamp + k dt. The bytes are written by a WindowEncoder (a
         # twentieth of rclpy's serialization of the message at 21 points).
-        self._offsets_ns = [k * self._period_ns for k in range(self._window + 1)]
-        self._encoder = WindowEncoder(self._names, self._offsets_ns, values["frame_id"])
-        # Samples (rows pos, vel, acc) by the time they are for (ns): a window shares all but
-        # one with the previous one, so each is computed once.
-        self._samples: dict[int, np.ndarray] = {}
+        self._offsets_ns = np.arange(self._window + 1, dtype=np.int64) * self._period_ns
+        self._encoder = WindowEncoder(self._names, self._offsets_ns.tolist(), values["frame_id"])
 
         self._publisher = self.create_publisher(JointTrajectory, "reference", REFERENCE_QOS)
         # Raw: only the stamp is read (12 bytes), not the whole state deserialized.
@@ -230,15 +227,18 @@ class TrajectoryNode(Node):
         self._start()
         self.destroy_subscription(self._command_sub)
 
-    def _samples_at(self, times_ns: list[int]) -> np.ndarray:
+    def _samples_at(self, times_ns: np.ndarray) -> np.ndarray:
         """Rows position, velocity, acceleration (M, 3, N) of the reference at ``times_ns``.
 
-        One vectorised call for a window's new samples (10 scalar calls took 250 us, this
-        40 us).
+        One vectorised call for a whole window: a window shares half its samples with the
+        previous one, but computing all of them at once costs less than keeping the shared
+        ones (in-process, a window's publish took 114 us with a cache of them, 75 without).
+        A time gets the same values each time (the same function of it; before a triggered
+        start the hold, which the start keeps for the samples already sent).
         """
         rows = np.repeat(self._hold[None], len(times_ns), axis=0)
         if self.t0_ns is not None:
-            tau = (np.array(times_ns, dtype=np.int64) - self.t0_ns) / 1e9
+            tau = (np.asarray(times_ns, dtype=np.int64) - self.t0_ns) / 1e9
             started = tau >= 0.0
             if started.any():
                 rows[started] = self.schedule.sample_many(tau[started], 2)
@@ -246,17 +246,9 @@ class TrajectoryNode(Node):
 
     def _publish(self, stamp: int) -> None:
         """The window of the state stamped ``stamp`` (ns)."""
-        cache = self._samples
-        # Samples before this window are not sent again (states only move forward).
-        for old in [s for s in cache if s < stamp]:
-            del cache[old]
-        times = [stamp + offset for offset in self._offsets_ns]
-        new = [t for t in times if t not in cache]
-        if new:
-            cache.update(zip(new, self._samples_at(new), strict=True))
-        rows = np.stack([cache[t] for t in times])
-        self._publisher.publish(self._encoder.encode(stamp, rows))
-        self._published_end_ns = times[-1]
+        times = stamp + self._offsets_ns
+        self._publisher.publish(self._encoder.encode(stamp, self._samples_at(times)))
+        self._published_end_ns = int(times[-1])
         self.published += 1
 
     def diagnostic_statuses(self) -> list[DiagnosticStatus]:
