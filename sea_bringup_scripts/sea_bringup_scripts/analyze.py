@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -319,13 +320,17 @@ def clipped_commands(run: RunData, controller: str) -> int | None:
 #: ``sea run`` warns when a real-time run's max tracking error exceeds the lockstep (offline)
 #: run's by more than this factor (issue 10: a real-time run should track as lockstep does).
 ERROR_WARNING_FACTOR = 3.0
+#: ... and when its max torque exceeds the lockstep run's by more than this factor (issue 10's
+#: bound for a real-time run): a burst of late commands can cost torque and no error.
+TORQUE_WARNING_FACTOR = 1.2
 
 
-def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> list[str]:
-    """What a real-time run did that its lockstep twin would not: clipped torque, more error.
+def realtime_warnings(analysis: BagAnalysis, lockstep: Mapping[str, Sequence[float]]) -> list[str]:
+    """What a real-time run did that its lockstep twin would not: clipped, more error or torque.
 
-    ``lockstep_max_error`` is the per-joint max error of ``sea sim`` on the same experiment
-    (rad): lockstep runs equal it.
+    ``lockstep`` holds the per-joint ``max_abs_error`` (rad) and ``max_abs_torque`` (N m) of
+    ``sea sim`` on the same experiment (:func:`~sea_bringup_scripts.metrics.run_metrics`):
+    lockstep runs equal them.
     """
     warnings = []
     if analysis.clipped_commands:
@@ -333,14 +338,17 @@ def realtime_warnings(analysis: BagAnalysis, lockstep_max_error: np.ndarray) -> 
             f"{analysis.clipped_commands} torque commands were clipped to the controller's "
             "torque_limit or torque_rate_limit"
         )
-    error = np.asarray(analysis.metrics["max_abs_error"], dtype=float)
-    bound = ERROR_WARNING_FACTOR * np.asarray(lockstep_max_error, dtype=float)
-    if not np.all(error <= bound):  # a NaN error warns too
-        warnings.append(
-            f"max tracking error {np.array2string(error, precision=3)} rad exceeds "
-            f"{ERROR_WARNING_FACTOR:g} x the lockstep run's "
-            f"{np.array2string(np.asarray(lockstep_max_error), precision=3)} rad"
-        )
+    for key, factor, what, unit in (
+        ("max_abs_error", ERROR_WARNING_FACTOR, "max tracking error", "rad"),
+        ("max_abs_torque", TORQUE_WARNING_FACTOR, "max torque", "N m"),
+    ):
+        value = np.asarray(analysis.metrics[key], dtype=float)
+        twin = np.asarray(lockstep[key], dtype=float)
+        if not np.all(value <= factor * twin):  # a NaN warns too
+            warnings.append(
+                f"{what} {np.array2string(value, precision=3)} {unit} exceeds {factor:g} x the "
+                f"lockstep run's {np.array2string(twin, precision=3)} {unit}"
+            )
     return warnings
 
 

@@ -244,5 +244,5 @@ def stall_warning(stats_path: str | Path) -> str | None:
 def print_realtime_warnings(analysis: BagAnalysis, config: dict, duration: float) -> None:
     """A warning line (stderr) for each way a real-time run fell short of its lockstep twin."""
     _, _, reference = run_case(config, analysis.controller, "nominal", 0.0, duration)
-    for warning in realtime_warnings(analysis, reference["max_abs_error"]):
+    for warning in realtime_warnings(analysis, reference):
         print(f"sea run: WARNING: {warning}", file=sys.stderr)

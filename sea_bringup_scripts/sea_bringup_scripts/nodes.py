@@ -15,7 +15,7 @@ from sea_plant.validation import ParameterError
 
 #: ``sea run --rt-priority``'s default, the plant's SCHED_FIFO priority: ros2_control's
 #: controller_manager default (``thread_priority`` 50). Measured on this project's 2-vCPU VM
-#: (README, Performance, 2026-12-22): missed cycles 0.02-0.12 % under it, 6-15 % without.
+#: (README, Performance, 2026-12-22): missed cycles 0.02-0.07 % under it, 6-15 % without.
 DEFAULT_RT_PRIORITY = 50
 
 
