@@ -47,6 +47,7 @@ from sea_bringup_scripts.simulation import SimResult, simulate, simulate_batch
 from sea_bringup_scripts.study import perturbed_params
 from sea_controller import make_controller
 from sea_plant import SeaModel
+from sea_plant.validation import default_names
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ def bench_path(args: argparse.Namespace) -> dict:
     run = simulate(exp.plant, exp.controller, exp.reference, 3.0, exp.x0, exp.dt)
     count, n, period = args.iterations, exp.plant.n, round(exp.dt * 1e9)
     states, rows = run.x, run.reference[:, :3]
-    names = [f"joint{i + 1}" for i in range(n)] + [f"motor{i + 1}" for i in range(n)]
+    names = default_names("joint", n) + default_names("motor", n)
     offsets = [k * period for k in range(DEFAULT_WINDOW_SAMPLES + 1)]
     width = len(offsets)
     state_msg = JointState(name=names, position=[0.0] * 2 * n, velocity=[0.0] * 2 * n)
@@ -218,8 +219,8 @@ def bench_path(args: argparse.Namespace) -> dict:
     callback = time_controller_callback(
         resolve_config(args.config), run.x, run.reference[:, :3], period, args.domain_id
     )
-    figures["controller_callback_us_p50"] = float(np.percentile(callback, 50) * 1e-3)
-    figures["controller_callback_us_p99"] = float(np.percentile(callback, 99) * 1e-3)
+    p50, p99 = _percentiles_us(callback)
+    figures["controller_callback_us_p50"], figures["controller_callback_us_p99"] = p50, p99
     figures["controller_callbacks"] = int(callback.size)
     return figures
 
@@ -245,7 +246,7 @@ def time_controller_callback(
     from sea_trajectory.window_cdr import WindowEncoder
 
     n = rows.shape[-1]
-    joints, motors = [f"joint{i + 1}" for i in range(n)], [f"motor{i + 1}" for i in range(n)]
+    joints, motors = default_names("joint", n), default_names("motor", n)
     width = DEFAULT_WINDOW_SAMPLES + 1
     state_cdr = JointStateEncoder(joints + motors)
     window_cdr = WindowEncoder(joints, [k * period_ns for k in range(width)])

@@ -701,9 +701,7 @@ class ControllerNode(LifecycleNode):
             self.interpolated += 1
         elif sample.how == EXTRAPOLATED:
             self.extrapolated += 1
-        # Finite sum, finite torques (as in the limiter): the element-wise check only on a fault.
-        finite = u.shape == (self.n,) and math.isfinite(sum(u.tolist()))
-        reason = None if finite else validate_command(u, self.n)
+        reason = validate_command(u, self.n)
         if reason is not None:
             self.unanswered += 1
             self.throttled.error(

@@ -31,6 +31,8 @@ _CDR_STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}
 # Bytes before a CDR body: the encapsulation header (0x00, 0x00 big or 0x01 little endian, 2
 # option bytes). Alignment counts from the body's start.
 _CDR_HEADER = 4
+#: The encapsulation header of little-endian plain CDR, what the encoders write.
+LITTLE_CDR = b"\x00\x01\x00\x00"
 
 
 class JointStateView(NamedTuple):
@@ -69,10 +71,7 @@ def decode_joint_state(data: bytes) -> JointStateView:
     ValueError
         The bytes are not a whole JointState.
     """
-    try:
-        return _decode_joint_state(data)[0]
-    except (struct.error, UnicodeDecodeError) as exc:  # out of the buffer, or not UTF-8
-        raise ValueError(f"not a JointState: {exc}") from None
+    return _checked_joint_state(data, False)[0]
 
 
 class StampedNames(NamedTuple):
@@ -158,6 +157,14 @@ def _decode_joint_state(
     )
 
 
+def _checked_joint_state(data: bytes, layout: bool) -> tuple[JointStateView, _StateLayout | None]:
+    """:func:`_decode_joint_state`, its failures as ValueError."""
+    try:
+        return _decode_joint_state(data, layout)
+    except (struct.error, UnicodeDecodeError) as exc:  # out of the buffer, or not UTF-8
+        raise ValueError(f"not a JointState: {exc}") from None
+
+
 class JointStateDecoder:
     """:func:`decode_joint_state` for a stream of states, fast for states of one layout.
 
@@ -193,10 +200,7 @@ class JointStateDecoder:
                     values[p + 1 : p + 1 + v],
                     values[p + 2 + v :],
                 )
-        try:
-            view, self._layout = _decode_joint_state(data, True)
-        except (struct.error, UnicodeDecodeError) as exc:
-            raise ValueError(f"not a JointState: {exc}") from None
+        view, self._layout = _checked_joint_state(data, True)
         return view
 
 
@@ -220,10 +224,10 @@ class JointStateEncoder:
     def __init__(self, names: list[str], frame_id: str = "") -> None:
         m = len(names)
         body = bytearray(8)  # the stamp, written by encode
-        _put_string(body, frame_id)
+        put_string(body, frame_id)
         body += struct.pack("<I", m)
         for name in names:
-            _put_string(body, name)
+            put_string(body, name)
         fmt = "<"
         for field in range(3):  # position, velocity, effort
             pad = align(len(body), 4) - len(body)
@@ -237,7 +241,7 @@ class JointStateEncoder:
             body += bytes(8 * m)
             fmt += f"{m}d"
         self.names = tuple(names)
-        self._buffer = bytearray(b"\x00\x01\x00\x00") + body
+        self._buffer = bytearray(LITTLE_CDR) + body
         self._values = struct.Struct(fmt)
         self._m = m
 
@@ -262,11 +266,11 @@ class Float64ArrayEncoder:
 
     def __init__(self, label: str, size: int) -> None:
         body = bytearray(struct.pack("<I", 1))
-        _put_string(body, label)
+        put_string(body, label)
         body += struct.pack("<III", size, size, 0)  # size, stride, data_offset
         body += struct.pack("<I", size)
         body += bytes((align(len(body), 8) - len(body)) if size else 0)
-        self._prefix = b"\x00\x01\x00\x00" + bytes(body)
+        self._prefix = LITTLE_CDR + bytes(body)
         self._values = struct.Struct(f"<{size}d")
 
     def encode(self, values) -> bytes:
@@ -316,8 +320,11 @@ class Float64ArrayDecoder:
         return values.unpack_from(data, start), (len(data), bytes(data[:start]), values)
 
 
-def _put_string(body: bytearray, text: str) -> None:
-    """Append a CDR string (its length counts the NUL) and the padding to 4 bytes."""
+def put_string(body: bytearray, text: str) -> None:
+    """Append a CDR string (its length counts the NUL) and its padding to 4 bytes to ``body``.
+
+    ``body`` starts at the body's start (after the encapsulation header): the alignment.
+    """
     raw = text.encode() + b"\x00"
     body += struct.pack("<I", len(raw)) + raw
     body += bytes(align(len(body), 4) - len(body))

@@ -351,12 +351,10 @@ class TorqueLimiter:
         ndarray, shape (n,)
             A new array (the previous torque of the next call).
         """
-        u = np.asarray(u, dtype=float)
-        values = u.tolist() if u.shape == (self.n,) else None
-        # The sum is finite when every value is (one call, not one per value); only a sum
-        # that is not (or an overflowing one) needs the element-wise check.
-        if values is None or (not math.isfinite(sum(values)) and not np.isfinite(u).all()):
-            raise ValueError(validate_command(u, self.n))
+        reason = validate_command(u, self.n)
+        if reason is not None:
+            raise ValueError(reason)
+        values = np.asarray(u, dtype=float).tolist()
         if h is None:
             h = self.dt
         elif not h >= 0.0:  # also rejects NaN

@@ -187,10 +187,8 @@ class ReferenceTrack:
             times_ns, samples = times_ns[new], samples[new]
         if times_ns.size == 0:
             return
-        rows = np.zeros((times_ns.size, REFERENCE_ROWS, self.n))
-        rows[:, :3] = samples
         self._times = np.concatenate([self._times, times_ns])[-self.capacity :]
-        self._samples = np.concatenate([self._samples, rows])[-self.capacity :]
+        self._samples = np.concatenate([self._samples, self._rows(samples)])[-self.capacity :]
         self._samples.flags.writeable = False
 
     def drop_before(self, time_ns: int) -> None:
@@ -237,7 +235,8 @@ class ReferenceTrack:
         p, v, a = self._samples[-1, :3]
         return Sample(self._rows(np.stack([p + s * (v + 0.5 * s * a), v + s * a, a])), EXTRAPOLATED)
 
-    def _rows(self, sample: np.ndarray) -> np.ndarray:
-        rows = np.zeros((REFERENCE_ROWS, self.n))
-        rows[:3] = sample
+    def _rows(self, samples: np.ndarray) -> np.ndarray:
+        """Rows pos, vel, acc of ``samples`` (..., 3, N) with jerk = snap = 0: (..., 5, N)."""
+        rows = np.zeros((*samples.shape[:-2], REFERENCE_ROWS, self.n))
+        rows[..., :3, :] = samples
         return rows

@@ -26,10 +26,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sea_plant.cdr import align, read_stamped_names
+from sea_plant.cdr import LITTLE_CDR, align, put_string, read_stamped_names
 
-#: Encapsulation header of little-endian plain CDR: the bytes before the body.
-_LITTLE_CDR = b"\x00\x01\x00\x00"
 _HEADER = 4
 _U32 = {1: struct.Struct("<I"), 0: struct.Struct(">I")}
 _I32_U32 = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}
@@ -217,16 +215,10 @@ class WindowEncoder:
     def __init__(self, joint_names: list[str], offsets_ns, frame_id: str = "") -> None:
         n = len(joint_names)
         body = bytearray(8)  # the stamp, written by encode
-
-        def string(text: str) -> None:  # its length counts the NUL
-            raw = text.encode() + b"\x00"
-            body.extend(struct.pack("<I", len(raw)) + raw)
-            body.extend(bytes(align(len(body), 4) - len(body)))
-
-        string(frame_id)
+        put_string(body, frame_id)
         body += struct.pack("<I", n)
         for name in joint_names:
-            string(name)
+            put_string(body, name)
         body += struct.pack("<I", len(offsets_ns))
         places = []  # index (in float64 units from the body's start) of each double
         for offset in offsets_ns:
@@ -242,7 +234,7 @@ class WindowEncoder:
             body += struct.pack("<iI", *divmod(int(offset), _NS))
         self.n = n
         self.points = len(offsets_ns)
-        self._buffer = bytearray(_LITTLE_CDR) + body
+        self._buffer = bytearray(LITTLE_CDR) + body
         # Every double is 8-aligned from the body's start: one float64 view of the body.
         self._doubles = np.frombuffer(self._buffer, "<f8", len(body) // 8, _HEADER)
         self._places = np.array(places, dtype=np.intp)
