@@ -223,11 +223,7 @@ class JointStateEncoder:
 
     def __init__(self, names: list[str], frame_id: str = "") -> None:
         m = len(names)
-        body = bytearray(8)  # the stamp, written by encode
-        put_string(body, frame_id)
-        body += struct.pack("<I", m)
-        for name in names:
-            put_string(body, name)
+        body = stamped_names_body(frame_id, names)  # the stamp written by encode
         fmt = "<"
         for field in range(3):  # position, velocity, effort
             pad = align(len(body), 4) - len(body)
@@ -318,6 +314,20 @@ class Float64ArrayDecoder:
             raise ValueError("truncated Float64MultiArray CDR data")
         start = _CDR_HEADER + pos
         return values.unpack_from(data, start), (len(data), bytes(data[:start]), values)
+
+
+def stamped_names_body(frame_id: str, names: list[str]) -> bytearray:
+    """What :func:`read_stamped_names` reads, written: a std_msgs/Header and a string sequence.
+
+    The body (no encapsulation header) of a message that starts so, up to its names' end: the
+    stamp's 8 bytes zero (an encoder writes them), ``frame_id``, then ``names``.
+    """
+    body = bytearray(8)
+    put_string(body, frame_id)
+    body += struct.pack("<I", len(names))
+    for name in names:
+        put_string(body, name)
+    return body
 
 
 def put_string(body: bytearray, text: str) -> None:

@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sea_plant.cdr import LITTLE_CDR, align, put_string, read_stamped_names
+from sea_plant.cdr import LITTLE_CDR, align, read_stamped_names, stamped_names_body
 
 _HEADER = 4
 _U32 = {1: struct.Struct("<I"), 0: struct.Struct(">I")}
@@ -214,11 +214,7 @@ class WindowEncoder:
 
     def __init__(self, joint_names: list[str], offsets_ns, frame_id: str = "") -> None:
         n = len(joint_names)
-        body = bytearray(8)  # the stamp, written by encode
-        put_string(body, frame_id)
-        body += struct.pack("<I", n)
-        for name in joint_names:
-            put_string(body, name)
+        body = stamped_names_body(frame_id, joint_names)  # the stamp written by encode
         body += struct.pack("<I", len(offsets_ns))
         places = []  # index (in float64 units from the body's start) of each double
         for offset in offsets_ns:
